@@ -1,0 +1,203 @@
+"""Configuration: frozen dataclasses loaded from ``configs/*.toml``.
+
+Every number of the models, the NLP and the task distribution lives in the TOML file; the code reads
+it from here. Unknown or missing keys are errors that name the key, so a typo cannot silently fall
+back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
+
+
+def _tuple(x) -> tuple[float, ...]:
+    return tuple(float(v) for v in x)
+
+
+@dataclass(frozen=True)
+class UAVParams:
+    """Quadrotor parameters (SPEC section 1). Boxes are over ``[p, xi, v, w_B]``."""
+
+    g: float
+    mass: float
+    inertia: tuple[float, float, float]
+    arm: float
+    c_tau: float
+    thrust_min: float
+    thrust_max: float
+    state_min: tuple[float, ...]
+    state_max: tuple[float, ...]
+
+    @property
+    def hover_thrust(self) -> float:
+        """Per-rotor thrust that balances gravity, ``m g / 4``."""
+        return self.mass * self.g / 4.0
+
+
+@dataclass(frozen=True)
+class UGVParams:
+    """Omnidirectional ground robot parameters. Boxes are over ``[x, y, vx, vy]``."""
+
+    mass: float
+    force_min: float
+    force_max: float
+    zeta_min: float
+    zeta_max: float
+    state_min: tuple[float, ...]
+    state_max: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class NLPConfig:
+    """The handover NLP (SPEC section 2)."""
+
+    horizon: int
+    dt_min: float
+    dt_max: float
+    handover_height: float
+    nu_max: float
+    delta_c: float
+    w_time: float
+    w_kappa: float
+    w_state: float
+    state_weight: tuple[float, ...]
+    boundary: str
+    cold_speed: float
+
+
+@dataclass(frozen=True)
+class IpoptConfig:
+    """IPOPT options passed verbatim (``ipopt.<name>``), plus the wall-clock limit."""
+
+    linear_solver: str
+    hessian_approximation: str
+    max_iter: int
+    tol: float
+    max_wall_time: float
+    print_level: int
+
+    def options(self) -> dict[str, Any]:
+        return {f"ipopt.{f.name}": getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """The task distribution (SPEC section 3)."""
+
+    xy: tuple[float, float]
+    uav_z: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Config:
+    uav: UAVParams
+    ugv: UGVParams
+    nlp: NLPConfig
+    ipopt: IpoptConfig
+    tasks: TaskConfig
+    source: str = field(default="", compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def fingerprint(self) -> str:
+        """A short hash of every value (not of the file it came from)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def replace(self, **sections: Mapping[str, Any]) -> "Config":
+        """A copy with some values changed: ``cfg.replace(nlp={"delta_c": 0.0})``."""
+        new = {}
+        for name, changes in sections.items():
+            if name not in _SECTIONS:
+                raise KeyError(f"unknown config section {name!r}; known: {sorted(_SECTIONS)}")
+            new[name] = _build(_SECTIONS[name], {**dataclasses.asdict(getattr(self, name)), **changes}, name)
+        return dataclasses.replace(self, **new)
+
+
+_SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig}
+
+
+def _build(cls, raw: Mapping[str, Any], section: str):
+    names = {f.name: f for f in fields(cls)}
+    unknown = set(raw) - set(names)
+    if unknown:
+        raise KeyError(f"config [{section}]: unknown key(s) {sorted(unknown)}")
+    missing = set(names) - set(raw)
+    if missing:
+        raise KeyError(f"config [{section}]: missing key(s) {sorted(missing)}")
+    vals = {}
+    for name, f in names.items():
+        v = raw[name]
+        if isinstance(v, (list, tuple)):
+            v = _tuple(v)
+        elif f.type in ("float",) and isinstance(v, int):
+            v = float(v)
+        vals[name] = v
+    obj = cls(**vals)
+    _check(obj, section)
+    return obj
+
+
+def _check(obj, section: str) -> None:
+    if isinstance(obj, UAVParams):
+        if len(obj.state_min) != 12 or len(obj.state_max) != 12 or len(obj.inertia) != 3:
+            raise ValueError("config [uav]: state_min/state_max need 12 entries and inertia 3")
+    if isinstance(obj, UGVParams):
+        if len(obj.state_min) != 4 or len(obj.state_max) != 4:
+            raise ValueError("config [ugv]: state_min/state_max need 4 entries")
+    if isinstance(obj, NLPConfig):
+        if len(obj.state_weight) != 12:
+            raise ValueError("config [nlp]: state_weight needs 12 entries")
+        if obj.boundary not in ("bounds", "equalities"):
+            raise ValueError(f"config [nlp]: boundary must be 'bounds' or 'equalities', got {obj.boundary!r}")
+        if not 0 < obj.dt_min < obj.dt_max:
+            raise ValueError("config [nlp]: need 0 < dt_min < dt_max")
+        if obj.delta_c < 0 or obj.nu_max <= 0:
+            raise ValueError("config [nlp]: need delta_c >= 0 and nu_max > 0")
+    for lo, hi, what in _boxes(obj):
+        if np.any(np.asarray(lo) > np.asarray(hi)):
+            raise ValueError(f"config [{section}]: {what} has a lower bound above its upper bound")
+
+
+def _boxes(obj):
+    if isinstance(obj, UAVParams):
+        yield obj.state_min, obj.state_max, "state box"
+        yield obj.thrust_min, obj.thrust_max, "thrust box"
+    if isinstance(obj, UGVParams):
+        yield obj.state_min, obj.state_max, "state box"
+        yield obj.force_min, obj.force_max, "force box"
+        yield obj.zeta_min, obj.zeta_max, "zeta box"
+
+
+def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
+    """Build a :class:`Config` from a nested mapping (the TOML's structure)."""
+    unknown = set(raw) - set(_SECTIONS)
+    if unknown:
+        raise KeyError(f"config: unknown section(s) {sorted(unknown)}")
+    missing = set(_SECTIONS) - set(raw)
+    if missing:
+        raise KeyError(f"config: missing section(s) {sorted(missing)}")
+    return Config(**{name: _build(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a config; ``None`` gives ``configs/default.toml``."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    with open(path, "rb") as fh:
+        raw = tomllib.load(fh)
+    return config_from_dict(raw, source=str(path))

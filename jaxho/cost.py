@@ -1,0 +1,35 @@
+"""The mission cost ``J = w1 sum_{k<N} dt_k + w2 sum_{k<=N} kappa_k + w3 sum_{k<=N} x_uav,k^T Q x_uav,k``.
+
+One ``jax.numpy`` function serves the NLP (translated to CasADi) and every recomputation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import NLPConfig
+
+Array = jax.Array
+TERMS = ("time", "kappa", "state")
+
+
+def cost_terms(x_uav: Array, kappa: Array, dt: Array, nlp: NLPConfig) -> Array:
+    """Weighted terms ``[time, kappa, state]`` from ``x_uav (N+1, 12)``, ``kappa (N+1,)``, ``dt (N,)``."""
+    q = jnp.asarray(nlp.state_weight)
+    return jnp.stack(
+        [
+            nlp.w_time * jnp.sum(dt),
+            nlp.w_kappa * jnp.sum(kappa),
+            nlp.w_state * jnp.sum(x_uav * x_uav * q),
+        ]
+    )
+
+
+def cost_dict(x_uav, kappa, dt, nlp: NLPConfig) -> dict[str, float]:
+    """The terms by name plus ``total``, as floats."""
+    vals = np.asarray(cost_terms(jnp.asarray(x_uav), jnp.asarray(kappa), jnp.asarray(dt), nlp), dtype=np.float64)
+    out = {name: float(v) for name, v in zip(TERMS, vals)}
+    out["total"] = float(vals.sum())
+    return out

@@ -1,0 +1,129 @@
+"""The robots' dynamics and their discretisation, written once in ``jax.numpy``.
+
+Pure functions ``f(x, u, params) -> x_dot``; the RK2 integrator wraps any of them; rollouts are
+``lax.scan`` over steps and ``vmap`` over trajectories. The NLP reaches these same functions through
+:mod:`jaxho.casadi_bridge`.
+
+UAV state ``[p (3), xi = (phi, theta, psi) (3), v (3), w_B (3)]``, input ``[f1, f2, f3, f4]`` (N).
+UGV state ``[x, y, vx, vy]``, input ``[f_ugv, zeta]``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from .config import UAVParams, UGVParams
+
+Array = jax.Array
+ODE = Callable[[Array, Array], Array]
+
+
+def rotation(xi: Array) -> Array:
+    """``R = Rz(psi) Ry(theta) Rx(phi)``, body to inertial, ``(3,) -> (3, 3)``."""
+    phi, theta, psi = xi[0], xi[1], xi[2]
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    return jnp.array(
+        [
+            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
+
+
+def euler_rate_matrix(xi: Array) -> Array:
+    """``T(xi)`` with ``xi' = T(xi) w_B`` for ZYX Euler angles, ``(3,) -> (3, 3)``."""
+    phi, theta = xi[0], xi[1]
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    ct, tt = jnp.cos(theta), jnp.tan(theta)
+    zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
+    return jnp.array(
+        [
+            [one, sf * tt, cf * tt],
+            [zero, cf, -sf],
+            [zero, sf / ct, cf / ct],
+        ]
+    )
+
+
+def rotor_torque(u: Array, p: UAVParams) -> Array:
+    """Body torque of the X layout (1 front-right, 2 rear-left, 3 front-left, 4 rear-right)."""
+    f1, f2, f3, f4 = u[0], u[1], u[2], u[3]
+    return jnp.array(
+        [
+            p.arm * (-f1 + f2 + f3 - f4),
+            p.arm * (-f1 + f2 - f3 + f4),
+            p.c_tau * (f1 + f2 - f3 - f4),
+        ]
+    )
+
+
+def uav_ode(x: Array, u: Array, p: UAVParams) -> Array:
+    """Quadrotor ODE ``x' = f(x, u)``, ``(12,), (4,) -> (12,)``.
+
+    ``p' = v``, ``xi' = T(xi) w``, ``v' = R(xi) [0, 0, sum f] / m - [0, 0, g]``,
+    ``w' = J^-1 (tau - w x J w)``.
+    """
+    xi, v, w = x[3:6], x[6:9], x[9:12]
+    J = jnp.array(p.inertia)
+    thrust = u[0] + u[1] + u[2] + u[3]
+    acc = rotation(xi)[:, 2] * (thrust / p.mass) - jnp.array([0.0, 0.0, p.g])
+    wdot = (rotor_torque(u, p) - jnp.cross(w, J * w)) / J
+    return jnp.concatenate([v, euler_rate_matrix(xi) @ w, acc, wdot])
+
+
+def ugv_ode(x: Array, u: Array, p: UGVParams) -> Array:
+    """Omnidirectional platform ODE, ``(4,), (2,) -> (4,)``."""
+    f, zeta = u[0], u[1]
+    return jnp.stack([x[2], x[3], f * jnp.cos(zeta) / p.mass, f * jnp.sin(zeta) / p.mass])
+
+
+def rk2(ode: ODE) -> Callable[[Array, Array, Array], Array]:
+    """Explicit midpoint rule with zero-order-hold input: ``x + dt f(x + dt/2 f(x, u), u)``."""
+
+    def step(x: Array, u: Array, dt: Array) -> Array:
+        return x + dt * ode(x + 0.5 * dt * ode(x, u), u)
+
+    return step
+
+
+def uav_step(p: UAVParams) -> Callable[[Array, Array, Array], Array]:
+    """RK2 step of the UAV with its parameters bound: ``(x (12), u (4), dt ()) -> x_next``."""
+    return rk2(lambda x, u: uav_ode(x, u, p))
+
+
+def ugv_step(p: UGVParams) -> Callable[[Array, Array, Array], Array]:
+    """RK2 step of the UGV with its parameters bound: ``(x (4), u (2), dt ()) -> x_next``."""
+    return rk2(lambda x, u: ugv_ode(x, u, p))
+
+
+def rollout(step: Callable, x0: Array, us: Array, dts: Array) -> Array:
+    """States ``(K+1, nx)`` from ``x0 (nx,)``, inputs ``(K, nu)`` and steps ``(K,)``."""
+
+    def body(x, inp):
+        u, dt = inp
+        nxt = step(x, u, dt)
+        return nxt, nxt
+
+    _, xs = jax.lax.scan(body, x0, (us, dts))
+    return jnp.concatenate([x0[None], xs], axis=0)
+
+
+def defects(step: Callable, xs: Array, us: Array, dts: Array) -> Array:
+    """One-step RK2 defects ``x_{k+1} - step(x_k, u_k, dt_k)``, ``(K, nx)``."""
+    return xs[1:] - jax.vmap(step)(xs[:-1], us, dts)
+
+
+def batch_rollout(step: Callable) -> Callable[[Array, Array, Array], Array]:
+    """Jitted rollout of many trajectories at once: ``(B, nx), (B, K, nu), (B, K) -> (B, K+1, nx)``."""
+    return jax.jit(jax.vmap(lambda x0, us, dts: rollout(step, x0, us, dts)))
+
+
+def batch_defects(step: Callable) -> Callable[[Array, Array, Array], Array]:
+    """Jitted one-step defects of many trajectories: ``(B, K+1, nx), (B, K, nu), (B, K) -> (B, K, nx)``."""
+    return jax.jit(jax.vmap(lambda xs, us, dts: defects(step, xs, us, dts)))

@@ -1,0 +1,119 @@
+"""The one place that knows where everything lives in the NLP's flat vectors.
+
+Decision vector, stage by stage, each stage's states first and then its controls::
+
+    w_k = [x_uav,k (12), x_ugv,k (4), kappa_k | u_uav,k (4), u_ugv,k (2), eps_k, nu_k, dt_k]   k < N
+    w_N = [x_uav,N (12), x_ugv,N (4), kappa_N]
+
+Constraint vector, per stage ``k < N``: the 17 gap constraints ``[uav (12), ugv (4), kappa (1)]``,
+then the complementarity. The NLP builder, the guesses, the solutions and the dataset all pack and
+unpack through :class:`Layout`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+NX_UAV, NU_UAV, NX_UGV, NU_UGV = 12, 4, 4, 2
+STATE_BLOCK = NX_UAV + NX_UGV + 1  # x_uav, x_ugv, kappa
+CONTROL_BLOCK = NU_UAV + NU_UGV + 3  # u_uav, u_ugv, eps, nu, dt
+STAGE = STATE_BLOCK + CONTROL_BLOCK
+GAPS = NX_UAV + NX_UGV + 1
+CONSTRAINTS_PER_STAGE = GAPS + 1
+
+#: field -> (per-node width, number of nodes relative to N: 1 = N+1 nodes, 0 = N nodes)
+FIELDS: dict[str, tuple[int, int]] = {
+    "x_uav": (NX_UAV, 1),
+    "x_ugv": (NX_UGV, 1),
+    "kappa": (1, 1),
+    "u_uav": (NU_UAV, 0),
+    "u_ugv": (NU_UGV, 0),
+    "eps": (1, 0),
+    "nu": (1, 0),
+    "dt": (1, 0),
+}
+_OFFSET = {
+    "x_uav": 0,
+    "x_ugv": NX_UAV,
+    "kappa": NX_UAV + NX_UGV,
+    "u_uav": STATE_BLOCK,
+    "u_ugv": STATE_BLOCK + NU_UAV,
+    "eps": STATE_BLOCK + NU_UAV + NU_UGV,
+    "nu": STATE_BLOCK + NU_UAV + NU_UGV + 1,
+    "dt": STATE_BLOCK + NU_UAV + NU_UGV + 2,
+}
+SCALAR_FIELDS = ("kappa", "eps", "nu", "dt")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Index maps of the decision and constraint vectors for horizon ``N``."""
+
+    N: int
+    equalities: bool = False  # start/goal as 32 equality rows after the stage constraints
+
+    @property
+    def n_w(self) -> int:
+        return self.N * STAGE + STATE_BLOCK
+
+    @property
+    def n_g(self) -> int:
+        return self.N * CONSTRAINTS_PER_STAGE + (32 if self.equalities else 0)
+
+    def shape(self, name: str) -> tuple[int, ...]:
+        width, extra = FIELDS[name]
+        n = self.N + extra
+        return (n,) if name in SCALAR_FIELDS else (n, width)
+
+    def index(self, name: str) -> np.ndarray:
+        """Integer positions of ``name`` in ``w``, shaped like the field (``(N+1, 12)`` for x_uav)."""
+        if name not in FIELDS:
+            raise KeyError(f"unknown NLP field {name!r}; fields: {list(FIELDS)}")
+        width, extra = FIELDS[name]
+        nodes = np.arange(self.N + extra)[:, None] * STAGE + _OFFSET[name]
+        idx = nodes + np.arange(width)[None, :]
+        return idx[:, 0] if name in SCALAR_FIELDS else idx
+
+    def pack(self, fields: Mapping[str, np.ndarray], fill: float = np.nan) -> np.ndarray:
+        """Flat ``w`` from named arrays; missing fields are ``fill`` (NaN shows what was forgotten)."""
+        w = np.full(self.n_w, fill, dtype=np.float64)
+        for name, value in fields.items():
+            value = np.asarray(value, dtype=np.float64)
+            if value.shape != self.shape(name):
+                raise ValueError(f"field {name!r} has shape {value.shape}, expected {self.shape(name)}")
+            w[self.index(name)] = value
+        return w
+
+    def unpack(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        """Named arrays from a flat ``w`` (copies)."""
+        w = np.asarray(w, dtype=np.float64).reshape(-1)
+        if w.size != self.n_w:
+            raise ValueError(f"decision vector has {w.size} entries, expected {self.n_w}")
+        return {name: w[self.index(name)].copy() for name in FIELDS}
+
+    # --- constraints
+    def gap_index(self) -> np.ndarray:
+        """Rows of the gap constraints, ``(N, 17)``: uav (12), ugv (4), kappa (1)."""
+        return np.arange(self.N)[:, None] * CONSTRAINTS_PER_STAGE + np.arange(GAPS)[None, :]
+
+    def complementarity_index(self) -> np.ndarray:
+        """Rows of the complementarity constraints, ``(N,)``."""
+        return np.arange(self.N) * CONSTRAINTS_PER_STAGE + GAPS
+
+
+def symbolic(layout: Layout, w, name: str):
+    """A CasADi (SX or MX) matrix of field ``name`` taken from symbolic ``w``.
+
+    Node fields come as ``(nodes, width)`` matrices, scalar fields as column vectors, matching the
+    numpy shapes of :meth:`Layout.index` (a ``(nodes, width)`` matrix has rows = nodes).
+    """
+    import casadi as ca
+
+    idx = layout.index(name)
+    if idx.ndim == 1:
+        return w[idx.tolist()]
+    rows, cols = idx.shape
+    return ca.reshape(w[idx.T.ravel().tolist()], rows, cols)

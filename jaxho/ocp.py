@@ -1,0 +1,159 @@
+"""The handover NLP (SPEC section 2), built once as CasADi expressions of ``(w, p)``.
+
+The dynamics, the handover coupling and the cost are the ``jax.numpy`` functions of
+:mod:`jaxho.dynamics`, :mod:`jaxho.handover` and :mod:`jaxho.cost`, reaching CasADi through
+:mod:`jaxho.casadi_bridge`: translated to SX by default (``backend="translate"``), or, for the
+dynamics, as one :class:`~jaxho.casadi_bridge.JaxCallback` over all stages (``backend="callback"``,
+an MX graph). The task ``p`` is the NLP parameter, so one built solver serves every task; its start
+and goal states enter either as fixed bounds (``nlp.boundary = "bounds"``) or as equalities on ``p``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import jax.numpy as jnp
+import numpy as np
+
+from . import cost, dynamics, handover
+from .casadi_bridge import JaxCallback, to_casadi
+from .config import Config
+from .layout import NU_UAV, NU_UGV, NX_UAV, NX_UGV, Layout, symbolic
+from .tasks import SLICES, TASK_DIM, validate_task
+
+BACKENDS = ("translate", "callback")
+
+
+@dataclass
+class NLP:
+    """The symbolic problem and its task-independent constraint bounds."""
+
+    layout: Layout
+    cfg: Config
+    backend: str
+    w: Any
+    p: Any
+    f: Any
+    g: Any
+    lbg: np.ndarray
+    ubg: np.ndarray
+    keep: list = field(default_factory=list)  # CasADi callbacks must outlive the graph
+
+    def problem(self) -> dict[str, Any]:
+        return {"x": self.w, "p": self.p, "f": self.f, "g": self.g}
+
+    def functions(self) -> ca.Function:
+        """``(w, p) -> (f, g)`` as one CasADi function, for evaluation and tests."""
+        return ca.Function("nlp", [self.w, self.p], [self.f, self.g], ["w", "p"], ["f", "g"])
+
+
+def stage_functions(cfg: Config) -> dict[str, ca.Function]:
+    """The translated JAX pieces: RK2 steps, complementarity and cost, as SX functions."""
+    N, h = cfg.nlp.horizon, cfg.nlp.handover_height
+    zx_uav, zx_ugv = np.zeros(NX_UAV), np.zeros(NX_UGV)
+    return {
+        "uav_step": to_casadi(dynamics.uav_step(cfg.uav), [zx_uav, np.zeros(NU_UAV), 0.0], "uav_step",
+                              ["x", "u", "dt"], ["x_next"]),
+        "ugv_step": to_casadi(dynamics.ugv_step(cfg.ugv), [zx_ugv, np.zeros(NU_UGV), 0.0], "ugv_step",
+                              ["x", "u", "dt"], ["x_next"]),
+        "complementarity": to_casadi(lambda xa, xg, e, n: handover.complementarity(xa, xg, e, n, h),
+                                     [zx_uav, zx_ugv, 0.0, 0.0], "complementarity",
+                                     ["x_uav", "x_ugv", "eps", "nu"], ["c"]),
+        "cost": to_casadi(lambda xa, ka, dt: cost.cost_terms(xa, ka, dt, cfg.nlp),
+                          [np.zeros((N + 1, NX_UAV)), np.zeros(N + 1), np.zeros(N)], "cost",
+                          ["x_uav", "kappa", "dt"], ["terms"]),
+    }
+
+
+def _dynamics_callback(cfg: Config) -> JaxCallback:
+    uav, ugv = dynamics.uav_step(cfg.uav), dynamics.ugv_step(cfg.ugv)
+
+    def stage(xa, xg, ua, ug, dt):
+        return uav(xa, ua, dt[0]), ugv(xg, ug, dt[0])
+
+    return JaxCallback("dynamics_cb", stage, [NX_UAV, NX_UGV, NU_UAV, NU_UGV, 1], [NX_UAV, NX_UGV],
+                       cfg.nlp.horizon)
+
+
+def build_nlp(cfg: Config, backend: str = "translate") -> NLP:
+    """Variables, constraints and cost of SPEC section 2, in the layout of :mod:`jaxho.layout`."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    N = cfg.nlp.horizon
+    layout = Layout(N, equalities=cfg.nlp.boundary == "equalities")
+    Sym = ca.SX if backend == "translate" else ca.MX
+    w, p = Sym.sym("w", layout.n_w), Sym.sym("p", TASK_DIM)
+    F = stage_functions(cfg)
+    keep: list = []
+
+    xa, xg, ka = (symbolic(layout, w, n) for n in ("x_uav", "x_ugv", "kappa"))  # (N+1, n)
+    ua, ug = symbolic(layout, w, "u_uav"), symbolic(layout, w, "u_ugv")  # (N, n)
+    eps, nu, dt = (symbolic(layout, w, n) for n in ("eps", "nu", "dt"))  # (N, 1)
+
+    # states at stage k as columns: (n, N)
+    Xa, Xg, Ua, Ug, T = xa[:N, :].T, xg[:N, :].T, ua.T, ug.T, dt.T
+    if backend == "translate":
+        Xa_next = F["uav_step"].map(N)(Xa, Ua, T)
+        Xg_next = F["ugv_step"].map(N)(Xg, Ug, T)
+    else:
+        cb = _dynamics_callback(cfg)
+        keep.append(cb)
+        Xa_next, Xg_next = cb(Xa, Xg, Ua, Ug, T)
+    gap_uav = xa[1:, :].T - Xa_next
+    gap_ugv = xg[1:, :].T - Xg_next
+    gap_kappa = (ka[1:] - (ka[:N] - eps)).T
+    comp = F["complementarity"].map(N)(Xa, Xg, eps.T, nu.T)
+    g_stage = ca.vertcat(gap_uav, gap_ugv, gap_kappa, comp)  # (18, N): column k = stage k's rows
+    g = ca.vec(g_stage)
+    n_stage = g_stage.size1()
+    lbg = np.zeros((N, n_stage))
+    ubg = np.zeros((N, n_stage))
+    ubg[:, -1] = cfg.nlp.delta_c
+    lbg, ubg = lbg.ravel(), ubg.ravel()
+    if layout.equalities:
+        pairs = [(xg[0, :].T, "ugv_start"), (xa[0, :].T, "uav_start"), (xg[N, :].T, "ugv_goal"), (xa[N, :].T, "uav_goal")]
+        g_bc = ca.vertcat(*[v - p[SLICES[name].start:SLICES[name].stop] for v, name in pairs])
+        g = ca.vertcat(g, g_bc)
+        lbg = np.concatenate([lbg, np.zeros(TASK_DIM)])
+        ubg = np.concatenate([ubg, np.zeros(TASK_DIM)])
+    f = ca.sum1(F["cost"](xa, ka, dt))
+    assert g.size1() == layout.n_g, (g.size1(), layout.n_g)
+    return NLP(layout, cfg, backend, w, p, f, g, lbg, ubg, keep)
+
+
+def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """``lbw, ubw`` for a task: the boxes of SPEC section 1, ``kappa_0 = 1``, ``kappa_N = 0`` and,
+    with ``boundary = "bounds"``, the task's start and goal states as fixed variables."""
+    task = validate_task(task, cfg)
+    N, u, g, nlp = layout.N, cfg.uav, cfg.ugv, cfg.nlp
+    lo: dict[str, np.ndarray] = {
+        "x_uav": np.tile(u.state_min, (N + 1, 1)),
+        "x_ugv": np.tile(g.state_min, (N + 1, 1)),
+        "kappa": np.zeros(N + 1),
+        "u_uav": np.full((N, NU_UAV), u.thrust_min),
+        "u_ugv": np.tile([g.force_min, g.zeta_min], (N, 1)),
+        "eps": np.zeros(N),
+        "nu": np.zeros(N),
+        "dt": np.full(N, nlp.dt_min),
+    }
+    hi: dict[str, np.ndarray] = {
+        "x_uav": np.tile(u.state_max, (N + 1, 1)),
+        "x_ugv": np.tile(g.state_max, (N + 1, 1)),
+        "kappa": np.ones(N + 1),
+        "u_uav": np.full((N, NU_UAV), u.thrust_max),
+        "u_ugv": np.tile([g.force_max, g.zeta_max], (N, 1)),
+        "eps": np.ones(N),
+        "nu": np.full(N, nlp.nu_max),
+        "dt": np.full(N, nlp.dt_max),
+    }
+    lo["kappa"][0] = hi["kappa"][0] = 1.0
+    lo["kappa"][N] = hi["kappa"][N] = 0.0
+    if not layout.equalities:
+        for arrs in (lo, hi):
+            arrs["x_ugv"][0] = task[SLICES["ugv_start"]]
+            arrs["x_uav"][0] = task[SLICES["uav_start"]]
+            arrs["x_ugv"][N] = task[SLICES["ugv_goal"]]
+            arrs["x_uav"][N] = task[SLICES["uav_goal"]]
+    return layout.pack(lo), layout.pack(hi)

@@ -1,0 +1,150 @@
+"""``HandoverPlanner``: the NLP built once, solved for any task from any start."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import casadi as ca
+import numpy as np
+
+from .config import Config, load_config
+from .cost import cost_dict
+from .guess import Guess, cold_start
+from .handover import handover_index
+from .layout import Layout
+from .ocp import NLP, build_nlp, variable_bounds
+from .tasks import validate_task
+
+SUCCESS = "Solve_Succeeded"
+
+
+@dataclass
+class Solution:
+    """One solve: IPOPT's verdict, the trajectories, the multipliers and the timings.
+
+    ``success`` is ``status == "Solve_Succeeded"``; ``Solved_To_Acceptable_Level`` is reported in
+    ``status`` but is not a success. ``solve_time`` is the IPOPT call, ``init_time`` the time to
+    make the initial guess (0 for the cold start).
+    """
+
+    task: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    init_time: float
+    cost: dict[str, float]
+    x_uav: np.ndarray
+    x_ugv: np.ndarray
+    u_uav: np.ndarray
+    u_ugv: np.ndarray
+    eps: np.ndarray
+    kappa: np.ndarray
+    nu: np.ndarray
+    dt: np.ndarray
+    handover_index: int
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    init_source: str = "cold"
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def total_time(self) -> float:
+        return self.init_time + self.solve_time
+
+    @property
+    def mission_time(self) -> float:
+        return float(np.sum(self.dt))
+
+    def as_guess(self, with_duals: bool = False) -> Guess:
+        """This solution as a start for another solve (primal, or primal-dual)."""
+        return Guess(self.w.copy(), source="solution",
+                     lam_x0=self.lam_x.copy() if with_duals else None,
+                     lam_g0=self.lam_g.copy() if with_duals else None)
+
+    def summary(self) -> str:
+        c = self.cost
+        return (f"{self.status}  iterations={self.iterations}  solve={self.solve_time:.3f}s  "
+                f"init={self.init_time:.3f}s  cost: time={c['time']:.3f} kappa={c['kappa']:.3f} "
+                f"state={c['state']:.3f} total={c['total']:.3f}  mission={self.mission_time:.2f}s  "
+                f"handover k={self.handover_index}")
+
+
+class HandoverPlanner:
+    """The handover NLP with IPOPT, built once and reused for every task.
+
+    >>> planner = HandoverPlanner(load_config())
+    >>> sol = planner.solve(task)            # cold start
+    >>> sol = planner.solve(task, init=g)    # any Guess (or a previous Solution)
+    """
+
+    def __init__(self, cfg: Config | None = None, backend: str = "translate", ipopt: Mapping[str, Any] | None = None):
+        self.cfg = cfg or load_config()
+        t0 = time.perf_counter()
+        self.nlp: NLP = build_nlp(self.cfg, backend)
+        opts = {"print_time": False, "error_on_fail": False, "ipopt.sb": "yes", **self.cfg.ipopt.options()}
+        if ipopt:
+            opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in ipopt.items()})
+        self.options = opts
+        self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
+        self.build_time = time.perf_counter() - t0
+
+    @property
+    def layout(self) -> Layout:
+        return self.nlp.layout
+
+    def cold_start(self, task) -> Guess:
+        return cold_start(task, self.cfg, self.layout)
+
+    def solve(self, task, init: Guess | "Solution" | None = None) -> Solution:
+        """Solve one ``(32,)`` task. ``init=None`` is the cold start of SPEC section 2.
+
+        Bad input raises ``ValueError``; a failed solve returns ``success=False`` with IPOPT's status.
+        """
+        task = validate_task(task, self.cfg)
+        if init is None:
+            guess = self.cold_start(task)
+        elif isinstance(init, Solution):
+            guess = init.as_guess()
+        elif isinstance(init, Guess):
+            guess = init
+        else:
+            raise TypeError(f"init must be None, a Guess or a Solution, got {type(init).__name__}")
+        guess.check(self.layout)
+        lbw, ubw = variable_bounds(task, self.cfg, self.layout)
+        args = dict(x0=guess.w0, p=task, lbx=lbw, ubx=ubw, lbg=self.nlp.lbg, ubg=self.nlp.ubg)
+        if guess.lam_x0 is not None:
+            args["lam_x0"] = guess.lam_x0
+        if guess.lam_g0 is not None:
+            args["lam_g0"] = guess.lam_g0
+        t0 = time.perf_counter()
+        try:
+            res = self.solver(**args)
+            error = None
+        except RuntimeError as e:  # evaluation errors inside CasADi are a failed solve, not a crash
+            res, error = None, str(e)
+        solve_time = time.perf_counter() - t0
+        stats = self.solver.stats()
+        status = stats.get("return_status", "Error") if error is None else f"Error: {error.splitlines()[0]}"
+        iterations = int(stats.get("iter_count", 0) or 0)
+        if res is None:
+            w = np.full(self.layout.n_w, np.nan)
+            lam_x, lam_g = np.full(self.layout.n_w, np.nan), np.full(self.layout.n_g, np.nan)
+        else:
+            w = np.asarray(res["x"]).ravel()
+            lam_x, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
+        return self._solution(task, w, lam_x, lam_g, status, iterations, solve_time, guess)
+
+    def _solution(self, task, w, lam_x, lam_g, status, iterations, solve_time, guess: Guess) -> Solution:
+        f = self.layout.unpack(w)
+        return Solution(
+            task=task, success=status == SUCCESS, status=status, iterations=iterations,
+            solve_time=solve_time, init_time=guess.init_time,
+            cost=cost_dict(f["x_uav"], f["kappa"], f["dt"], self.cfg.nlp),
+            x_uav=f["x_uav"], x_ugv=f["x_ugv"], u_uav=f["u_uav"], u_ugv=f["u_ugv"], eps=f["eps"],
+            kappa=f["kappa"], nu=f["nu"], dt=f["dt"], handover_index=int(handover_index(f["eps"])),
+            w=w, lam_x=lam_x, lam_g=lam_g, init_source=guess.source,
+        )
