@@ -441,12 +441,22 @@ class JaxCallback(ca.Callback):
         n_act, K = len(self._in_dims), self._K
         stage_fun, in_dims = self._stage_fun, self._in_dims
 
+        sizes = np.cumsum([0] + in_dims)
+        out_sizes = np.cumsum([0] + self._out_dims)
+
         def jac_stage(*xs):
+            # one jacfwd over all inputs at once keeps the graph (and the compile time) of the next
+            # derivative level small; the blocks are sliced out of it
+            def flat(z):
+                parts = [z[sizes[i]:sizes[i + 1]] for i in range(n_act)]
+                return jnp.concatenate([jnp.ravel(o) for o in stage_fun(*parts)])
+
+            J = jax.jacfwd(flat)(jnp.concatenate([jnp.ravel(x) for x in xs]))
             outs = []
             for j in range(len(self._out_dims)):
                 for i in range(n_act):
-                    jac = jax.jacfwd(lambda xi: jnp.ravel(stage_fun(*xs[:i], xi, *xs[i + 1:])[j]))(xs[i])
-                    outs.append(jnp.ravel(jac.T))  # input entry major, output row minor: CCS order
+                    block = J[out_sizes[j]:out_sizes[j + 1], sizes[i]:sizes[i + 1]]
+                    outs.append(jnp.ravel(block.T))  # input entry major, output row minor: CCS order
             return tuple(outs)
 
         out_sp, dims, blocks = [], [], []

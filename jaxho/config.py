@@ -99,12 +99,26 @@ class TaskConfig:
 
 
 @dataclass(frozen=True)
+class DataConfig:
+    """Expert data generation and splitting (SPEC section 3)."""
+
+    n_success: int
+    seed: int
+    chunk: int
+    commit_every: int
+    commit_seconds: float
+    split: tuple[float, float, float]
+    split_seed: int
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
     nlp: NLPConfig
     ipopt: IpoptConfig
     tasks: TaskConfig
+    data: DataConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -112,9 +126,12 @@ class Config:
         d.pop("source")
         return d
 
-    def fingerprint(self) -> str:
-        """A short hash of every value (not of the file it came from)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+    def fingerprint(self, sections: tuple[str, ...] | None = None) -> str:
+        """A short hash of the values of ``sections`` (default all), not of the file they came from."""
+        d = self.to_dict()
+        if sections is not None:
+            d = {k: d[k] for k in sections}
+        blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def replace(self, **sections: Mapping[str, Any]) -> "Config":
@@ -127,7 +144,8 @@ class Config:
         return dataclasses.replace(self, **new)
 
 
-_SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig}
+_SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
+             "data": DataConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -167,6 +185,11 @@ def _check(obj, section: str) -> None:
             raise ValueError("config [nlp]: need 0 < dt_min < dt_max")
         if obj.delta_c < 0 or obj.nu_max <= 0:
             raise ValueError("config [nlp]: need delta_c >= 0 and nu_max > 0")
+    if isinstance(obj, DataConfig):
+        if len(obj.split) != 3 or abs(sum(obj.split) - 1.0) > 1e-9 or min(obj.split) < 0:
+            raise ValueError("config [data]: split needs three non-negative fractions summing to 1")
+        if obj.chunk < 1 or obj.commit_every < 1 or obj.n_success < 1:
+            raise ValueError("config [data]: chunk, commit_every and n_success must be >= 1")
     for lo, hi, what in _boxes(obj):
         if np.any(np.asarray(lo) > np.asarray(hi)):
             raise ValueError(f"config [{section}]: {what} has a lower bound above its upper bound")

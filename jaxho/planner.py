@@ -90,7 +90,19 @@ class HandoverPlanner:
             opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in ipopt.items()})
         self.options = opts
         self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
+        if backend == "callback":
+            self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
+
+    def _compile_callbacks(self) -> None:
+        """Evaluate every derivative IPOPT will ask for once, so JAX compiles them at build time."""
+        from .tasks import sample_task
+
+        task = sample_task(0, 0, self.cfg)
+        w0, p = self.cold_start(task).w0, task
+        for name in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g"):
+            self.solver.get_function(name)(w0, p)
+        self.solver.get_function("nlp_hess_l")(w0, p, 1.0, np.ones(self.layout.n_g))
 
     @property
     def layout(self) -> Layout:

@@ -1,0 +1,177 @@
+"""The ``jaxho`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _load_task_file(path: str) -> np.ndarray:
+    p = Path(path)
+    if not p.is_file():
+        raise SystemExit(f"jaxho: task file not found: {path}")
+    try:
+        data = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"jaxho: {path} is not valid JSON: {e}") from None
+    if isinstance(data, dict):
+        if "task" not in data:
+            raise SystemExit(f"jaxho: {path} needs a 'task' entry (32 numbers)")
+        data = data["task"]
+    return np.asarray(data, dtype=np.float64)
+
+
+def cmd_solve(args) -> int:
+    from .config import load_config
+    from .planner import HandoverPlanner
+    from .tasks import sample_task
+
+    cfg = load_config(args.config)
+    task = _load_task_file(args.task) if args.task else sample_task(args.seed, args.index, cfg)
+    planner = HandoverPlanner(cfg)
+    try:
+        sol = planner.solve(task)
+    except ValueError as e:
+        print(f"jaxho: bad task: {e}", file=sys.stderr)
+        return 2
+    print(f"task: {np.array2string(task, precision=3, max_line_width=200)}")
+    print(f"status:      {sol.status} ({'success' if sol.success else 'FAILED'})")
+    print(f"iterations:  {sol.iterations}")
+    print(f"solve time:  {sol.solve_time:.3f} s  (build {planner.build_time:.2f} s)")
+    print(f"cost:        time {sol.cost['time']:.4f}  kappa {sol.cost['kappa']:.4f}  "
+          f"state {sol.cost['state']:.4f}  total {sol.cost['total']:.4f}")
+    print(f"mission:     {sol.mission_time:.3f} s, handover at k = {sol.handover_index}")
+    if args.plot:
+        from .plots import plot_mission
+
+        plot_mission(sol, args.plot, labels=["cold"], title=f"{sol.status}, {sol.iterations} iterations",
+                     height=cfg.nlp.handover_height)
+        print(f"figure:      {args.plot}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "task": task.tolist(), "status": sol.status, "success": sol.success, "iterations": sol.iterations,
+            "solve_time": sol.solve_time, "cost": sol.cost, "handover_index": sol.handover_index,
+            "x_uav": sol.x_uav.tolist(), "x_ugv": sol.x_ugv.tolist(), "u_uav": sol.u_uav.tolist(),
+            "u_ugv": sol.u_ugv.tolist(), "dt": sol.dt.tolist(), "eps": sol.eps.tolist(),
+            "kappa": sol.kappa.tolist(), "nu": sol.nu.tolist(),
+        }, indent=1))
+    return 0 if sol.success else 1
+
+
+def cmd_generate(args) -> int:
+    from .config import load_config
+    from .data import StoreError, generate
+
+    cfg = load_config(args.config)
+    try:
+        store = generate(args.out, cfg, n=args.n, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
+    except StoreError as e:
+        print(f"jaxho: {e}", file=sys.stderr)
+        return 2
+    print(f"{store.path}: {store.successes} successes in {store.committed} attempts "
+          f"({100 * store.successes / max(store.committed, 1):.1f} % success)")
+    return 0
+
+
+def summarize(ds) -> str:
+    """The text of ``jaxho data-summary``."""
+    from .data.store import STATUSES
+
+    n = len(ds)
+    ok = ds.success.astype(bool)
+    lines = [f"store:        {ds.path}", f"seed:         {ds.seed}",
+             f"attempts:     {n}", f"successes:    {int(ok.sum())} ({100 * ok.mean() if n else 0:.2f} %)"]
+    if n == 0:
+        return "\n".join(lines)
+    codes, counts = np.unique(ds.status, return_counts=True)
+    lines.append("statuses:     " + ", ".join(f"{STATUSES[c]} {k}" for c, k in zip(codes, counts)))
+    for name, arr in (("iterations", ds.iterations[ok]), ("solve time s", ds.solve_time[ok])):
+        if arr.size:
+            q = np.percentile(arr, [0, 25, 50, 75, 100])
+            lines.append(f"{name:13s} mean {arr.mean():.3f}  min {q[0]:.3f}  q25 {q[1]:.3f}  median {q[2]:.3f}  "
+                         f"q75 {q[3]:.3f}  max {q[4]:.3f}")
+    if ok.any():
+        lines.append(f"mission time  mean {ds.dt[ok].sum(1).mean():.3f} s; total solve time "
+                     f"{ds.solve_time.sum() / 3600:.2f} h")
+        hist = np.bincount(ds.handover_index[ok], minlength=ds.config.nlp.horizon)
+        top = hist.max()
+        lines.append("handover index (successes):")
+        for k, c in enumerate(hist):
+            if c:
+                lines.append(f"  k={k:2d} {c:6d} {'#' * max(1, int(40 * c / top))}")
+        sp = ds.split()
+        lines.append(f"split:        train {len(sp['train'])}, val {len(sp['val'])}, test {len(sp['test'])}")
+    return "\n".join(lines)
+
+
+def cmd_data_summary(args) -> int:
+    from .data import StoreError, load
+
+    try:
+        ds = load(args.path)
+    except StoreError as e:
+        print(f"jaxho: {e}", file=sys.stderr)
+        return 2
+    print(summarize(ds))
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        ok = ds.success.astype(bool)
+        fig, ax = plt.subplots(1, 3, figsize=(12, 3.2))
+        ax[0].hist(ds.iterations[ok], bins=40)
+        ax[0].set_xlabel("iterations")
+        ax[1].hist(ds.solve_time[ok], bins=40)
+        ax[1].set_xlabel("solve time [s]")
+        ax[2].bar(np.arange(ds.config.nlp.horizon), np.bincount(ds.handover_index[ok], minlength=ds.config.nlp.horizon))
+        ax[2].set_xlabel("handover index")
+        fig.suptitle(f"{int(ok.sum())} successes of {len(ds)} attempts")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+        print(f"figure:       {args.plot}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="jaxho", description="Cooperative UAV-UGV handover planning")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("solve", help="plan one mission from the cold start")
+    src = s.add_mutually_exclusive_group()
+    src.add_argument("--seed", type=int, default=0, help="draw the task from this seed (default 0)")
+    src.add_argument("--task", help="JSON file with a 32-entry task (a list, or {'task': [...]})")
+    s.add_argument("--index", type=int, default=0, help="task index within the seed's stream")
+    s.add_argument("--config", help="config TOML (default configs/default.toml)")
+    s.add_argument("--plot", help="write a 3-D figure of the mission to this PNG")
+    s.add_argument("--json", help="write the solution to this JSON file")
+    s.set_defaults(func=cmd_solve)
+
+    g = sub.add_parser("generate", help="solve tasks cold until N successes are stored (resumable)")
+    g.add_argument("--n", type=int, default=None, help="successes to store (default: config data.n_success)")
+    g.add_argument("--seed", type=int, default=None, help="task stream (default: config data.seed)")
+    g.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    g.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
+    g.add_argument("--out", required=True, help="store directory (Zarr)")
+    g.add_argument("--config", help="config TOML (default configs/default.toml)")
+    g.set_defaults(func=cmd_generate)
+
+    d = sub.add_parser("data-summary", help="counts, success rate, iterations, times, handover indices")
+    d.add_argument("path", help="store directory")
+    d.add_argument("--plot", help="write a small figure to this PNG")
+    d.set_defaults(func=cmd_data_summary)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Expert data generation: parallel, resumable, and the same set however it is run.
+
+Attempt ``i`` always solves task ``sample_task(seed, i)`` cold. Workers (a local process pool, or a
+Dask cluster) solve attempts in any order; the writer commits them in attempt order, a contiguous
+block at a time, and stops right after the attempt that brings the successes to ``n``. So the
+stored set depends only on ``(config, seed, n)``, not on the number of workers or on interruptions:
+rerunning the same command after a crash continues from the last commit.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..config import Config, config_from_dict
+from .store import Store, status_code
+
+_PLANNERS: dict[str, Any] = {}
+
+
+def _planner(cfg_dict: dict):
+    """One planner per process (and config), built on first use and reused for every attempt."""
+    cfg = config_from_dict(cfg_dict)
+    key = cfg.fingerprint()
+    if key not in _PLANNERS:
+        import jaxho  # noqa: F401  (float64 JAX)
+        from ..planner import HandoverPlanner
+
+        _PLANNERS[key] = HandoverPlanner(cfg)
+    return _PLANNERS[key], cfg
+
+
+def solve_attempt(cfg_dict: dict, seed: int, index: int) -> dict[str, Any]:
+    """Solve attempt ``index`` of stream ``seed`` cold; a record of everything the store keeps."""
+    from ..tasks import sample_task
+
+    planner, cfg = _planner(cfg_dict)
+    task = sample_task(seed, index, cfg)
+    t0 = time.perf_counter()
+    sol = planner.solve(task)
+    return {
+        "task": task, "task_index": index, "success": sol.success, "status": status_code(sol.status),
+        "status_name": sol.status, "iterations": sol.iterations, "solve_time": sol.solve_time,
+        "wall_time": time.perf_counter() - t0,
+        "cost": np.array([sol.cost["time"], sol.cost["kappa"], sol.cost["state"]]),
+        "handover_index": sol.handover_index, "x_uav": sol.x_uav, "x_ugv": sol.x_ugv, "u_uav": sol.u_uav,
+        "u_ugv": sol.u_ugv, "eps": sol.eps, "kappa": sol.kappa, "nu": sol.nu, "dt": sol.dt,
+        "lam_x": sol.lam_x, "lam_g": sol.lam_g,
+    }
+
+
+def _init_worker(cfg_dict: dict) -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    _planner(cfg_dict)
+
+
+class _LocalExecutor:
+    def __init__(self, workers: int, cfg_dict: dict):
+        import multiprocessing as mp
+
+        # spawn: JAX is not fork-safe; each worker builds its own solver once
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                        initializer=_init_worker, initargs=(cfg_dict,))
+        self.workers = workers
+
+    def submit(self, *args):
+        return self.pool.submit(solve_attempt, *args)
+
+    def wait(self, futures):
+        done, _ = wait(futures, return_when=FIRST_COMPLETED)
+        return done
+
+    def close(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+class _DaskExecutor:
+    def __init__(self, address: Any, cfg_dict: dict):
+        from distributed import Client
+
+        self.client = address if hasattr(address, "submit") else Client(address)
+        self._own = not hasattr(address, "submit")
+        self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
+
+    def submit(self, *args):
+        return self.client.submit(solve_attempt, *args, pure=False)
+
+    def wait(self, futures):
+        from distributed import wait as dwait
+
+        done, _ = dwait(list(futures), return_when="FIRST_COMPLETED")
+        return done
+
+    def close(self):
+        if self._own:
+            self.client.close()
+
+
+def generate(out: str | Path, cfg: Config, n: int | None = None, seed: int | None = None, workers: int = 1,
+             scheduler: Any = None, progress: bool = True, on_commit: Callable[[Store], None] | None = None) -> Store:
+    """Fill the store at ``out`` until it holds ``n`` successes (default ``cfg.data``'s values).
+
+    ``scheduler``: a Dask scheduler address (or ``distributed.Client``); default a local process pool
+    of ``workers``. Rerunning on the same ``out`` resumes; another config or seed is refused.
+    """
+    n = int(cfg.data.n_success if n is None else n)
+    seed = int(cfg.data.seed if seed is None else seed)
+    if n < 1 or workers < 1:
+        raise ValueError("n and workers must be >= 1")
+    store = Store.open(out, cfg, seed, create=True)
+    if store.successes >= n:
+        return store
+    cfg_dict = cfg.to_dict()
+    ex = _DaskExecutor(scheduler, cfg_dict) if scheduler is not None else _LocalExecutor(workers, cfg_dict)
+    bar = _progress(n, store, progress)
+    pending: dict[int, dict] = {}
+    running: dict[Any, int] = {}
+    next_index = store.committed
+    successes = store.successes
+    last_commit = time.monotonic()
+    t_start = time.monotonic()
+    solved_here = 0
+    try:
+        while True:
+            # keep every worker busy, with a little queue, but never run past what n could need
+            queued_ok = successes + sum(1 for r in pending.values() if r["success"])
+            while len(running) < 2 * ex.workers and queued_ok + len(running) < n + 2 * ex.workers:
+                running[ex.submit(cfg_dict, seed, next_index)] = next_index
+                next_index += 1
+            for fut in ex.wait(running):
+                idx = running.pop(fut)
+                pending[idx] = fut.result()
+                solved_here += 1
+            # the contiguous block ready to commit, cut right after the n-th success
+            block, i = [], store.committed
+            ok = successes
+            while i in pending and ok < n:
+                block.append(pending[i])
+                ok += bool(pending[i]["success"])
+                i += 1
+            due = len(block) >= cfg.data.commit_every or time.monotonic() - last_commit >= cfg.data.commit_seconds
+            if block and (due or ok >= n):
+                store.commit(block)
+                for r in block:
+                    pending.pop(int(r["task_index"]))
+                successes = store.successes
+                last_commit = time.monotonic()
+                if on_commit:
+                    on_commit(store)
+            bar(store, len(pending) + len(running), solved_here, time.monotonic() - t_start)
+            if successes >= n:
+                break
+    finally:
+        ex.close()
+        bar(store, 0, solved_here, time.monotonic() - t_start, close=True)
+    return store
+
+
+def _progress(n: int, store: Store, enabled: bool):
+    if not enabled:
+        return lambda *a, **k: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=n, initial=store.successes, desc="expert missions", unit="success", dynamic_ncols=True)
+
+    def update(store: Store, in_flight: int, solved_here: int, elapsed: float, close: bool = False):
+        bar.n = store.successes
+        tried = store.committed
+        fail = 1 - store.successes / tried if tried else 0.0
+        bar.set_postfix_str(f"attempts {tried} (+{in_flight} in flight), failures {100 * fail:.1f}%, "
+                            f"{solved_here / max(elapsed, 1e-9):.2f} solves/s")
+        bar.refresh()
+        if close:
+            bar.close()
+
+    return update

@@ -1,0 +1,185 @@
+"""The expert store: one Zarr group, one array per quantity, indexed by attempt.
+
+Every array's first axis is the attempt index ``0 .. capacity-1``; only the first ``committed``
+attempts are data. Writes go block by block: the arrays' slices first, then the ``committed``
+counter in the group's attributes (Zarr's local store replaces files atomically), so a process killed
+at any point leaves the store at its last commit and a reader never sees half an attempt.
+The group's attributes also record the config, its fingerprint, the seed and the status table.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..config import Config, config_from_dict
+from ..layout import Layout
+
+FORMAT = "jaxho-expert-store/1"
+IDENTITY_SECTIONS = ("uav", "ugv", "nlp", "ipopt", "tasks")
+
+#: IPOPT's return statuses (CasADi's names); anything else is stored as "Error".
+STATUSES = (
+    "Solve_Succeeded", "Solved_To_Acceptable_Level", "Infeasible_Problem_Detected",
+    "Search_Direction_Becomes_Too_Small", "Diverging_Iterates", "User_Requested_Stop", "Feasible_Point_Found",
+    "Maximum_Iterations_Exceeded", "Restoration_Failed", "Error_In_Step_Computation", "Maximum_CpuTime_Exceeded",
+    "Maximum_WallTime_Exceeded", "Not_Enough_Degrees_Of_Freedom", "Invalid_Problem_Definition", "Invalid_Option",
+    "Invalid_Number_Detected", "Unrecoverable_Exception", "NonIpopt_Exception_Thrown", "Insufficient_Memory",
+    "Internal_Error", "Error",
+)
+
+
+def status_code(status: str) -> int:
+    return STATUSES.index(status) if status in STATUSES else STATUSES.index("Error")
+
+
+def fields(cfg: Config) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Per-attempt arrays: name -> (per-attempt shape, dtype)."""
+    L = Layout(cfg.nlp.horizon, equalities=cfg.nlp.boundary == "equalities")
+    N = L.N
+    return {
+        "task": ((32,), "f8"),
+        "task_index": ((), "i8"),
+        "success": ((), "bool"),
+        "status": ((), "i1"),
+        "iterations": ((), "i4"),
+        "solve_time": ((), "f8"),
+        "cost": ((3,), "f8"),  # time, kappa, state
+        "handover_index": ((), "i4"),
+        "x_uav": ((N + 1, 12), "f8"),
+        "x_ugv": ((N + 1, 4), "f8"),
+        "u_uav": ((N, 4), "f8"),
+        "u_ugv": ((N, 2), "f8"),
+        "eps": ((N,), "f8"),
+        "kappa": ((N + 1,), "f8"),
+        "nu": ((N,), "f8"),
+        "dt": ((N,), "f8"),
+        "lam_x": ((L.n_w,), "f8"),
+        "lam_g": ((L.n_g,), "f8"),
+    }
+
+
+class StoreError(RuntimeError):
+    """A store that is missing, damaged, or made with another config or seed."""
+
+
+def _zarr():
+    import zarr
+
+    return zarr
+
+
+@dataclass
+class Store:
+    path: Path
+    group: Any
+    cfg: Config
+    seed: int
+
+    # ------------------------------------------------------------------ open / create
+    @classmethod
+    def open(cls, path: str | Path, cfg: Config | None = None, seed: int | None = None, create: bool = False) -> "Store":
+        """Open a store; with ``create`` make it if absent. A given ``cfg``/``seed`` must match it."""
+        zarr = _zarr()
+        path = Path(path).resolve()
+        if not (path / "zarr.json").is_file():
+            if not create:
+                raise StoreError(f"no expert store at {path}")
+            if cfg is None or seed is None:
+                raise ValueError("creating a store needs cfg and seed")
+            group = zarr.open_group(str(path), mode="w")
+            chunk = cfg.data.chunk
+            for name, (shape, dtype) in fields(cfg).items():
+                group.create_array(name, shape=(chunk,) + shape, chunks=(chunk,) + shape, dtype=dtype,
+                                   fill_value=False if dtype == "bool" else 0)
+            group.attrs.update({
+                "format": FORMAT, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(IDENTITY_SECTIONS),
+                "seed": int(seed), "statuses": list(STATUSES), "cost_terms": ["time", "kappa", "state"],
+                "committed": 0, "successes": 0,
+            })
+            return cls(path, group, cfg, int(seed))
+        try:
+            group = zarr.open_group(str(path), mode="r+")
+            attrs = dict(group.attrs)
+        except Exception as e:  # noqa: BLE001 - any parse failure is a damaged store
+            raise StoreError(f"cannot read the expert store at {path}: {e}") from e
+        if attrs.get("format") != FORMAT:
+            raise StoreError(f"{path} is not a jaxho expert store (format {attrs.get('format')!r})")
+        try:
+            stored_cfg = config_from_dict(attrs["config"], source=f"{path} (stored)")
+        except (KeyError, ValueError, TypeError) as e:
+            raise StoreError(f"the config stored in {path} is unreadable: {e}") from e
+        if cfg is not None and cfg.fingerprint(IDENTITY_SECTIONS) != attrs["fingerprint"]:
+            diff = _diff(stored_cfg.to_dict(), cfg.to_dict())
+            raise StoreError(f"{path} was made with another config (differs in {diff}); "
+                             "use a new --out or the store's own config")
+        if seed is not None and int(seed) != int(attrs["seed"]):
+            raise StoreError(f"{path} was made with seed {attrs['seed']}, not {seed}; use a new --out")
+        store = cls(path, group, stored_cfg if cfg is None else cfg, int(attrs["seed"]))
+        store._check()
+        return store
+
+    def _check(self) -> None:
+        expected = fields(self.cfg)
+        names = set(self.group.array_keys())
+        missing = set(expected) - names
+        if missing:
+            raise StoreError(f"expert store {self.path} lacks arrays {sorted(missing)}")
+        for name, (shape, _) in expected.items():
+            if tuple(self.group[name].shape[1:]) != shape:
+                raise StoreError(f"array {name!r} in {self.path} has shape {self.group[name].shape}, "
+                                 f"expected (attempts,) + {shape}")
+        if self.committed > min(self.group[n].shape[0] for n in expected):
+            raise StoreError(f"{self.path}: committed count {self.committed} exceeds the arrays' length")
+
+    # ------------------------------------------------------------------ state
+    @property
+    def committed(self) -> int:
+        return int(self.group.attrs["committed"])
+
+    @property
+    def successes(self) -> int:
+        return int(self.group.attrs["successes"])
+
+    # ------------------------------------------------------------------ writing
+    def commit(self, records: list[Mapping[str, Any]]) -> None:
+        """Append the records of attempts ``committed .. committed+len-1`` (in that order), then commit."""
+        if not records:
+            return
+        start = self.committed
+        idx = [int(r["task_index"]) for r in records]
+        if idx != list(range(start, start + len(records))):
+            raise ValueError(f"records must continue at attempt {start} without gaps, got {idx[:3]}...")
+        stop = start + len(records)
+        spec = fields(self.cfg)
+        cap = min(self.group[n].shape[0] for n in spec)
+        if stop > cap:
+            new_cap = max(stop, 2 * cap)
+            new_cap = -(-new_cap // self.cfg.data.chunk) * self.cfg.data.chunk
+            for name, (shape, _) in spec.items():
+                if self.group[name].shape[0] < new_cap:
+                    self.group[name].resize((new_cap,) + shape)
+        for name, (shape, dtype) in spec.items():
+            block = np.stack([np.asarray(r[name], dtype=dtype).reshape(shape) for r in records])
+            self.group[name][start:stop] = block
+        n_ok = sum(bool(r["success"]) for r in records)
+        # the commit point: after it, the block is data
+        self.group.attrs.update({"committed": stop, "successes": self.successes + n_ok})
+
+    def read(self, name: str) -> np.ndarray:
+        return np.asarray(self.group[name][: self.committed])
+
+
+def _diff(a: Mapping, b: Mapping, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, Mapping) and isinstance(vb, Mapping):
+            out += _diff(va, vb, f"{prefix}{k}.")
+        elif json.dumps(va) != json.dumps(vb):
+            out.append(f"{prefix}{k}")
+    return out

@@ -1,0 +1,133 @@
+"""Independent implementations of SPEC sections 1-2, written by hand without jaxho's JAX code.
+
+Used by the tests (agreement with an independent computation) and by ``benchmarks/cold_start.py``
+(IPOPT time per iteration against a hand-written CasADi SX version of the same NLP).
+The formulas are typed out from SPEC.md, in a different style from jaxho on purpose.
+"""
+
+from __future__ import annotations
+
+
+import casadi as ca
+import numpy as np
+
+
+def _uav_rhs(x, u, P, lib):
+    """SPEC section 1 UAV ODE; ``lib`` is ``numpy`` or ``casadi`` (elementwise sin/cos/tan)."""
+    px, py, pz, phi, th, psi, vx, vy, vz, wx, wy, wz = [x[i] for i in range(12)]
+    f1, f2, f3, f4 = [u[i] for i in range(4)]
+    m, g, l, ct = P["mass"], P["g"], P["arm"], P["c_tau"]
+    Jx, Jy, Jz = P["inertia"]
+    F = f1 + f2 + f3 + f4
+    s, c, t = lib.sin, lib.cos, lib.tan
+    # R = Rz(psi) Ry(theta) Rx(phi), third column times F/m
+    ax = (c(psi) * s(th) * c(phi) + s(psi) * s(phi)) * F / m
+    ay = (s(psi) * s(th) * c(phi) - c(psi) * s(phi)) * F / m
+    az = c(th) * c(phi) * F / m - g
+    dphi = wx + s(phi) * t(th) * wy + c(phi) * t(th) * wz
+    dth = c(phi) * wy - s(phi) * wz
+    dpsi = s(phi) / c(th) * wy + c(phi) / c(th) * wz
+    tx = l * (-f1 + f2 + f3 - f4)
+    ty = l * (-f1 + f2 - f3 + f4)
+    tz = ct * (f1 + f2 - f3 - f4)
+    dwx = (tx - (wy * Jz * wz - wz * Jy * wy)) / Jx
+    dwy = (ty - (wz * Jx * wx - wx * Jz * wz)) / Jy
+    dwz = (tz - (wx * Jy * wy - wy * Jx * wx)) / Jz
+    return [vx, vy, vz, dphi, dth, dpsi, ax, ay, az, dwx, dwy, dwz]
+
+
+def _ugv_rhs(x, u, P, lib):
+    return [x[2], x[3], u[0] * lib.cos(u[1]) / P["mass"], u[0] * lib.sin(u[1]) / P["mass"]]
+
+
+def _rk2(rhs, x, u, dt, P, lib, cat):
+    k1 = cat(rhs(x, u, P, lib))
+    k2 = cat(rhs(x + dt / 2 * k1, u, P, lib))
+    return x + dt * k2
+
+
+def params(cfg):
+    u, g = cfg.uav, cfg.ugv
+    return ({"mass": u.mass, "g": u.g, "arm": u.arm, "c_tau": u.c_tau, "inertia": tuple(u.inertia)},
+            {"mass": g.mass})
+
+
+def uav_rk2_np(x, u, dt, cfg):
+    P = params(cfg)[0]
+    return _rk2(_uav_rhs, np.asarray(x, float), np.asarray(u, float), float(dt), P, np, np.array)
+
+
+def ugv_rk2_np(x, u, dt, cfg):
+    P = params(cfg)[1]
+    return _rk2(_ugv_rhs, np.asarray(x, float), np.asarray(u, float), float(dt), P, np, np.array)
+
+
+def uav_ode_np(x, u, cfg):
+    return np.array(_uav_rhs(np.asarray(x, float), np.asarray(u, float), params(cfg)[0], np))
+
+
+def cost_np(x_uav, kappa, dt, cfg):
+    n = cfg.nlp
+    Q = np.asarray(n.state_weight)
+    return {"time": n.w_time * float(np.sum(dt)), "kappa": n.w_kappa * float(np.sum(kappa)),
+            "state": n.w_state * float(np.sum(Q * x_uav**2))}
+
+
+class HandwrittenNLP:
+    """SPEC section 2 typed out directly in CasADi SX, stage by stage, same variable order."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        n, ua, ug = cfg.nlp, cfg.uav, cfg.ugv
+        N = self.N = n.horizon
+        Pa, Pg = params(cfg)
+        w = ca.SX.sym("w", 26 * N + 17)
+        self.w = w
+        pos = 0
+        X, XG, KA, U, UG, EPS, NU, DT = [], [], [], [], [], [], [], []
+        for k in range(N + 1):
+            X.append(w[pos:pos + 12]); XG.append(w[pos + 12:pos + 16]); KA.append(w[pos + 16]); pos += 17
+            if k < N:
+                U.append(w[pos:pos + 4]); UG.append(w[pos + 4:pos + 6]); EPS.append(w[pos + 6])
+                NU.append(w[pos + 7]); DT.append(w[pos + 8]); pos += 9
+        g, lbg, ubg = [], [], []
+        for k in range(N):
+            g.append(X[k + 1] - _rk2(_uav_rhs, X[k], U[k], DT[k], Pa, ca, lambda v: ca.vertcat(*v)))
+            g.append(XG[k + 1] - _rk2(_ugv_rhs, XG[k], UG[k], DT[k], Pg, ca, lambda v: ca.vertcat(*v)))
+            g.append(KA[k + 1] - KA[k] + EPS[k])
+            d = (X[k][0] - XG[k][0]) ** 2 + (X[k][1] - XG[k][1]) ** 2 + (X[k][2] - n.handover_height) ** 2
+            g.append(EPS[k] * (d - NU[k]))
+            lbg += [0.0] * 17 + [0.0]
+            ubg += [0.0] * 17 + [n.delta_c]
+        Q = ca.diag(ca.DM(n.state_weight))
+        J = n.w_time * ca.sum1(ca.vertcat(*DT)) + n.w_kappa * ca.sum1(ca.vertcat(*KA))
+        J += n.w_state * sum(ca.mtimes([X[k].T, Q, X[k]]) for k in range(N + 1))
+        self.f, self.g = J, ca.vertcat(*g)
+        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.fun = ca.Function("ref", [w], [self.f, self.g])
+
+        lo, hi = [], []
+        for k in range(N + 1):
+            lo += list(ua.state_min) + list(ug.state_min) + [0.0]
+            hi += list(ua.state_max) + list(ug.state_max) + [1.0]
+            if k < N:
+                lo += [ua.thrust_min] * 4 + [ug.force_min, ug.zeta_min, 0.0, 0.0, n.dt_min]
+                hi += [ua.thrust_max] * 4 + [ug.force_max, ug.zeta_max, 1.0, n.nu_max, n.dt_max]
+        self.lbw0, self.ubw0 = np.array(lo), np.array(hi)
+
+    def bounds(self, task):
+        lo, hi = self.lbw0.copy(), self.ubw0.copy()
+        N = self.N
+        last = 26 * N
+        for arr in (lo, hi):
+            arr[0:12] = task[4:16]; arr[12:16] = task[0:4]; arr[16] = 1.0
+            arr[last:last + 12] = task[20:32]; arr[last + 12:last + 16] = task[16:20]; arr[last + 16] = 0.0
+        return lo, hi
+
+    def solver(self, opts):
+        return ca.nlpsol("ref", "ipopt", {"x": self.w, "f": self.f, "g": self.g}, opts)
+
+
+def hover_thrust(cfg):
+    return cfg.uav.mass * cfg.uav.g / 4
+
