@@ -1,0 +1,169 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxho.config import DEFAULT_CONFIG, config_from_dict
+from jaxho.data import Store, StoreError, generate, load, solve_attempt
+from jaxho.tasks import sample_task
+
+import reference as ref
+
+SEED, N = 3, 12
+
+
+def _test_config(tmp: Path) -> tuple[Path, object]:
+    raw = tomllib.loads(DEFAULT_CONFIG.read_text())
+    raw["data"].update({"commit_every": 2, "commit_seconds": 0.2, "chunk": 8})
+    path = tmp / "cfg.toml"
+    lines = []
+    for section, vals in raw.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in vals.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path, config_from_dict(raw)
+
+
+@pytest.fixture(scope="module")
+def killed_and_resumed(tmp_path_factory):
+    """Generate N missions with 2 workers, SIGKILL the process group mid-run, then resume."""
+    tmp = tmp_path_factory.mktemp("gen")
+    cfg_path, cfg = _test_config(tmp)
+    out = tmp / "store"
+    cmd = [sys.executable, "-m", "jaxho.cli", "generate", "--n", str(N), "--seed", str(SEED), "--workers", "2",
+           "--out", str(out), "--config", str(cfg_path)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    committed_at_kill = 0
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+        try:
+            st = Store.open(out)
+            committed_at_kill = st.committed
+        except StoreError:
+            continue
+        if committed_at_kill >= 4:
+            break
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(0.5)
+    before = Store.open(out)
+    state = {"committed": before.committed, "successes": before.successes}
+    rc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
+    assert rc.returncode == 0, rc.stderr[-2000:]
+    return out, cfg, cfg_path, state
+
+
+def test_kill_mid_run_then_resume_gives_exactly_n_gap_free(killed_and_resumed):
+    out, cfg, _, before = killed_and_resumed
+    assert 0 < before["successes"] < N, "the kill should land mid-run"
+    ds = load(out)
+    assert ds.n_success == N
+    np.testing.assert_array_equal(ds.task_index, np.arange(len(ds)))  # unique and gap-free
+    assert ds.success[-1], "generation stops at the n-th success"
+    for i in range(len(ds)):
+        np.testing.assert_array_equal(ds.tasks[i], sample_task(SEED, i, cfg))
+    assert ds.seed == SEED and ds.config.fingerprint() == cfg.fingerprint()
+    assert np.all(np.isfinite(ds.lam_x)) and np.all(np.isfinite(ds.lam_g))  # duals for every attempt
+    assert np.any(ds.lam_g != 0)
+
+
+def test_stored_trajectories_satisfy_the_dynamics(killed_and_resumed):
+    out, cfg, _, _ = killed_and_resumed
+    ds = load(out)
+    import jaxho
+
+    ua, ug = jaxho.uav_step(cfg.uav), jaxho.ugv_step(cfg.ugv)
+    ok = ds.success.astype(bool)
+    da = jaxho.batch_defects(ua)(ds.x_uav[ok], ds.u_uav[ok], ds.dt[ok])
+    dg = jaxho.batch_defects(ug)(ds.x_ugv[ok], ds.u_ugv[ok], ds.dt[ok])
+    assert float(np.abs(da).max()) < 1e-6 and float(np.abs(dg).max()) < 1e-6
+    i = int(np.flatnonzero(ok)[-1])  # and the independent implementation agrees
+    for k in range(cfg.nlp.horizon):
+        assert np.abs(ref.uav_rk2_np(ds.x_uav[i, k], ds.u_uav[i, k], ds.dt[i, k], cfg) - ds.x_uav[i, k + 1]).max() < 1e-6
+
+
+def test_resumed_attempts_equal_fresh_solves(killed_and_resumed):
+    out, cfg, _, before = killed_and_resumed
+    ds = load(out)
+    for i in (0, len(ds) - 1):  # one from before the kill, one after
+        rec = solve_attempt(cfg.to_dict(), SEED, i)
+        assert rec["iterations"] == ds.iterations[i] and rec["success"] == ds.success[i]
+        np.testing.assert_allclose(rec["x_uav"], ds.x_uav[i], atol=1e-9)
+
+
+def test_rerun_on_a_complete_store_is_a_no_op_and_mismatches_are_refused(killed_and_resumed):
+    out, cfg, cfg_path, _ = killed_and_resumed
+    n_before = len(load(out))
+    generate(out, cfg, n=N, seed=SEED, workers=1, progress=False)
+    assert len(load(out)) == n_before
+    with pytest.raises(StoreError, match="seed 3, not 4"):
+        generate(out, cfg, n=N, seed=4, progress=False)
+    with pytest.raises(StoreError, match=r"nlp\.delta_c"):
+        generate(out, cfg.replace(nlp={"delta_c": 0.0}), n=N, seed=SEED, progress=False)
+    r = subprocess.run([sys.executable, "-m", "jaxho.cli", "generate", "--n", str(N), "--seed", "9", "--out", str(out),
+                        "--config", str(cfg_path)], capture_output=True, text=True)
+    assert r.returncode == 2 and "seed" in r.stderr
+
+
+def test_split_is_deterministic_disjoint_and_covers_the_successes(killed_and_resumed):
+    out, *_ = killed_and_resumed
+    a, b = load(out).split(), load(out).split()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    allidx = np.concatenate([a["train"], a["val"], a["test"]])
+    assert len(np.unique(allidx)) == len(allidx) == N
+    ds = load(out)
+    assert np.all(ds.success[allidx])
+    assert len(a["train"]) == round(0.8 * N) and len(a["val"]) == round(0.1 * N)
+
+
+def test_dask_cluster_gives_the_same_tasks_as_the_local_pool(killed_and_resumed, tmp_path):
+    from distributed import Client, LocalCluster
+
+    out, cfg, _, _ = killed_and_resumed
+    local = load(out)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        store = generate(tmp_path / "dask", cfg, n=3, seed=SEED, scheduler=client, progress=False)
+    ds = load(store.path)
+    m = len(ds)
+    np.testing.assert_array_equal(ds.tasks, local.tasks[:m])
+    np.testing.assert_array_equal(ds.iterations, local.iterations[:m])
+    np.testing.assert_array_equal(ds.success, local.success[:m])
+
+
+def test_missing_and_damaged_stores_are_clear_errors(tmp_path, killed_and_resumed):
+    with pytest.raises(StoreError, match="no expert store"):
+        load(tmp_path / "nothing")
+    import shutil
+
+    out, *_ = killed_and_resumed
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    (bad / "zarr.json").write_text("{ not json")
+    with pytest.raises(StoreError, match="cannot read"):
+        load(bad)
+    shutil.rmtree(bad)
+    shutil.copytree(out, bad)
+    shutil.rmtree(bad / "lam_g")
+    with pytest.raises(StoreError, match="lam_g"):
+        load(bad)
+
+
+def test_data_summary_cli(killed_and_resumed, tmp_path, capsys):
+    from jaxho.cli import main
+
+    out, *_ = killed_and_resumed
+    png = tmp_path / "s.png"
+    assert main(["data-summary", str(out), "--plot", str(png)]) == 0
+    text = capsys.readouterr().out
+    assert f"successes:    {N}" in text and "handover index" in text and "split:" in text
+    assert png.stat().st_size > 5000
