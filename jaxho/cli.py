@@ -138,6 +138,28 @@ def cmd_data_summary(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from .config import load_config
+    from .data import StoreError
+    from .surrogate import CheckpointError
+    from .surrogate.train import train
+
+    cfg = load_config(args.config) if args.config else None
+    try:
+        res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after)
+    except (StoreError, CheckpointError, ValueError) as e:
+        print(f"jaxho: {e}", file=sys.stderr)
+        return 2
+    h = res["history"][-1] if res["history"] else None
+    if h:
+        print(f"epoch {h['epoch']}: val uav {h['val_uav']:.5f}, val ugv {h['val_ugv']:.5f}")
+    if res["finished"]:
+        print(f"model:    {res['model']}\ncurves:   {Path(res['out']) / 'training_curves.png'}")
+    else:
+        print(f"stopped before the last epoch; rerun the same command to resume from {res['out']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="jaxho", description="Cooperative UAV-UGV handover planning")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -165,6 +187,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("path", help="store directory")
     d.add_argument("--plot", help="write a small figure to this PNG")
     d.set_defaults(func=cmd_data_summary)
+
+    t = sub.add_parser("train", help="train the two LSTM subnetworks on an expert store (resumable)")
+    t.add_argument("--data", required=True, help="expert store directory")
+    t.add_argument("--out", required=True, help="run directory: checkpoints, curves, model/")
+    t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs)")
+    t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
+    t.add_argument("--config", help="config TOML (default: the store's own config)")
+    t.set_defaults(func=cmd_train)
     return ap
 
 

@@ -112,6 +112,36 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
+class SurrogateConfig:
+    """The encoder-decoder LSTM (SPEC section 4)."""
+
+    hidden: int
+    layers: int
+    encoder_hidden: int
+    std_floor: float
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Training of the two subnetworks (SPEC section 4)."""
+
+    batch_size: int
+    learning_rate: float
+    epochs: int
+    p_tf_min: float
+    p_tf_decay: float
+    w_first: float
+    w_last: float
+    w_handover: float
+    handover_window: int
+    plateau_factor: float
+    plateau_patience: int
+    plateau_rtol: float
+    plateau_min_scale: float
+    seed: int
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -119,6 +149,8 @@ class Config:
     ipopt: IpoptConfig
     tasks: TaskConfig
     data: DataConfig
+    surrogate: SurrogateConfig
+    training: TrainingConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -145,7 +177,7 @@ class Config:
 
 
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
-             "data": DataConfig}
+             "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):

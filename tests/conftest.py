@@ -32,3 +32,19 @@ def solved(cfg, planner):
 
     tasks = sample_tasks(len(FIXED_TASK_IDS), seed=12345, cfg=cfg)
     return [(t, planner.solve(t)) for t in tasks]
+
+
+@pytest.fixture(scope="session")
+def small_store(tmp_path_factory, cfg):
+    """16 expert missions (seed 11), generated once per session with 2 workers."""
+    from jaxho.data import generate
+
+    out = tmp_path_factory.mktemp("small") / "store"
+    generate(out, cfg, n=16, seed=11, workers=2, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_cfg(cfg):
+    """A small surrogate for fast tests (the real sizes live in configs/default.toml)."""
+    return cfg.replace(surrogate={"hidden": 16, "encoder_hidden": 16}, training={"epochs": 2, "batch_size": 8})

@@ -170,12 +170,17 @@ def _progress(n: int, store: Store, enabled: bool):
     bar = tqdm(total=n, initial=store.successes, desc="expert missions", unit="success", dynamic_ncols=True,
                mininterval=1.0)
 
+    last = [0.0]
+
     def update(store: Store, in_flight: int, solved_here: int, elapsed: float, close: bool = False):
+        if not close and time.monotonic() - last[0] < 1.0:
+            return
+        last[0] = time.monotonic()
         bar.n = store.successes
         tried = store.committed
         fail = 1 - store.successes / tried if tried else 0.0
         bar.set_postfix_str(f"attempts {tried} (+{in_flight} in flight), failures {100 * fail:.1f}%, "
-                            f"{solved_here / max(elapsed, 1e-9):.2f} solves/s", refresh=close)
+                            f"{solved_here / max(elapsed, 1e-9):.2f} solves/s", refresh=True)
         if close:
             bar.close()
 

@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..config import Config, config_from_dict
+from ..config import Config, config_from_dict, load_config
 from ..layout import Layout
 
 FORMAT = "jaxho-expert-store/1"
@@ -110,7 +110,9 @@ class Store:
         if attrs.get("format") != FORMAT:
             raise StoreError(f"{path} is not a jaxho expert store (format {attrs.get('format')!r})")
         try:
-            stored_cfg = config_from_dict(attrs["config"], source=f"{path} (stored)")
+            # sections added to jaxho after the store was made come from the defaults
+            raw = {**load_config().to_dict(), **attrs["config"]}
+            stored_cfg = config_from_dict(raw, source=f"{path} (stored)")
         except (KeyError, ValueError, TypeError) as e:
             raise StoreError(f"the config stored in {path} is unreadable: {e}") from e
         if cfg is not None and cfg.fingerprint(IDENTITY_SECTIONS) != attrs["fingerprint"]:

@@ -1,0 +1,73 @@
+"""The surrogate's networks (SPEC section 4), in ``flax.nnx``. Modules only: no data, no training.
+
+One :class:`SubNet` per robot: an encoder of two MLPs maps the standardised task ``tau (32)`` to the
+decoder's initial hidden and cell states ``h0, c0 (L, d_hid)``; an ``L``-layer stacked LSTM decoder
+runs ``N`` steps inside one ``lax.scan`` and a linear head gives ``y_k = W_out h_k + b_out``.
+Step ``k``'s input is the ground truth ``y_{k-1}`` with probability ``p_tf`` and the network's own
+``y_hat_{k-1}`` otherwise, drawn per sample and per step (scheduled sampling); ``p_tf`` and the key are
+traced, so one compiled function serves every epoch, and inference is ``p_tf = 0``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+TASK_DIM = 32
+
+
+class MLP(nnx.Module):
+    """Two linear layers with a ReLU between them."""
+
+    def __init__(self, d_in: int, d_hidden: int, d_out: int, *, rngs: nnx.Rngs):
+        self.l1 = nnx.Linear(d_in, d_hidden, rngs=rngs)
+        self.l2 = nnx.Linear(d_hidden, d_out, rngs=rngs)
+
+    def __call__(self, x):
+        return self.l2(jax.nn.relu(self.l1(x)))
+
+
+class SubNet(nnx.Module):
+    """Encoder-decoder LSTM for one robot: ``tau (B, 32) -> y_hat (B, N, d_out)``."""
+
+    def __init__(self, d_out: int, hidden: int = 256, layers: int = 2, encoder_hidden: int = 256, *,
+                 rngs: nnx.Rngs):
+        self.d_out, self.hidden, self.layers = d_out, hidden, layers
+        self.enc_h = MLP(TASK_DIM, encoder_hidden, layers * hidden, rngs=rngs)
+        self.enc_c = MLP(TASK_DIM, encoder_hidden, layers * hidden, rngs=rngs)
+        self.cells = nnx.List([nnx.OptimizedLSTMCell(d_out if i == 0 else hidden, hidden, rngs=rngs) for i in range(layers)])
+        self.head = nnx.Linear(hidden, d_out, rngs=rngs)
+
+    def encode(self, tau):
+        B = tau.shape[0]
+        h0 = self.enc_h(tau).reshape(B, self.layers, self.hidden)
+        c0 = self.enc_c(tau).reshape(B, self.layers, self.hidden)
+        return tuple((c0[:, i], h0[:, i]) for i in range(self.layers))  # LSTMCell carries are (c, h)
+
+    def step(self, carry, x):
+        """One decoder step: ``(carries, input (B, d_out)) -> (carries, y_hat (B, d_out))``."""
+        new = []
+        for cell, c in zip(self.cells, carry):
+            c, x = cell(c, x)
+            new.append(c)
+        return tuple(new), self.head(x)
+
+    def __call__(self, tau, in0, teacher, p_tf, key):
+        """Decode ``N = teacher.shape[1]`` steps.
+
+        ``tau (B, 32)`` standardised task, ``in0 (B, d_out)`` first input token, ``teacher (B, N, d_out)``
+        standardised ground truth (any values when ``p_tf = 0``), ``p_tf`` scalar, ``key`` a PRNG key.
+        """
+        B, N, _ = teacher.shape
+        keys = jax.random.split(key, N)
+
+        def body(state, xs):
+            carry, inp = state
+            y_true, k = xs
+            carry, y_hat = self.step(carry, inp)
+            use_true = jax.random.uniform(k, (B, 1)) < p_tf
+            return (carry, jnp.where(use_true, y_true, y_hat)), y_hat
+
+        _, ys = jax.lax.scan(body, (self.encode(tau), in0), (jnp.swapaxes(teacher, 0, 1), keys))
+        return jnp.swapaxes(ys, 0, 1)

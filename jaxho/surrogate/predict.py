@@ -1,0 +1,137 @@
+"""Warm-start inference: ``Surrogate.load(path).predict(tasks)``, jitted and batched."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from ..config import Config, config_from_dict, load_config
+from ..handover import distance_sq
+from ..tasks import validate_tasks
+from .checkpoint import CheckpointError, assign, load_model
+from .features import Normalizer, anchor, split_targets, tasks_to_relative
+from .train import ROBOTS, build_models, first_token
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "default"
+
+
+@dataclass
+class Prediction:
+    """Absolute-frame trajectories for ``n`` tasks; node ``N`` is the task's goal.
+
+    ``dt`` is the mean of the two networks' step predictions, clipped to the dt box; ``handover_index``
+    is ``argmin_k`` of the predicted squared handover distance ``distance_sq (n, N)``.
+    """
+
+    tasks: np.ndarray
+    x_uav: np.ndarray  # (n, N+1, 12)
+    x_ugv: np.ndarray  # (n, N+1, 4)
+    dt: np.ndarray  # (n, N)
+    dt_uav: np.ndarray
+    dt_ugv: np.ndarray
+    distance_sq: np.ndarray  # (n, N)
+    handover_index: np.ndarray  # (n,)
+
+    def __len__(self):
+        return len(self.tasks)
+
+    def __getitem__(self, i: int) -> "Prediction":
+        s = slice(i, i + 1) if isinstance(i, (int, np.integer)) else i
+        return Prediction(*(getattr(self, f)[s] for f in self.__dataclass_fields__))
+
+
+class Surrogate:
+    """Both trained subnetworks with their normalisation statistics and config."""
+
+    def __init__(self, models: dict, norm_tau: Normalizer, norm_y: Normalizer, cfg: Config, meta: dict):
+        self.cfg, self.meta = cfg, meta
+        self.norm_tau, self.norm_y = norm_tau, norm_y
+        graphs, states = {}, {}
+        for r, m in models.items():
+            graphs[r], states[r] = nnx.split(m)
+        self._states = states
+
+        def run(states, tau, in0):
+            out = {}
+            for r, cols in ROBOTS.items():
+                model = nnx.merge(graphs[r], states[r])
+                teacher = jnp.zeros((tau.shape[0], cfg.nlp.horizon, len(cols)), tau.dtype)
+                out[r] = model(tau, in0[:, cols], teacher, 0.0, jax.random.key(0))
+            return out
+
+        self._run = jax.jit(run)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "Surrogate":
+        """Load a model directory; ``None`` is the shipped model ``models/default``."""
+        path = Path(path) if path is not None else DEFAULT_MODEL
+        weights, meta = load_model(path)
+        try:
+            raw = {**load_config().to_dict(), **meta["config"]}
+            cfg = config_from_dict(raw, source=f"{path}/meta.json")
+            norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
+        except (KeyError, ValueError, TypeError) as e:
+            raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
+        if norm_tau.mean.shape != (32,) or norm_y.mean.shape != (17,):
+            raise CheckpointError(f"{path}: normalisation statistics have shapes {norm_tau.mean.shape}, "
+                                  f"{norm_y.mean.shape}; expected (32,), (17,)")
+        models = build_models(cfg, 0)
+        for r, m in models.items():
+            if r not in weights:
+                raise CheckpointError(f"{path}: weights of the {r} network are missing")
+            assign(m, weights[r], f"{path}: {r} network")
+        return cls(models, norm_tau, norm_y, cfg, meta)
+
+    def predict(self, tasks) -> Prediction:
+        """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes."""
+        tasks = np.asarray(tasks, dtype=np.float64)
+        if tasks.ndim == 1:
+            tasks = tasks[None]
+        tasks = validate_tasks(tasks, self.cfg)
+        n = len(tasks)
+        N = self.cfg.nlp.horizon
+        size = 1 << max(0, (n - 1).bit_length())  # pad to a power of two: few compiled shapes
+        pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
+        tau = self.norm_tau(tasks_to_relative(pad)).astype(np.float32)
+        in0 = first_token(pad, self.norm_y).astype(np.float32)
+        out = self._run(self._states, tau, in0)
+        Y = np.zeros((size, N, 17))
+        std, mean = self.norm_y.std, self.norm_y.mean
+        for r, cols in ROBOTS.items():
+            Y[:, :, cols[:-1]] = np.asarray(out[r][..., :-1], dtype=np.float64) * std[cols[:-1]] + mean[cols[:-1]]
+        dt_uav = np.asarray(out["uav"][..., -1], dtype=np.float64) * std[16] + mean[16]
+        dt_ugv = np.asarray(out["ugv"][..., -1], dtype=np.float64) * std[16] + mean[16]
+        Y, dt_uav, dt_ugv = Y[:n], dt_uav[:n], dt_ugv[:n]
+        xa, xg, _ = split_targets(Y, anchor(tasks))
+        xa = np.concatenate([xa, tasks[:, None, 20:32]], axis=1)
+        xg = np.concatenate([xg, tasks[:, None, 16:20]], axis=1)
+        d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], self.cfg.nlp.handover_height))
+        dt = np.clip(0.5 * (dt_uav + dt_ugv), self.cfg.nlp.dt_min, self.cfg.nlp.dt_max)
+        return Prediction(tasks, xa, xg, dt, dt_uav, dt_ugv, d, np.argmin(d, axis=1))
+
+
+def accuracy(pred: Prediction, x_uav, x_ugv, dt, handover_index) -> dict[str, dict[str, float]]:
+    """Per-trajectory errors of a prediction against solutions, summarised by median and mean.
+
+    Position RMSE over the nodes (3-D for the UAV, 2-D for the UGV), velocity RMSE, UAV attitude RMSE,
+    relative mission-time error and absolute handover-index error.
+    """
+    def rms(a, b):
+        return np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=-1))
+
+    per = {
+        "uav_position_rmse_m": rms(pred.x_uav[:, :, 0:3], x_uav[:, :, 0:3]),
+        "ugv_position_rmse_m": rms(pred.x_ugv[:, :, 0:2], x_ugv[:, :, 0:2]),
+        "uav_velocity_rmse_mps": rms(pred.x_uav[:, :, 6:9], x_uav[:, :, 6:9]),
+        "ugv_velocity_rmse_mps": rms(pred.x_ugv[:, :, 2:4], x_ugv[:, :, 2:4]),
+        "uav_angle_rmse_rad": rms(pred.x_uav[:, :, 3:6], x_uav[:, :, 3:6]),
+        "mission_time_rel_error": np.abs(pred.dt.sum(1) - dt.sum(1)) / dt.sum(1),
+        "handover_index_error": np.abs(pred.handover_index - handover_index).astype(float),
+    }
+    return {k: {"median": float(np.median(v)), "mean": float(np.mean(v)), "p90": float(np.percentile(v, 90))}
+            for k, v in per.items()}

@@ -1,0 +1,168 @@
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+
+from jaxho.data import load
+from jaxho.surrogate import CheckpointError, Surrogate, loss_weights, p_tf, train
+from jaxho.surrogate.features import (Normalizer, anchor, make_targets, split_targets, tasks_from_relative,
+                                      tasks_to_relative)
+from jaxho.surrogate.model import SubNet
+from jaxho.surrogate.train import ROBOTS, build_models, export, fit_normalizers, make_tx, prepare, train_step
+from jaxho.tasks import sample_tasks
+
+
+def test_p_tf_schedule(cfg):
+    t = cfg.training
+    assert [p_tf(K, t) for K in (0, 75, 150, 200)] == pytest.approx([1.0, 0.5, 0.1, 0.1])
+    assert p_tf(30, t) == pytest.approx(0.8)
+
+
+def test_loss_weights(cfg):
+    w = loss_weights(10, 40, cfg.training)[0]
+    expected = np.ones(40)
+    expected[0], expected[39] = 5, 10
+    expected[8:13] = 35
+    np.testing.assert_array_equal(w, expected)
+    w = loss_weights([1, 39], 40, cfg.training)
+    assert w[0, 0] == 35 and w[0, 3] == 35 and w[0, 4] == 1 and w[0, 39] == 10  # the window wins at the ends
+    assert w[1, 37] == 35 and w[1, 39] == 35 and w[1, 0] == 5
+
+
+def test_relative_frame_round_trips(cfg):
+    tasks = sample_tasks(6, 3, cfg)
+    rel = tasks_to_relative(tasks)
+    np.testing.assert_allclose(rel[:, 4:6], 0.0)  # the UAV starts at the anchor
+    np.testing.assert_array_equal(rel[:, [6, 22]], tasks[:, [6, 22]])  # altitude stays absolute
+    np.testing.assert_allclose(rel[:, 0:2], tasks[:, 0:2] - tasks[:, 4:6])
+    np.testing.assert_allclose(tasks_from_relative(rel, anchor(tasks)), tasks, atol=1e-15)
+    rng = np.random.default_rng(0)
+    xa, xg, dt = rng.normal(size=(6, 41, 12)), rng.normal(size=(6, 41, 4)), rng.uniform(0.02, 0.5, (6, 40))
+    Y = make_targets(xa, xg, dt, anchor(tasks))
+    assert Y.shape == (6, 40, 17)
+    np.testing.assert_allclose(Y[:, :, 12:14], xg[:, :40, :2] - tasks[:, None, 4:6])
+    a, g, d = split_targets(Y, anchor(tasks))
+    np.testing.assert_allclose(a, xa[:, :40], atol=1e-14)
+    np.testing.assert_allclose(g, xg[:, :40], atol=1e-14)
+    np.testing.assert_allclose(d, dt)
+
+
+def test_normalizer_round_trip_and_floor():
+    rng = np.random.default_rng(1)
+    x = rng.normal(3.0, 2.0, size=(500, 4))
+    x[:, 2] = 7.0  # a constant feature
+    n = Normalizer.fit(x, floor=1e-3)
+    assert n.std[2] == 1e-3 and np.all(np.isfinite(n(x)))
+    np.testing.assert_allclose(n.invert(n(x)), x, atol=1e-12)
+    z = n(x)
+    np.testing.assert_allclose(z[:, [0, 1, 3]].mean(0), 0, atol=1e-12)
+    np.testing.assert_allclose(z[:, [0, 1, 3]].std(0), 1, atol=1e-12)
+    m = Normalizer.from_dict(json.loads(json.dumps(n.to_dict())))
+    np.testing.assert_array_equal(m.mean, n.mean)
+    with pytest.raises(ValueError):
+        Normalizer.from_dict({"mean": [0.0, 1.0], "std": [1.0, 0.0]})
+
+
+def _toy(d_out=5, B=3, N=6, seed=0):
+    model = SubNet(d_out, hidden=8, layers=2, encoder_hidden=8, rngs=nnx.Rngs(seed))
+    rng = np.random.default_rng(seed)
+    tau = jnp.asarray(rng.normal(size=(B, 32)), jnp.float32)
+    in0 = jnp.asarray(rng.normal(size=(B, d_out)), jnp.float32)
+    teacher = jnp.asarray(rng.normal(size=(B, N, d_out)), jnp.float32)
+    return model, tau, in0, teacher
+
+
+def test_teacher_forcing_and_free_running_match_a_hand_unrolled_decoder():
+    model, tau, in0, teacher = _toy()
+    key = jax.random.key(3)
+    for p, use_teacher in ((1.0, True), (0.0, False)):
+        out = model(tau, in0, teacher, p, key)
+        carry, inp, manual = model.encode(tau), in0, []
+        for k in range(teacher.shape[1]):
+            carry, y = model.step(carry, inp)
+            manual.append(y)
+            inp = teacher[:, k] if use_teacher else y
+        np.testing.assert_allclose(out, jnp.stack(manual, 1), rtol=1e-5, atol=1e-6)
+    # in between, each sample and step draws its own choice: the outputs differ from both extremes
+    mid = model(tau, in0, teacher, 0.5, key)
+    assert not np.allclose(mid, model(tau, in0, teacher, 1.0, key))
+    assert not np.allclose(mid, model(tau, in0, teacher, 0.0, key))
+
+
+def test_tiny_model_overfits_16_missions(small_store, tiny_cfg):
+    ds = load(small_store)
+    ok = np.flatnonzero(ds.success)[:16]
+    nt, ny = fit_normalizers(ds.tasks[ok], ds.x_uav[ok], ds.x_ugv[ok], ds.dt[ok], 1e-3)
+    d = prepare(ds.tasks[ok], ds.x_uav[ok], ds.x_ugv[ok], ds.dt[ok], ds.handover_index[ok], nt, ny)
+    cols = ROBOTS["ugv"]
+    model = SubNet(len(cols), hidden=32, layers=2, encoder_hidden=32, rngs=nnx.Rngs(0))
+    opt = nnx.Optimizer(model, make_tx(tiny_cfg.replace(training={"learning_rate": 3e-3}).training), wrt=nnx.Param)
+    w = loss_weights(d.g, 40, tiny_cfg.training).astype(np.float32)
+    losses = [float(train_step(model, opt, d.tau, d.in0[:, cols], d.y[:, :, cols], w, 1.0, jax.random.key(i), 1.0))
+              for i in range(400)]
+    assert losses[-1] < losses[0] / 20, (losses[0], losses[-1])
+
+
+def test_train_resumes_exactly_and_exports_a_loadable_model(small_store, tiny_cfg, tmp_path):
+    straight = train(small_store, tmp_path / "a", cfg=tiny_cfg, progress=False)
+    assert straight["finished"] and [h["epoch"] for h in straight["history"]] == [1, 2]
+    first = train(small_store, tmp_path / "b", cfg=tiny_cfg, progress=False, stop_after=1)
+    assert not first["finished"] and len(first["history"]) == 1
+    resumed = train(small_store, tmp_path / "b", cfg=tiny_cfg, progress=False)
+    assert [h["epoch"] for h in resumed["history"]] == [1, 2]
+    for key in ("train_uav", "val_uav", "train_ugv", "val_ugv"):
+        assert resumed["history"][-1][key] == pytest.approx(straight["history"][-1][key], rel=1e-6)
+    sur = Surrogate.load(straight["model"])
+    pred = sur.predict(load(small_store).tasks[:3])
+    assert pred.x_uav.shape == (3, 41, 12) and pred.x_ugv.shape == (3, 41, 4) and pred.dt.shape == (3, 40)
+    # a run directory refuses another training config
+    with pytest.raises(CheckpointError, match="other"):
+        train(small_store, tmp_path / "b", cfg=tiny_cfg.replace(training={"learning_rate": 1e-2}), progress=False)
+
+
+def _export_tiny(path, cfg):
+    models = build_models(cfg, 0)
+    tasks = sample_tasks(50, 0, cfg)
+    rng = np.random.default_rng(0)
+    xa = np.repeat(np.linspace(0, 1, 41)[None, :, None], 50, 0) * np.ones((1, 1, 12)) + rng.normal(0, .1, (50, 41, 12))
+    xg, dt = rng.normal(size=(50, 41, 4)), rng.uniform(0.02, 0.5, (50, 40))
+    nt, ny = fit_normalizers(tasks, xa, xg, dt, 1e-3)
+    export(path, models, cfg, nt, ny, "fp", [{"epoch": 1, "time": 0.0}])
+    return models, nt, ny
+
+
+def test_save_then_load_predicts_identically(tiny_cfg, tmp_path):
+    models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
+    direct = Surrogate(models, nt, ny, tiny_cfg, {})
+    loaded = Surrogate.load(tmp_path / "m")
+    tasks = sample_tasks(5, 9, tiny_cfg)
+    a, b = direct.predict(tasks), loaded.predict(tasks)
+    for f in ("x_uav", "x_ugv", "dt", "handover_index"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    np.testing.assert_array_equal(a.x_uav[:, 40], tasks[:, 20:32])  # node N is the goal
+    np.testing.assert_array_equal(b.x_ugv[:, 40], tasks[:, 16:20])
+    assert np.all(a.dt >= tiny_cfg.nlp.dt_min) and np.all(a.dt <= tiny_cfg.nlp.dt_max)
+    with pytest.raises(ValueError, match=r"tasks\[1\].*x_uav\(0\)\.z"):
+        bad = tasks.copy()
+        bad[1, 6] = 10.0
+        loaded.predict(bad)
+
+
+def test_mismatched_missing_or_damaged_checkpoints_are_refused(tiny_cfg, tmp_path):
+    _export_tiny(tmp_path / "m", tiny_cfg)
+    meta = json.loads((tmp_path / "m" / "meta.json").read_text())
+    meta["config"]["surrogate"]["hidden"] = 24
+    shutil.copytree(tmp_path / "m", tmp_path / "wrong")
+    (tmp_path / "wrong" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"shape .* in the checkpoint, the model expects"):
+        Surrogate.load(tmp_path / "wrong")
+    with pytest.raises(CheckpointError, match="no surrogate model"):
+        Surrogate.load(tmp_path / "absent")
+    shutil.copytree(tmp_path / "m", tmp_path / "broken")
+    (tmp_path / "broken" / "meta.json").write_text("{oops")
+    with pytest.raises(CheckpointError, match="damaged"):
+        Surrogate.load(tmp_path / "broken")
