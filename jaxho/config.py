@@ -142,6 +142,13 @@ class TrainingConfig:
 
 
 @dataclass(frozen=True)
+class WarmConfig:
+    """Warm-started solves (SPEC section 5)."""
+
+    fallback_cold: bool
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -151,6 +158,7 @@ class Config:
     data: DataConfig
     surrogate: SurrogateConfig
     training: TrainingConfig
+    warm: WarmConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -177,7 +185,8 @@ class Config:
 
 
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
-             "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig}
+             "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
+             "warm": WarmConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):

@@ -127,3 +127,57 @@ def batch_rollout(step: Callable) -> Callable[[Array, Array, Array], Array]:
 def batch_defects(step: Callable) -> Callable[[Array, Array, Array], Array]:
     """Jitted one-step defects of many trajectories: ``(B, K+1, nx), (B, K, nu), (B, K) -> (B, K, nx)``."""
     return jax.jit(jax.vmap(lambda xs, us, dts: defects(step, xs, us, dts)))
+
+
+# ----------------------------------------------------------------------------- inverse dynamics
+
+def mixer(p: UAVParams) -> Array:
+    """``[sum f, tau_x, tau_y, tau_z] = M f`` for the X layout."""
+    l, c = p.arm, p.c_tau
+    return jnp.array([[1.0, 1.0, 1.0, 1.0], [-l, l, l, -l], [-l, l, -l, l], [c, c, -c, -c]])
+
+
+def uav_inputs_from_states(xs: Array, dts: Array, p: UAVParams) -> Array:
+    """Rotor thrusts that move the UAV from ``x_k`` towards ``x_{k+1}``: ``(K+1, 12), (K,) -> (K, 4)``.
+
+    Finite differences give the accelerations; the collective thrust is the required specific force
+    along the body z axis at ``x_k``, the torques come from Euler's equation, and the mixer is inverted.
+    Not clipped: the caller decides what to do with thrusts outside their box.
+    """
+    x, xn = xs[:-1], xs[1:]
+    dt = dts[:, None]
+    acc = (xn[:, 6:9] - x[:, 6:9]) / dt + jnp.array([0.0, 0.0, p.g])
+    z_body = jax.vmap(lambda xi: rotation(xi)[:, 2])(x[:, 3:6])
+    thrust = p.mass * jnp.sum(acc * z_body, axis=-1)
+    J = jnp.array(p.inertia)
+    w = x[:, 9:12]
+    tau = J * (xn[:, 9:12] - w) / dt + jnp.cross(w, J * w)
+    rhs = jnp.concatenate([thrust[:, None], tau], axis=1)
+    return jnp.linalg.solve(mixer(p), rhs.T).T
+
+
+def ugv_inputs_from_states(xs: Array, dts: Array, p: UGVParams) -> Array:
+    """``[f_ugv, zeta]`` from finite-difference accelerations: ``(K+1, 4), (K,) -> (K, 2)``."""
+    acc = (xs[1:, 2:4] - xs[:-1, 2:4]) / dts[:, None]
+    f = p.mass * jnp.sqrt(jnp.sum(acc * acc, axis=-1) + 1e-300)
+    return jnp.stack([f, jnp.arctan2(acc[:, 1], acc[:, 0])], axis=-1)
+
+
+def refine_inputs(step: Callable, xs: Array, us: Array, dts: Array, iters: int = 4, damping: float = 1e-9) -> Array:
+    """Gauss-Newton on ``min_u |step(x_k, u, dt_k) - x_{k+1}|^2`` per step, from ``us``: ``(K, nu)``.
+
+    Turns the finite-difference inputs into the ones that best reproduce each RK2 step; on a
+    trajectory that satisfies the dynamics it recovers the inputs exactly.
+    """
+
+    def one(x, xn, u, dt):
+        def body(u, _):
+            r = step(x, u, dt) - xn
+            J = jax.jacfwd(lambda v: step(x, v, dt))(u)
+            H = J.T @ J + damping * jnp.eye(u.shape[0])
+            return u - jnp.linalg.solve(H, J.T @ r), None
+
+        u, _ = jax.lax.scan(body, u, None, length=iters)
+        return u
+
+    return jax.vmap(one)(xs[:-1], xs[1:], us, dts)

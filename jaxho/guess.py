@@ -8,12 +8,28 @@ and retrieved guesses build on the same type.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from .config import Config
 from .layout import NU_UGV, Layout
 from .tasks import SLICES, validate_task
+
+
+@lru_cache(maxsize=8)
+def _input_fitter(cfg: Config):
+    """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step."""
+    import jax
+
+    from .dynamics import refine_inputs, uav_inputs_from_states, uav_step, ugv_inputs_from_states, ugv_step
+
+    def fit(xa, xg, dt):
+        ua = refine_inputs(uav_step(cfg.uav), xa, uav_inputs_from_states(xa, dt, cfg.uav), dt)
+        ug = refine_inputs(ugv_step(cfg.ugv), xg, ugv_inputs_from_states(xg, dt, cfg.ugv), dt)
+        return ua, ug
+
+    return jax.jit(fit)
 
 
 @dataclass(frozen=True)
@@ -68,3 +84,40 @@ def cold_start(task: np.ndarray, cfg: Config, layout: Layout) -> Guess:
         "dt": np.full(N, T0 / N),
     }
     return Guess(layout.pack(fields), source="cold")
+
+
+def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config,
+                      layout: Layout, source: str = "trajectory", init_time: float = 0.0) -> Guess:
+    """A full NLP start from predicted (or retrieved) states and steps, SPEC section 5.
+
+    The task's own start and goal states at ``k = 0`` and ``k = N``; states and ``dt`` clipped to their
+    boxes; inputs by finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step,
+    clipped; the handover at
+    ``g = argmin_k d_k``: ``kappa = 1`` up to ``g`` and 0 after, ``eps_g = 1``,
+    ``nu_g = clip(d_g, 0, nu_max)``.
+    """
+    from .handover import distance_sq
+
+    task = validate_task(task, cfg)
+    N, nlp, u, g = layout.N, cfg.nlp, cfg.uav, cfg.ugv
+    xa = np.array(x_uav, dtype=np.float64, copy=True)
+    xg = np.array(x_ugv, dtype=np.float64, copy=True)
+    if xa.shape != (N + 1, 12) or xg.shape != (N + 1, 4) or np.shape(dt) != (N,):
+        raise ValueError(f"trajectories need shapes ({N + 1}, 12), ({N + 1}, 4), ({N},); got {xa.shape}, {xg.shape}, {np.shape(dt)}")
+    xa[0], xa[N] = task[SLICES["uav_start"]], task[SLICES["uav_goal"]]
+    xg[0], xg[N] = task[SLICES["ugv_start"]], task[SLICES["ugv_goal"]]
+    xa = np.clip(xa, u.state_min, u.state_max)
+    xg = np.clip(xg, g.state_min, g.state_max)
+    dt = np.clip(np.asarray(dt, dtype=np.float64), nlp.dt_min, nlp.dt_max)
+    ua, ug = (np.array(v) for v in _input_fitter(cfg)(xa, xg, dt))
+    ua = np.clip(ua, u.thrust_min, u.thrust_max)
+    ug[:, 0] = np.clip(ug[:, 0], g.force_min, g.force_max)
+    ug[:, 1] = np.clip(ug[:, 1], g.zeta_min, g.zeta_max)
+    d = np.asarray(distance_sq(xa[:N], xg[:N], nlp.handover_height))
+    k = int(np.argmin(d))
+    kappa = (np.arange(N + 1) <= k).astype(float)
+    eps, nu = np.zeros(N), np.zeros(N)
+    eps[k] = 1.0
+    nu[k] = np.clip(d[k], 0.0, nlp.nu_max)
+    fields = {"x_uav": xa, "x_ugv": xg, "kappa": kappa, "u_uav": ua, "u_ugv": ug, "eps": eps, "nu": nu, "dt": dt}
+    return Guess(layout.pack(fields), source=source, init_time=init_time)

@@ -111,21 +111,58 @@ class HandoverPlanner:
     def cold_start(self, task) -> Guess:
         return cold_start(task, self.cfg, self.layout)
 
-    def solve(self, task, init: Guess | "Solution" | None = None) -> Solution:
-        """Solve one ``(32,)`` task. ``init=None`` is the cold start of SPEC section 2.
+    def guess(self, task, init=None) -> Guess:
+        """The full NLP start for ``task`` from any source: ``None`` (cold), a :class:`Guess`, a
+        :class:`Solution`, a surrogate (anything with ``predict``) or one task's ``Prediction``."""
+        from .guess import from_trajectories
 
-        Bad input raises ``ValueError``; a failed solve returns ``success=False`` with IPOPT's status.
+        if init is None:
+            return self.cold_start(task)
+        if isinstance(init, Solution):
+            return init.as_guess()
+        if isinstance(init, Guess):
+            return init
+        t0 = time.perf_counter()
+        if hasattr(init, "predict"):
+            pred = init.predict(np.asarray(task)[None])
+            source = "surrogate"
+        elif hasattr(init, "x_uav") and hasattr(init, "dt"):
+            pred, source = init, "prediction"
+        else:
+            raise TypeError(f"init must be None, a Guess, a Solution, a surrogate or a prediction, "
+                            f"got {type(init).__name__}")
+        xa, xg, dt = (np.asarray(getattr(pred, f)) for f in ("x_uav", "x_ugv", "dt"))
+        if xa.ndim == 3:
+            if xa.shape[0] != 1:
+                raise ValueError(f"a prediction for one task is needed, got {xa.shape[0]}")
+            xa, xg, dt = xa[0], xg[0], dt[0]
+        g = from_trajectories(task, xa, xg, dt, self.cfg, self.layout, source=source)
+        return Guess(g.w0, source=source, init_time=time.perf_counter() - t0)
+
+    def solve(self, task, init=None, fallback: bool | None = None) -> Solution:
+        """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is SPEC's cold start).
+
+        If a warm-started solve fails and ``fallback`` (default ``warm.fallback_cold``), the task is
+        solved again from the cold start; the result then reports both attempts' iterations and time
+        and ``info["fallback"]`` holds the warm attempt's status. Bad input raises ``ValueError``; a
+        failed solve returns ``success=False`` with IPOPT's status.
         """
         task = validate_task(task, self.cfg)
-        if init is None:
-            guess = self.cold_start(task)
-        elif isinstance(init, Solution):
-            guess = init.as_guess()
-        elif isinstance(init, Guess):
-            guess = init
-        else:
-            raise TypeError(f"init must be None, a Guess or a Solution, got {type(init).__name__}")
-        guess.check(self.layout)
+        guess = self.guess(task, init).check(self.layout)
+        sol = self._solve(task, guess)
+        fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
+        if not sol.success and fallback and guess.source != "cold":
+            cold = self._solve(task, self.cold_start(task))
+            cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
+                                     "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
+            cold.iterations += sol.iterations
+            cold.solve_time += sol.solve_time
+            cold.init_time = guess.init_time
+            cold.init_source = f"{guess.source}+cold"
+            return cold
+        return sol
+
+    def _solve(self, task: np.ndarray, guess: Guess) -> Solution:
         lbw, ubw = variable_bounds(task, self.cfg, self.layout)
         args = dict(x0=guess.w0, p=task, lbx=lbw, ubx=ubw, lbg=self.nlp.lbg, ubg=self.nlp.ubg)
         if guess.lam_x0 is not None:
