@@ -6,6 +6,10 @@ The public API on one screen::
     tasks = jaxho.sample_tasks(n, seed)       # (n, 32) tasks, SPEC section 3
     planner = jaxho.HandoverPlanner(cfg)      # the NLP, built once
     sol = planner.solve(tasks[0])             # cold start -> Solution
+    sur = jaxho.Surrogate.load()              # the shipped LSTMs (models/default)
+    sol = planner.solve(tasks[0], init=sur)   # warm start from the prediction
+    report = jaxho.feasibility.check(...)     # batched feasibility of any trajectories
+    ds = jaxho.data.load("data/expert")       # an expert store, with .split()
     jaxho.plot_mission(sol, "mission.png")
 
 jaxho runs JAX in float64 (enabled on import): the dynamics must match IPOPT's to 1e-12.
@@ -15,7 +19,7 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import dynamics  # noqa: E402
+from . import data, dynamics, feasibility, surrogate  # noqa: E402
 from .casadi_bridge import JaxCallback, UnsupportedPrimitiveError, to_casadi  # noqa: E402
 from .config import Config, load_config  # noqa: E402
 from .cost import cost_dict, cost_terms  # noqa: E402
@@ -26,12 +30,14 @@ from .layout import Layout  # noqa: E402
 from .ocp import build_nlp, variable_bounds  # noqa: E402
 from .planner import HandoverPlanner, Solution  # noqa: E402
 from .plots import plot_mission  # noqa: E402
+from .surrogate import Prediction, Surrogate  # noqa: E402
 from .tasks import make_task, sample_task, sample_tasks, split_task, validate_task  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Config", "Guess", "HandoverPlanner", "JaxCallback", "Layout", "Solution", "UnsupportedPrimitiveError",
+    "Config", "Guess", "HandoverPlanner", "JaxCallback", "Layout", "Prediction", "Solution", "Surrogate",
+    "UnsupportedPrimitiveError", "data", "feasibility", "surrogate",
     "batch_defects", "batch_rollout", "build_nlp", "cold_start", "complementarity", "cost_dict", "cost_terms",
     "distance_sq", "dynamics", "load_config", "make_task", "plot_mission", "rk2", "rollout", "sample_task",
     "sample_tasks", "split_task", "to_casadi", "uav_ode", "uav_step", "ugv_ode", "ugv_step", "validate_task",

@@ -140,9 +140,13 @@ def test_dask_cluster_gives_the_same_tasks_as_the_local_pool(killed_and_resumed,
     np.testing.assert_array_equal(ds.success, local.success[:m])
 
 
-def test_missing_and_damaged_stores_are_clear_errors(tmp_path, killed_and_resumed):
+def test_missing_and_damaged_stores_are_clear_errors(tmp_path, killed_and_resumed, cfg):
     with pytest.raises(StoreError, match="no expert store"):
         load(tmp_path / "nothing")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(StoreError, match="not an expert store"):
+        generate(tmp_path / "other", cfg, n=1, seed=0, progress=False)
     import shutil
 
     out, *_ = killed_and_resumed
@@ -150,6 +154,11 @@ def test_missing_and_damaged_stores_are_clear_errors(tmp_path, killed_and_resume
     shutil.copytree(out, bad)
     (bad / "zarr.json").write_text("{ not json")
     with pytest.raises(StoreError, match="cannot read"):
+        load(bad)
+    meta = json.loads((out / "zarr.json").read_text())
+    meta["attributes"] = {}
+    (bad / "zarr.json").write_text(json.dumps(meta))
+    with pytest.raises(StoreError, match="not a complete"):
         load(bad)
     shutil.rmtree(bad)
     shutil.copytree(out, bad)

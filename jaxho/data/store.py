@@ -10,6 +10,8 @@ The group's attributes also record the config, its fingerprint, the seed and the
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -91,7 +93,13 @@ class Store:
                 raise StoreError(f"no expert store at {path}")
             if cfg is None or seed is None:
                 raise ValueError("creating a store needs cfg and seed")
-            group = zarr.open_group(str(path), mode="w")
+            if path.exists() and any(path.iterdir()):
+                raise StoreError(f"{path} exists and is not an expert store; use a new --out")
+            # built in a temporary directory and renamed into place: a store is complete or absent
+            tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
+            if tmp.exists():
+                shutil.rmtree(tmp)
+            group = zarr.open_group(str(tmp), mode="w")
             chunk = cfg.data.chunk
             for name, (shape, dtype) in fields(cfg).items():
                 group.create_array(name, shape=(chunk,) + shape, chunks=(chunk,) + shape, dtype=dtype,
@@ -101,12 +109,19 @@ class Store:
                 "seed": int(seed), "statuses": list(STATUSES), "cost_terms": ["time", "kappa", "state"],
                 "committed": 0, "successes": 0,
             })
-            return cls(path, group, cfg, int(seed))
+            if path.exists():
+                path.rmdir()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(tmp, path)
+            return cls(path, zarr.open_group(str(path), mode="r+"), cfg, int(seed))
         try:
             group = zarr.open_group(str(path), mode="r+")
             attrs = dict(group.attrs)
         except Exception as e:  # noqa: BLE001 - any parse failure is a damaged store
             raise StoreError(f"cannot read the expert store at {path}: {e}") from e
+        missing = {"format", "config", "fingerprint", "seed", "committed", "successes"} - set(attrs)
+        if missing:
+            raise StoreError(f"{path} is not a complete jaxho expert store (no {sorted(missing)} in its attributes)")
         if attrs.get("format") != FORMAT:
             raise StoreError(f"{path} is not a jaxho expert store (format {attrs.get('format')!r})")
         try:
