@@ -160,6 +160,89 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _one_thread() -> None:
+    """One thread for BLAS, OpenMP and XLA (before the solver libraries and JAX's backend start)."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+
+
+def _prediction_view(pred, i: int = 0):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(x_uav=pred.x_uav[i], x_ugv=pred.x_ugv[i], handover_index=int(pred.handover_index[i]))
+
+
+def cmd_benchmark(args) -> int:
+    _one_thread()
+    from . import benchmark as bm
+    from .config import load_config
+    from .plots import plot_mission
+    from .surrogate import CheckpointError, Surrogate
+
+    cfg = load_config(args.config)
+    try:
+        sur = Surrogate.load(args.model)
+    except CheckpointError as e:
+        print(f"jaxho: {e}", file=sys.stderr)
+        return 2
+    n = args.n if args.n is not None else cfg.benchmark.n
+    seed = args.seed if args.seed is not None else cfg.benchmark.seed
+    res = bm.run_benchmark(n, seed, sur, cfg)
+    out = Path(args.out)
+    md = bm.save(res, out, name=args.name)
+    bm.raincloud(res, out / f"{args.name}_iterations.png")
+    i = int(np.argmin([abs(c.iterations - np.median([r.iterations for r in res["cold"]])) for c in res["cold"]]))
+    from .planner import HandoverPlanner
+
+    planner = HandoverPlanner(cfg)
+    task = res["tasks"][i]
+    pred = sur.predict(task[None])
+    plot_mission([_prediction_view(pred), planner.solve(task, init=sur), planner.solve(task)],
+                 out / f"{args.name}_mission.png", labels=["prediction", "warm", "cold"],
+                 title=f"task {i} of seed {seed}", height=cfg.nlp.handover_height)
+    print(md.read_text())
+    print(f"written: {md}, {out / (args.name + '_iterations.png')}, {out / (args.name + '_mission.png')}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .config import load_config
+    from .planner import HandoverPlanner
+    from .plots import plot_mission
+    from .surrogate import CheckpointError, Surrogate
+    from .tasks import sample_task
+
+    cfg = load_config(args.config)
+    try:
+        sur = Surrogate.load(args.model)
+    except CheckpointError as e:
+        print(f"jaxho: {e}", file=sys.stderr)
+        return 2
+    seed = args.seed if args.seed is not None else cfg.benchmark.demo_seed
+    task = sample_task(seed, args.index, cfg)
+    planner = HandoverPlanner(cfg)
+    planner.guess(task, sur)  # compile the surrogate once, outside the timing
+    print(f"mission {args.index} of seed {seed}: UGV {task[0:2].round(2)} -> {task[16:18].round(2)}, "
+          f"UAV {task[4:7].round(2)} -> {task[20:23].round(2)}")
+    cold = planner.solve(task)
+    warm = planner.solve(task, init=sur)
+    for name, s in (("cold", cold), ("warm", warm)):
+        print(f"{name}: {s.status}, {s.iterations} iterations, {s.total_time:.3f} s "
+              f"(inference + guess {1e3 * s.init_time:.1f} ms), cost {s.cost['total']:.3f} "
+              f"(time {s.cost['time']:.2f}, kappa {s.cost['kappa']:.2f}, state {s.cost['state']:.2f}), "
+              f"handover k={s.handover_index}")
+    print(f"speedup: {cold.total_time / warm.total_time:.2f}x, iterations {cold.iterations} -> {warm.iterations}")
+    pred = sur.predict(task[None])
+    plot_mission([_prediction_view(pred), warm, cold], args.out, labels=["prediction", "warm", "cold"],
+                 title=f"demo: seed {seed}, mission {args.index}", height=cfg.nlp.handover_height)
+    print(f"figure: {args.out}")
+    return 0 if warm.success else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="jaxho", description="Cooperative UAV-UGV handover planning")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -195,6 +278,23 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
     t.add_argument("--config", help="config TOML (default: the store's own config)")
     t.set_defaults(func=cmd_train)
+
+    b = sub.add_parser("benchmark", help="the paper's Table 1: cold vs warm on tasks unseen in training")
+    b.add_argument("--n", type=int, default=None, help="tasks (default: config benchmark.n)")
+    b.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.seed)")
+    b.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
+    b.add_argument("--out", default="benchmarks/results", help="where the table and figures go")
+    b.add_argument("--name", default="table1", help="file name stem of the outputs")
+    b.add_argument("--config", help="config TOML (default configs/default.toml)")
+    b.set_defaults(func=cmd_benchmark)
+
+    m = sub.add_parser("demo", help="plan one random mission cold and warm with the shipped model")
+    m.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.demo_seed)")
+    m.add_argument("--index", type=int, default=0, help="mission index in the stream")
+    m.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
+    m.add_argument("--out", default="demo.png", help="the 3-D figure")
+    m.add_argument("--config", help="config TOML (default configs/default.toml)")
+    m.set_defaults(func=cmd_demo)
     return ap
 
 

@@ -149,6 +149,15 @@ class WarmConfig:
 
 
 @dataclass(frozen=True)
+class BenchmarkConfig:
+    """The Table 1 benchmark and the demo (SPEC section 7)."""
+
+    n: int
+    seed: int
+    demo_seed: int
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -159,6 +168,7 @@ class Config:
     surrogate: SurrogateConfig
     training: TrainingConfig
     warm: WarmConfig
+    benchmark: BenchmarkConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -186,7 +196,7 @@ class Config:
 
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
-             "warm": WarmConfig}
+             "warm": WarmConfig, "benchmark": BenchmarkConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
