@@ -52,21 +52,24 @@ def main() -> None:
     many = jaxho.sample_tasks(1024, 999, sur.cfg)
     t1 = timed(lambda: sur.predict(one), 50)
     t1024 = timed(lambda: sur.predict(many), 10)
-    hist = sur.meta.get("final") or {}
-    epochs = sur.meta.get("epochs", 0)
-    per_epoch = sur.meta.get("train_time", float("nan")) / max(epochs, 1)
+    final = sur.meta.get("final") or {}
+    epochs = sur.meta.get("epochs", {})
+    train_time = sur.meta.get("train_time", {})
+    per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
     rows = [[k, v["median"], v["mean"], v["p90"]] for k, v in acc.items()]
     md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {args.data}; "
           f"{machine()}.\n", "## Accuracy on the test split\n",
           markdown_table(["metric", "median", "mean", "p90"], rows), "", "## Time\n",
           markdown_table(["what", "value"], [
               ["predict 1 task [ms]", 1e3 * t1], ["predict 1024 tasks [ms]", 1e3 * t1024],
-              ["training time per epoch (both networks) [s]", per_epoch], ["epochs", epochs],
-              ["total training time [min]", sur.meta.get("train_time", float("nan")) / 60],
-              ["final validation loss uav / ugv", f"{hist.get('val_uav', float('nan')):.4f} / {hist.get('val_ugv', float('nan')):.4f}"],
+              *[[f"training time per epoch, {r} network [s]", v] for r, v in per_epoch.items()],
+              *[[f"epochs, {r}", v] for r, v in epochs.items()],
+              *[[f"total training time, {r} [min]", v / 60] for r, v in train_time.items()],
+              *[[f"final validation loss (autoregressive), {r}", (final.get(r) or {}).get("val", float("nan"))]
+                for r in final],
           ])]
     data = {"accuracy": acc, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
-            "epochs": epochs, "train_time_s": sur.meta.get("train_time"), "test_missions": int(len(te)),
+            "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)
     if args.write_metrics:

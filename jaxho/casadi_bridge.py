@@ -28,7 +28,7 @@ import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["to_casadi", "JaxCallback", "UnsupportedPrimitiveError", "stagewise_sparsity"]
+__all__ = ["to_casadi", "JaxCallback", "UnsupportedPrimitiveError"]
 
 
 class UnsupportedPrimitiveError(NotImplementedError):
@@ -43,10 +43,6 @@ class UnsupportedPrimitiveError(NotImplementedError):
 
 
 # ----------------------------------------------------------------------------- scalar rules
-
-def _sx_sign(x):
-    return ca.sign(x)
-
 
 _UNARY: dict[str, Callable[[Any], Any]] = {
     "neg": operator.neg,
@@ -64,7 +60,7 @@ _UNARY: dict[str, Callable[[Any], Any]] = {
     "sqrt": ca.sqrt,
     "rsqrt": lambda x: 1.0 / ca.sqrt(x),
     "abs": ca.fabs,
-    "sign": _sx_sign,
+    "sign": ca.sign,
     "square": lambda x: x * x,
     "logistic": lambda x: 1.0 / (1.0 + ca.exp(-x)),
     "log1p": ca.log1p,
@@ -352,7 +348,7 @@ def to_casadi(
 
 # ----------------------------------------------------------------------------- Callback path
 
-def _block_diag_sparsity(nrow: int, ncol: int, rows_of_stage: np.ndarray, d: int) -> tuple[ca.Sparsity, np.ndarray]:
+def _block_diag_sparsity(nrow: int, ncol: int, rows_of_stage: np.ndarray, d: int) -> ca.Sparsity:
     """Sparsity of ``d (output nonzeros) / d (input)`` for a stagewise map.
 
     ``rows_of_stage[k]`` are the row indices (linear positions of the output's nonzeros) of stage
@@ -459,22 +455,18 @@ class JaxCallback(ca.Callback):
                     outs.append(jnp.ravel(block.T))  # input entry major, output row minor: CCS order
             return tuple(outs)
 
-        out_sp, dims, blocks = [], [], []
+        out_sp, dims = [], []  # every (output, input) block; passive inputs give empty blocks (dim 0)
         for j in range(len(self._out_dims)):
             for i in range(self.get_n_in()):
                 out_sp.append(self._jac_pattern(j, i))
-                if i < n_act:
-                    dims.append(self._out_dims[j] * in_dims[i])
-                else:
-                    blocks.append((j, i))
-                    dims.append(0)
+                dims.append(self._out_dims[j] * in_dims[i] if i < n_act else 0)
         # the Jacobian function returns every (output, input) block, passive ones empty
         passive = list(self._passive) + list(self._out_sp)
         act_sp = [s for s, d in zip(out_sp, dims) if d > 0]
         act_dims = [d for d in dims if d > 0]
         inner = JaxCallback(name + "_inner", jac_stage, in_dims, act_dims, K, _out_sparsity=act_sp, _passive=passive)
         self._children.append(inner)
-        if not blocks:
+        if all(d > 0 for d in dims):
             return inner
         # scatter the active blocks into the full list, adding empty outputs for passive inputs
         syms = [ca.MX.sym(n, inner.sparsity_in(k)) for k, n in enumerate(inames)]

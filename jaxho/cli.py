@@ -146,17 +146,18 @@ def cmd_train(args) -> int:
 
     cfg = load_config(args.config) if args.config else None
     try:
-        res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after)
+        res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after,
+                    robots=[args.robot] if args.robot else None)
     except (StoreError, CheckpointError, ValueError) as e:
         print(f"jaxho: {e}", file=sys.stderr)
         return 2
-    h = res["history"][-1] if res["history"] else None
-    if h:
-        print(f"epoch {h['epoch']}: val uav {h['val_uav']:.5f}, val ugv {h['val_ugv']:.5f}")
+    for r, hist in res["history"].items():
+        if hist:
+            print(f"{r}: epoch {hist[-1]['epoch']}, train {hist[-1]['train']:.5f}, val {hist[-1]['val']:.5f}")
     if res["finished"]:
         print(f"model:    {res['model']}\ncurves:   {Path(res['out']) / 'training_curves.png'}")
     else:
-        print(f"stopped before the last epoch; rerun the same command to resume from {res['out']}")
+        print(f"not every network has finished; rerun to resume (or wait for the other --robot run) in {res['out']}")
     return 0
 
 
@@ -276,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="run directory: checkpoints, curves, model/")
     t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs)")
     t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
+    t.add_argument("--robot", choices=["uav", "ugv"], help="train only this network (run both at once: two processes)")
     t.add_argument("--config", help="config TOML (default: the store's own config)")
     t.set_defaults(func=cmd_train)
 

@@ -109,13 +109,17 @@ def test_tiny_model_overfits_16_missions(small_store, tiny_cfg):
 
 def test_train_resumes_exactly_and_exports_a_loadable_model(small_store, tiny_cfg, tmp_path):
     straight = train(small_store, tmp_path / "a", cfg=tiny_cfg, progress=False)
-    assert straight["finished"] and [h["epoch"] for h in straight["history"]] == [1, 2]
+    assert straight["finished"] and [h["epoch"] for h in straight["history"]["uav"]] == [1, 2]
     first = train(small_store, tmp_path / "b", cfg=tiny_cfg, progress=False, stop_after=1)
-    assert not first["finished"] and len(first["history"]) == 1
-    resumed = train(small_store, tmp_path / "b", cfg=tiny_cfg, progress=False)
-    assert [h["epoch"] for h in resumed["history"]] == [1, 2]
-    for key in ("train_uav", "val_uav", "train_ugv", "val_ugv"):
-        assert resumed["history"][-1][key] == pytest.approx(straight["history"][-1][key], rel=1e-6)
+    assert not first["finished"] and len(first["history"]["ugv"]) == 1
+    # the networks separately, as two processes would: the second to finish exports the model
+    alone = train(small_store, tmp_path / "b", cfg=tiny_cfg, progress=False, robots=["ugv"])
+    assert not alone["finished"] and [h["epoch"] for h in alone["history"]["ugv"]] == [1, 2]
+    resumed = train(small_store, tmp_path / "b", cfg=tiny_cfg, progress=False, robots=["uav"])
+    assert resumed["finished"] and [h["epoch"] for h in resumed["history"]["uav"]] == [1, 2]
+    for r, hist in (("uav", resumed["history"]["uav"]), ("ugv", alone["history"]["ugv"])):
+        for key in ("train", "val"):
+            assert hist[-1][key] == pytest.approx(straight["history"][r][-1][key], rel=1e-6)
     sur = Surrogate.load(straight["model"])
     pred = sur.predict(load(small_store).tasks[:3])
     assert pred.x_uav.shape == (3, 41, 12) and pred.x_ugv.shape == (3, 41, 4) and pred.dt.shape == (3, 40)
@@ -131,7 +135,7 @@ def _export_tiny(path, cfg):
     xa = np.repeat(np.linspace(0, 1, 41)[None, :, None], 50, 0) * np.ones((1, 1, 12)) + rng.normal(0, .1, (50, 41, 12))
     xg, dt = rng.normal(size=(50, 41, 4)), rng.uniform(0.02, 0.5, (50, 40))
     nt, ny = fit_normalizers(tasks, xa, xg, dt, 1e-3)
-    export(path, models, cfg, nt, ny, "fp", [{"epoch": 1, "time": 0.0}])
+    export(path, models, cfg, nt, ny, "fp", {r: [{"epoch": 1, "time": 0.0}] for r in models})
     return models, nt, ny
 
 

@@ -70,11 +70,11 @@ def assign(obj, restored: dict, what: str) -> None:
 # ------------------------------------------------------------------ training checkpoints
 
 class TrainingCheckpoints:
-    """``DIR/ckpt``: the last few epochs' full training state."""
+    """``DIR``: the last few epochs' full training state of one run."""
 
     def __init__(self, directory: str | Path, keep: int = 2):
         ocp = _ocp()
-        self.dir = Path(directory).resolve() / "ckpt"
+        self.dir = Path(directory).resolve()
         self.mngr = ocp.CheckpointManager(self.dir, options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True))
 
     def latest(self) -> int | None:

@@ -130,10 +130,10 @@ def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer
 
 # ------------------------------------------------------------------ the loop
 
-def build_models(cfg: Config, seed: int) -> dict[str, SubNet]:
+def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
     s = cfg.surrogate
     return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i))
-            for i, (r, cols) in enumerate(ROBOTS.items())}
+            for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}
 
 
 def _identity(cfg: Config) -> dict:
@@ -142,12 +142,15 @@ def _identity(cfg: Config) -> dict:
 
 
 def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: int | None = None,
-          progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
-    """Train both subnetworks on the store at ``data``; checkpoints and the model go to ``out``.
+          progress: bool = True, stop_after: int | None = None, robots=None) -> dict[str, Any]:
+    """Train the subnetworks on the store at ``data``; checkpoints and the model go to ``out``.
 
-    Rerunning with the same ``out`` resumes after the last saved epoch. ``epochs`` overrides
-    ``training.epochs`` (K_max, which also shapes the P_tf schedule); ``stop_after`` ends this call
-    after that many epochs (to split a long run). Returns the history and the model path.
+    Each robot's network is trained on its own (its own optimizer, plateau schedule and checkpoints
+    in ``out/ckpt-<robot>``), one after the other, or only those in ``robots`` so that two processes
+    can train the two networks at once. Rerunning with the same ``out`` resumes after the last saved
+    epoch. When every network has finished, the model is exported to ``out/model``. ``epochs``
+    overrides ``training.epochs`` (K_max, which also shapes the P_tf schedule); ``stop_after`` ends
+    this call after that many epochs per network.
     """
     from ..data import load
 
@@ -155,6 +158,10 @@ def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: 
     cfg = cfg or ds.config
     if epochs is not None:
         cfg = cfg.replace(training={"epochs": int(epochs)})
+    robots = tuple(robots or ROBOTS)
+    unknown = set(robots) - set(ROBOTS)
+    if unknown:
+        raise ValueError(f"unknown robots {sorted(unknown)}; choose from {list(ROBOTS)}")
     t = cfg.training
     sp = ds.split()
     tr, va = sp["train"], sp["val"]
@@ -166,42 +173,89 @@ def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: 
         return prepare(ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.handover_index[idx], norm_tau, norm_y)
 
     train_d, val_d = part(tr), part(va)
-    N = train_d.y.shape[1]
-    w_val = loss_weights(val_d.g, N, t).astype(np.float32)
-    models = build_models(cfg, t.seed)
-    tx = make_tx(t)
-    opts = {r: nnx.Optimizer(m, tx, wrt=nnx.Param) for r, m in models.items()}
-    plateau = make_plateau(t)
-    pstate = {r: plateau.init(jnp.zeros(())) for r in models}
     fingerprint = ds.fingerprint()
     out = Path(out).resolve()
-    ckpts = TrainingCheckpoints(out)
-    history: list[dict] = []
-    start = 1
     meta_base = {"config": cfg.to_dict(), "dataset": str(ds.path), "dataset_fingerprint": fingerprint,
                  "norm_tau": norm_tau.to_dict(), "norm_y": norm_y.to_dict()}
+    models = build_models(cfg, t.seed, robots)
+    histories, t_run = {}, time.perf_counter()
+    for r in robots:
+        histories[r] = _train_robot(r, models[r], train_d, val_d, cfg, out / f"ckpt-{r}", meta_base, progress, stop_after)
+    result = {"history": histories, "out": str(out), "train_time_this_run": time.perf_counter() - t_run,
+              "dataset_fingerprint": fingerprint, "finished": False}
+    # export once every network has finished (possibly trained by another process)
+    final = {}
+    for r in ROBOTS:
+        if r in robots and histories[r] and histories[r][-1]["epoch"] >= t.epochs:
+            final[r] = (models[r], histories[r])
+        elif r not in robots:
+            done = _finished_elsewhere(r, cfg, out / f"ckpt-{r}", fingerprint)
+            if done is not None:
+                final[r] = done
+    if len(final) == len(ROBOTS):
+        model_dir = out / "model"
+        export(model_dir, {r: m for r, (m, _) in final.items()}, cfg, norm_tau, norm_y, fingerprint,
+               {r: h for r, (_, h) in final.items()})
+        plot_history({r: h for r, (_, h) in final.items()}, out / "training_curves.png")
+        result.update(finished=True, model=str(model_dir))
+    return result
+
+
+def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> None:
+    if meta.get("dataset_fingerprint") != fingerprint:
+        raise CheckpointError(f"{where} holds a run on another dataset ({meta.get('dataset_fingerprint')}, "
+                              f"this one is {fingerprint}); use a new --out")
+    stored = config_from_dict({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
+    if _identity(stored) != _identity(cfg):
+        raise CheckpointError(f"{where} holds a run with other [surrogate]/[training] settings; use a new --out")
+
+
+def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
+    """``(model, history)`` of robot ``r`` if its checkpoints show a finished run, else ``None``."""
+    if not directory.is_dir():
+        return None
+    ckpts = TrainingCheckpoints(directory)
+    try:
+        last = ckpts.latest()
+        if last is None or last < cfg.training.epochs:
+            return None
+        state, meta = ckpts.restore(last)
+        _check_meta(meta, cfg, fingerprint, directory)
+        model = build_models(cfg, cfg.training.seed, (r,))[r]
+        assign(model, state["model"], f"{r} weights")
+        return model, list(meta["history"])
+    finally:
+        ckpts.close()
+
+
+def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg: Config, directory: Path,
+                 meta_base: dict, progress: bool, stop_after: int | None) -> list[dict]:
+    t = cfg.training
+    cols = ROBOTS[r]
+    N = train_d.y.shape[1]
+    w_val = loss_weights(val_d.g, N, t).astype(np.float32)
+    opt = nnx.Optimizer(model, make_tx(t), wrt=nnx.Param)
+    plateau = make_plateau(t)
+    pstate = plateau.init(jnp.zeros(()))
+    ckpts = TrainingCheckpoints(directory)
+    history: list[dict] = []
+    start = 1
     last = ckpts.latest()
     if last is not None:
         state, meta = ckpts.restore(last)
-        if meta.get("dataset_fingerprint") != fingerprint:
-            raise CheckpointError(f"{out} holds a run on another dataset ({meta.get('dataset_fingerprint')}, "
-                                  f"this one is {fingerprint}); use a new --out")
-        stored = config_from_dict({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
-        if _identity(stored) != _identity(cfg):
-            raise CheckpointError(f"{out} holds a run with other [surrogate]/[training] settings; use a new --out")
-        for r in models:
-            assign(models[r], state["models"][r], f"{r} weights")
-            assign(opts[r], state["optimizers"][r], f"{r} optimizer")
-            pstate[r] = jax.tree.map(jnp.asarray, type(pstate[r])(**state["plateau"][r]))
+        _check_meta(meta, cfg, meta_base["dataset_fingerprint"], directory)
+        assign(model, state["model"], f"{r} weights")
+        assign(opt, state["optimizer"], f"{r} optimizer")
+        pstate = jax.tree.map(jnp.asarray, type(pstate)(**state["plateau"]))
         history = list(meta["history"])
         start = last + 1
-    base_key = jax.random.key(t.seed)
+    robot_key = jax.random.fold_in(jax.random.key(t.seed), list(ROBOTS).index(r))
+    tau_v, in0_v, y_v = val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols]
     bar = None
-    if progress:
+    if progress and start <= t.epochs:
         from tqdm import tqdm
 
-        bar = tqdm(total=t.epochs, initial=start - 1, desc="training", unit="epoch", dynamic_ncols=True)
-    t_run = time.perf_counter()
+        bar = tqdm(total=t.epochs, initial=start - 1, desc=f"training {r}", unit="epoch", dynamic_ncols=True)
     done_here = 0
     try:
         for K in range(start, t.epochs + 1):
@@ -210,73 +264,63 @@ def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: 
             t_epoch = time.perf_counter()
             p = p_tf(K, t)
             perm = np.random.default_rng([t.seed, K]).permutation(len(train_d))
-            sums = {r: 0.0 for r in models}
+            total = 0.0
             for b, s in enumerate(range(0, len(perm), t.batch_size)):
                 idx = perm[s:s + t.batch_size]
                 w = loss_weights(train_d.g[idx], N, t).astype(np.float32)
-                for i, (r, cols) in enumerate(ROBOTS.items()):
-                    key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(base_key, K), b), i)
-                    loss = train_step(models[r], opts[r], train_d.tau[idx], train_d.in0[idx][:, cols],
-                                      train_d.y[idx][:, :, cols], w, p, key, pstate[r].scale)
-                    sums[r] += float(loss) * len(idx)
-            rec = {"epoch": K, "p_tf": p, "time": time.perf_counter() - t_epoch}
-            for r, cols in ROBOTS.items():
-                val = float(eval_loss(models[r], val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols], w_val))
-                _, pstate[r] = plateau.update(jnp.zeros(()), pstate[r], value=val)  # once per epoch
-                rec.update({f"train_{r}": sums[r] / len(train_d), f"val_{r}": val,
-                            f"lr_scale_{r}": float(pstate[r].scale)})
+                key = jax.random.fold_in(jax.random.fold_in(robot_key, K), b)
+                loss = train_step(model, opt, train_d.tau[idx], train_d.in0[idx][:, cols], train_d.y[idx][:, :, cols],
+                                  w, p, key, pstate.scale)
+                total += float(loss) * len(idx)
+            val = float(eval_loss(model, tau_v, in0_v, y_v, w_val))
+            _, pstate = plateau.update(jnp.zeros(()), pstate, value=val)  # once per epoch
+            rec = {"epoch": K, "p_tf": p, "train": total / len(train_d), "val": val, "lr_scale": float(pstate.scale),
+                   "time": time.perf_counter() - t_epoch}
             history.append(rec)
-            state = {"models": {r: pure(m) for r, m in models.items()},
-                     "optimizers": {r: pure(o) for r, o in opts.items()},
-                     "plateau": {r: pstate[r]._asdict() for r in models}}
-            ckpts.save(K, state, {**meta_base, "history": history})
+            state = {"model": pure(model), "optimizer": pure(opt), "plateau": pstate._asdict()}
+            ckpts.save(K, state, {**meta_base, "robot": r, "history": history})
             done_here += 1
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix_str(f"P_tf {p:.2f} | train {rec['train_uav']:.4f}/{rec['train_ugv']:.4f} | "
-                                    f"val {rec['val_uav']:.4f}/{rec['val_ugv']:.4f} | lr x{rec['lr_scale_uav']:.2g}/"
-                                    f"{rec['lr_scale_ugv']:.2g}")
+                bar.set_postfix_str(f"P_tf {p:.2f} | train {rec['train']:.4f} | val {val:.4f} | lr x{rec['lr_scale']:.2g}")
     finally:
         if bar is not None:
             bar.close()
         ckpts.close()
-    finished = bool(history) and history[-1]["epoch"] >= t.epochs
-    result = {"history": history, "finished": finished, "out": str(out),
-              "train_time_this_run": time.perf_counter() - t_run, "dataset_fingerprint": fingerprint}
-    if finished:
-        model_dir = out / "model"
-        export(model_dir, models, cfg, norm_tau, norm_y, fingerprint, history)
-        result["model"] = str(model_dir)
-        plot_history(history, out / "training_curves.png")
-    return result
+    return history
 
 
 def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normalizer, fingerprint: str,
-           history: list[dict], metrics: dict | None = None) -> Path:
-    """Write a shippable model: weights of both networks, statistics, config (no optimizer state)."""
+           history: dict[str, list[dict]], metrics: dict | None = None) -> Path:
+    """Write a shippable model: weights of both networks, statistics, config (no optimizer state).
+
+    ``history`` maps each robot to its per-epoch records (``epoch``, ``train``, ``val``, ``time``, ...).
+    """
     weights = {r: nnx.to_pure_dict(nnx.state(m, nnx.Param)) for r, m in models.items()}
     meta = {"config": cfg.to_dict(), "norm_tau": norm_tau.to_dict(), "norm_y": norm_y.to_dict(),
-            "dataset_fingerprint": fingerprint, "epochs": len(history),
-            "train_time": float(sum(h["time"] for h in history)),
-            "final": history[-1] if history else None}
+            "dataset_fingerprint": fingerprint, "epochs": {r: len(h) for r, h in history.items()},
+            "train_time": {r: float(sum(e["time"] for e in h)) for r, h in history.items()},
+            "final": {r: (h[-1] if h else None) for r, h in history.items()}}
     if metrics is not None:
         meta["metrics"] = metrics
     return save_model(path, weights, meta)
 
 
-def plot_history(history: list[dict], path) -> None:
+def plot_history(history: dict[str, list[dict]], path) -> None:
+    """Training curves of every robot: losses, learning-rate scale and P_tf per epoch."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ep = [h["epoch"] for h in history]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
-    for r in ROBOTS:
-        ax[0].semilogy(ep, [h[f"train_{r}"] for h in history], label=f"train {r}")
-        ax[0].semilogy(ep, [h[f"val_{r}"] for h in history], "--", label=f"val {r} (autoregressive)")
-        ax[1].semilogy(ep, [h[f"lr_scale_{r}"] for h in history], label=f"lr scale {r}")
-    ax[1].plot(ep, [h["p_tf"] for h in history], "k:", label="P_tf")
+    for r, hist in history.items():
+        ep = [h["epoch"] for h in hist]
+        ax[0].semilogy(ep, [h["train"] for h in hist], label=f"train {r}")
+        ax[0].semilogy(ep, [h["val"] for h in hist], "--", label=f"val {r} (autoregressive)")
+        ax[1].semilogy(ep, [h["lr_scale"] for h in hist], label=f"lr scale {r}")
+    hist = next(iter(history.values()))
+    ax[1].plot([h["epoch"] for h in hist], [h["p_tf"] for h in hist], "k:", label="P_tf")
     ax[0].set_xlabel("epoch")
     ax[1].set_xlabel("epoch")
     ax[0].legend(fontsize=7)

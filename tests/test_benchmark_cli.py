@@ -1,0 +1,32 @@
+import json
+
+import numpy as np
+
+from jaxho import benchmark as bm
+from jaxho.cli import main
+
+from test_surrogate import _export_tiny
+
+
+def test_mean_ci_brackets_the_mean():
+    x = np.random.default_rng(0).normal(10, 2, 200)
+    m, lo, hi = bm.mean_ci(x)
+    assert lo < m < hi and m == x.mean() and hi - lo < 1.0
+
+
+def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, capsys):
+    _export_tiny(tmp_path / "m", tiny_cfg)
+    out = tmp_path / "res"
+    assert main(["benchmark", "--n", "2", "--seed", "5", "--model", str(tmp_path / "m"), "--out", str(out)]) == 0
+    text = (out / "table1.md").read_text()
+    assert "| average iterations |" in text and "230.01" in text and "speedup" in text
+    data = json.loads((out / "table1.json").read_text())
+    assert len(data["cold_runs"]) == 2 and len(data["warm_runs"]) == 2
+    assert all(r["success"] for r in data["cold_runs"] + data["warm_runs"])  # warm falls back to cold if needed
+    assert data["warm_runs"][0]["init_time"] > 0
+    assert (out / "table1_iterations.png").stat().st_size > 10_000
+    assert (out / "table1_mission.png").stat().st_size > 10_000
+    fig = tmp_path / "demo.png"
+    assert main(["demo", "--model", str(tmp_path / "m"), "--out", str(fig)]) == 0
+    printed = capsys.readouterr().out
+    assert "cold: Solve_Succeeded" in printed and "speedup:" in printed and fig.stat().st_size > 10_000
