@@ -69,7 +69,7 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True)
     tasks = sample_tasks(n, seed, cfg)
     surrogate.predict(tasks[:1])  # compile inference once, outside the timings
     planner.guess(tasks[0], surrogate)
-    cold, warm, preds = [], [], []
+    cold, warm = [], []
     it = range(n)
     if progress:
         from tqdm import tqdm
@@ -117,7 +117,7 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
     def f(v, d=2):
         return "-" if v is None else (f"{v:.{d}f}" if isinstance(v, float) else str(v))
 
-    lines = [f"# Table 1: planning with and without learning-based warm starts\n",
+    lines = ["# Table 1: planning with and without learning-based warm starts\n",
              f"{res['n']} tasks (seed {res['seed']}, disjoint from the training data), cold and warm interleaved "
              f"in one process, one thread, the same IPOPT options{'; ' + machine if machine else ''}.\n",
              "| metric | cold (jaxho) | warm (jaxho) | cold (paper) | warm (paper) |", "|---|---|---|---|---|"]

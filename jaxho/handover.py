@@ -9,7 +9,6 @@ with ``0 <= nu_k <= nu_max``: ``eps_k > 0`` forces ``d_k <= nu_max + delta_c / e
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 Array = jax.Array

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
-import jax.numpy as jnp
 import numpy as np
 
 from . import cost, dynamics, handover
