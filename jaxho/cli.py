@@ -177,18 +177,26 @@ def _prediction_view(pred, i: int = 0):
     return SimpleNamespace(x_uav=pred.x_uav[i], x_ugv=pred.x_ugv[i], handover_index=int(pred.handover_index[i]))
 
 
+def _load_surrogate(path):
+    """The surrogate at ``path`` (``None``: the shipped one), or ``None`` after printing why not."""
+    from .surrogate import CheckpointError, Surrogate
+
+    try:
+        return Surrogate.load(path)
+    except CheckpointError as e:
+        print(f"jaxho: {e}", file=sys.stderr)
+        return None
+
+
 def cmd_benchmark(args) -> int:
     _one_thread()
     from . import benchmark as bm
     from .config import load_config
     from .plots import plot_mission
-    from .surrogate import CheckpointError, Surrogate
 
     cfg = load_config(args.config)
-    try:
-        sur = Surrogate.load(args.model)
-    except CheckpointError as e:
-        print(f"jaxho: {e}", file=sys.stderr)
+    sur = _load_surrogate(args.model)
+    if sur is None:
         return 2
     n = args.n if args.n is not None else cfg.benchmark.n
     seed = args.seed if args.seed is not None else cfg.benchmark.seed
@@ -214,14 +222,11 @@ def cmd_demo(args) -> int:
     from .config import load_config
     from .planner import HandoverPlanner
     from .plots import plot_mission
-    from .surrogate import CheckpointError, Surrogate
     from .tasks import sample_task
 
     cfg = load_config(args.config)
-    try:
-        sur = Surrogate.load(args.model)
-    except CheckpointError as e:
-        print(f"jaxho: {e}", file=sys.stderr)
+    sur = _load_surrogate(args.model)
+    if sur is None:
         return 2
     seed = args.seed if args.seed is not None else cfg.benchmark.demo_seed
     task = sample_task(seed, args.index, cfg)

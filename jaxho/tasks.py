@@ -101,9 +101,12 @@ def validate_tasks(tasks, cfg: Config) -> np.ndarray:
     arr = np.asarray(tasks, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != TASK_DIM:
         raise ValueError(f"tasks have shape (n, {TASK_DIM}), got {arr.shape}")
-    for k, t in enumerate(arr):
+    lo, hi = task_box(cfg)
+    bad = np.flatnonzero(~(np.isfinite(arr) & (arr >= lo) & (arr <= hi)).all(axis=1))
+    if bad.size:  # the first bad task, with its message
+        k = int(bad[0])
         try:
-            validate_task(t, cfg)
+            validate_task(arr[k], cfg)
         except ValueError as e:
             raise ValueError(f"tasks[{k}]: {e}") from None
     return arr.copy()

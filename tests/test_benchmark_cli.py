@@ -30,3 +30,9 @@ def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, cap
     assert main(["demo", "--model", str(tmp_path / "m"), "--out", str(fig)]) == 0
     printed = capsys.readouterr().out
     assert "cold: Solve_Succeeded" in printed and "speedup:" in printed and fig.stat().st_size > 10_000
+
+
+def test_demo_and_benchmark_refuse_a_missing_model(tmp_path, capsys):
+    assert main(["demo", "--model", str(tmp_path / "none")]) == 2
+    assert main(["benchmark", "--n", "1", "--model", str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err.count("no surrogate model") == 2
