@@ -136,6 +136,9 @@ class HandoverPlanner:
             if xa.shape[0] != 1:
                 raise ValueError(f"a prediction for one task is needed, got {xa.shape[0]}")
             xa, xg, dt = xa[0], xg[0], dt[0]
+        made_for = getattr(pred, "tasks", None)
+        if made_for is not None and not np.allclose(np.asarray(made_for).reshape(-1), np.asarray(task)):
+            raise ValueError("the prediction was made for another task")
         g = from_trajectories(task, xa, xg, dt, self.cfg, self.layout, source=source)
         return Guess(g.w0, source=source, init_time=time.perf_counter() - t0)
 

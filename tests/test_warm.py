@@ -84,3 +84,17 @@ def test_cold_fallback_after_a_failed_warm_start(cfg):
     assert sol.success and sol.init_source == "custom+cold"
     assert sol.info["fallback"]["warm_status"] == failed.status
     assert sol.iterations == failed.iterations + planner.solve(task).iterations
+
+
+def test_a_prediction_for_another_task_is_refused(tiny_cfg, tmp_path, cfg, planner):
+    from test_surrogate import _export_tiny
+    from jaxho.surrogate import Surrogate
+
+    _export_tiny(tmp_path / "m", tiny_cfg)
+    sur = Surrogate.load(tmp_path / "m")
+    a, b = sample_task(1, 0, cfg), sample_task(1, 1, cfg)
+    pred = sur.predict(a)
+    guess = planner.guess(a, pred)
+    assert guess.source == "prediction" and guess.w0.shape == (planner.layout.n_w,)
+    with pytest.raises(ValueError, match="another task"):
+        planner.guess(b, pred)
