@@ -69,7 +69,7 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True)
     tasks = sample_tasks(n, seed, cfg)
     surrogate.predict(tasks[:1])  # compile inference once, outside the timings
     planner.guess(tasks[0], surrogate)
-    cold, warm = [], []
+    cold, warm, solutions = [], [], []
     it = range(n)
     if progress:
         from tqdm import tqdm
@@ -80,9 +80,11 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True)
         w = planner.solve(tasks[i], init=surrogate)
         cold.append(_run(i, c))
         warm.append(_run(i, w))
+        solutions.append((c, w))
         if progress:
             it.set_postfix_str(f"cold {c.iterations} it {c.solve_time:.2f}s | warm {w.iterations} it {w.total_time:.2f}s")
-    return {"n": n, "seed": seed, "tasks": tasks, "cold": cold, "warm": warm, "table": table(cold, warm)}
+    return {"n": n, "seed": seed, "tasks": tasks, "cold": cold, "warm": warm, "solutions": solutions,
+            "table": table(cold, warm)}
 
 
 def table(cold: list[Run], warm: list[Run]) -> dict[str, Any]:
@@ -144,7 +146,7 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.md").write_text(markdown(res, machine) + "\n")
-    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm")}
+    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions")}
     data["cold_runs"] = [asdict(r) for r in res["cold"]]
     data["warm_runs"] = [asdict(r) for r in res["warm"]]
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")

@@ -205,12 +205,10 @@ def cmd_benchmark(args) -> int:
     md = bm.save(res, out, name=args.name)
     bm.raincloud(res, out / f"{args.name}_iterations.png")
     i = int(np.argmin([abs(c.iterations - np.median([r.iterations for r in res["cold"]])) for c in res["cold"]]))
-    from .planner import HandoverPlanner
-
-    planner = HandoverPlanner(cfg)
     task = res["tasks"][i]
+    cold, warm = res["solutions"][i]  # the benchmark's own solves, not new ones
     pred = sur.predict(task[None])
-    plot_mission([_prediction_view(pred), planner.solve(task, init=sur), planner.solve(task)],
+    plot_mission([_prediction_view(pred), warm, cold],
                  out / f"{args.name}_mission.png", labels=["prediction", "warm", "cold"],
                  title=f"task {i} of seed {seed}", height=cfg.nlp.handover_height)
     print(md.read_text())

@@ -95,10 +95,6 @@ class Layout:
         return {name: w[self.index(name)].copy() for name in FIELDS}
 
     # --- constraints
-    def gap_index(self) -> np.ndarray:
-        """Rows of the gap constraints, ``(N, 17)``: uav (12), ugv (4), kappa (1)."""
-        return np.arange(self.N)[:, None] * CONSTRAINTS_PER_STAGE + np.arange(GAPS)[None, :]
-
     def complementarity_index(self) -> np.ndarray:
         """Rows of the complementarity constraints, ``(N,)``."""
         return np.arange(self.N) * CONSTRAINTS_PER_STAGE + GAPS

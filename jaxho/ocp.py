@@ -102,7 +102,7 @@ def build_nlp(cfg: Config, backend: str = "translate") -> NLP:
         Xa_next, Xg_next = cb(Xa, Xg, Ua, Ug, T)
     gap_uav = xa[1:, :].T - Xa_next
     gap_ugv = xg[1:, :].T - Xg_next
-    gap_kappa = (ka[1:] - (ka[:N] - eps)).T
+    gap_kappa = handover.progress_gap(ka[:N], ka[1:], eps).T
     comp = F["complementarity"].map(N)(Xa, Xg, eps.T, nu.T)
     g_stage = ca.vertcat(gap_uav, gap_ugv, gap_kappa, comp)  # (18, N): column k = stage k's rows
     g = ca.vec(g_stage)
