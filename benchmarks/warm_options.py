@@ -1,10 +1,13 @@
-"""A first study of IPOPT options for warm starts (towards issue 6): iterations, time, success, cost.
+"""The study behind the warm-start presets (issue 6): every source under every preset.
 
-    python benchmarks/warm_options.py [--n 20] [--seed 2026]
+    python benchmarks/warm_options.py [--n 30] [--seed 4242] [--data ../data/expert] [--model PATH]
 
-Each task is solved cold with the default options, then warm from the shipped surrogate and from the
-oracle (the cold solution itself, primal only) under several option sets, all in one process, one
-thread. No cold fallback, so failures show.
+Each task is solved cold with the default options, then warm from the surrogate, from the nearest
+stored mission (primal only, and with its multipliers) and from the oracle (the cold solution
+itself, primal only and primal-dual) under every preset of ``[warm.presets]`` that fits the guess
+(primal guesses: the presets without ``warm_start_init_point``; guesses with multipliers: those with
+it, and ``cold``). All in one process, one thread, no cold fallback, so failures show. The seed is
+not the benchmark's, so that the presets are not chosen on the tasks they are reported on.
 """
 
 from __future__ import annotations
@@ -12,64 +15,70 @@ from __future__ import annotations
 import argparse
 import time
 
-from _common import machine, markdown_table, single_thread, write
+from _common import ROOT, machine, markdown_table, single_thread, write
 
 single_thread()
 
 import numpy as np  # noqa: E402
 
 import jaxho  # noqa: E402
-
-VARIANTS = {
-    "defaults (as cold)": {},
-    "mu_init 1e-3, push 1e-6": {"mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6},
-    "mu_init 1e-4, push 1e-6": {"mu_init": 1e-4, "bound_push": 1e-6, "bound_frac": 1e-6},
-    "mu_init 1e-5, push 1e-8": {"mu_init": 1e-5, "bound_push": 1e-8, "bound_frac": 1e-8},
-}
+from jaxho.retrieval import NearestMission  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--n", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=4242)
+    ap.add_argument("--data", default=str(ROOT / "data" / "expert"))
+    ap.add_argument("--model", default=None)
     args = ap.parse_args()
     cfg = jaxho.load_config().replace(warm={"fallback_cold": False})
+    presets = dict(cfg.warm.presets)
+    primal = [p for p, o in presets.items() if "warm_start_init_point" not in dict(o)]
+    dual = ["cold"] + [p for p, o in presets.items() if "warm_start_init_point" in dict(o)]
     tasks = jaxho.sample_tasks(args.n, args.seed, cfg)
-    sur = jaxho.Surrogate.load()
-    cold_planner = jaxho.HandoverPlanner(cfg)
-    planners = {name: jaxho.HandoverPlanner(cfg, ipopt=opts) for name, opts in VARIANTS.items()}
-    sur.predict(tasks[:1])
-    cold_planner.guess(tasks[0], sur)
-    rows = {("cold", "defaults"): []}
-    for name in VARIANTS:
-        rows[("surrogate", name)] = []
-        rows[("oracle", name)] = []
+    sur = jaxho.Surrogate.load(args.model)
+    nearest = NearestMission.from_store(args.data)
+    nearest_p = nearest.primal_only()
+    planner = jaxho.HandoverPlanner(cfg)
+    for p in presets:
+        planner.solver_for(p)
+    for init in (sur, nearest):
+        planner.guess(tasks[0], init)
+    rows: dict[tuple[str, str], list] = {("cold", "cold"): []}
     t0 = time.perf_counter()
     for i, task in enumerate(tasks):
-        cold = cold_planner.solve(task)
-        rows[("cold", "defaults")].append((cold.success, cold.iterations, cold.total_time, cold.cost["total"], cold))
-        for name, pl in planners.items():
-            w = pl.solve(task, init=sur)
-            rows[("surrogate", name)].append((w.success, w.iterations, w.total_time, w.cost["total"], cold))
-            if cold.success:
-                o = pl.solve(task, init=cold.as_guess())
-                rows[("oracle", name)].append((o.success, o.iterations, o.total_time, o.cost["total"], cold))
+        cold = planner.solve(task)
+        rows[("cold", "cold")].append((cold, cold))
+        starts = {"lstm": (sur, primal), "nearest": (nearest_p, primal), "nearest + duals": (nearest, dual)}
+        if cold.success:
+            starts["oracle"] = (cold.as_guess(), primal)
+            starts["oracle + duals"] = (cold.as_guess(with_duals=True), dual)
+        for src, (init, names) in starts.items():
+            for p in names:
+                rows.setdefault((src, p), []).append((planner.solve(task, init=init, preset=p), cold))
         print(f"task {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    cold_t = np.mean([r[2] for r in rows[("cold", "defaults")]])
+    cold_t = np.mean([c.total_time for c, _ in rows[("cold", "cold")]])
     table, data = [], {}
-    for (src, name), rs in rows.items():
-        ok = [r for r in rs if r[0]]
-        dc = [(r[3] - r[4].cost["total"]) / r[4].cost["total"] for r in ok if r[4].success]
-        t = float(np.mean([r[2] for r in rs]))
-        rec = {"success": len(ok) / len(rs), "iter_mean": float(np.mean([r[1] for r in ok])) if ok else float("nan"),
-               "time_mean": t, "speedup": float(cold_t / t), "median_cost_change": float(np.median(dc)) if dc else float("nan")}
-        data[f"{src}: {name}"] = rec
-        table.append([src, name, f"{100 * rec['success']:.0f} %", rec["iter_mean"], rec["time_mean"], rec["speedup"],
-                      f"{100 * rec['median_cost_change']:+.2f} %"])
-    md = [f"# Warm-start IPOPT options, a first study\n\n{args.n} tasks (seed {args.seed}), one thread, no cold fallback; "
-          f"{machine()}.\n", markdown_table(["start", "IPOPT options", "success", "iterations (solved)",
-                                             "mean time [s]", "speedup vs cold", "median cost change"], table)]
-    write("warm_options", "\n".join(md), {"args": vars(args), "variants": VARIANTS, "results": data})
+    for (src, p), rs in rows.items():
+        ok = [w for w, _ in rs if w.success]
+        dc = [(w.cost["total"] - c.cost["total"]) / c.cost["total"] for w, c in rs if w.success and c.success]
+        t = float(np.mean([w.total_time for w, _ in rs]))
+        rec = {"runs": len(rs), "success": len(ok) / len(rs),
+               "iter_mean": float(np.mean([w.iterations for w in ok])) if ok else float("nan"),
+               "time_mean": t, "speedup": float(cold_t / t), "median_cost_change": float(np.median(dc)) if dc else float("nan"),
+               "same_handover": float(np.mean([w.handover_index == c.handover_index for w, c in rs if w.success and c.success]))}
+        data[f"{src}: {p}"] = rec
+        table.append([src, p, f"{100 * rec['success']:.0f} %", rec["iter_mean"], rec["time_mean"], rec["speedup"],
+                      f"{100 * rec['median_cost_change']:+.2f} %", f"{100 * rec['same_handover']:.0f} %"])
+    md = [f"# Warm-start presets: every source under every preset\n\n{args.n} tasks (seed {args.seed}, not the "
+          f"benchmark's), one thread, no cold fallback; surrogate {sur.meta.get('dataset_fingerprint', '')}; "
+          f"{machine()}. Presets as in configs/default.toml [warm.presets]: "
+          + "; ".join(f"`{p}` = {dict(o) or 'the cold options'}" for p, o in presets.items()) + ".\n",
+          markdown_table(["start", "preset", "success", "iterations (solved)", "mean time [s]", "speedup vs cold",
+                          "median cost change", "same handover"], table)]
+    write("warm_options", "\n".join(md), {"args": vars(args), "presets": {p: dict(o) for p, o in presets.items()},
+                                          "results": data})
 
 
 if __name__ == "__main__":

@@ -19,27 +19,66 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import data, dynamics, feasibility, surrogate  # noqa: E402
-from .casadi_bridge import JaxCallback, UnsupportedPrimitiveError, to_casadi  # noqa: E402
-from .config import Config, load_config  # noqa: E402
-from .cost import cost_dict, cost_terms  # noqa: E402
-from .dynamics import batch_defects, batch_rollout, rk2, rollout, uav_ode, uav_step, ugv_ode, ugv_step  # noqa: E402
-from .guess import Guess, cold_start  # noqa: E402
-from .handover import complementarity, distance_sq  # noqa: E402
-from .layout import Layout  # noqa: E402
-from .ocp import build_nlp, variable_bounds  # noqa: E402
-from .planner import HandoverPlanner, Solution  # noqa: E402
-from .plots import plot_mission  # noqa: E402
-from .surrogate import Prediction, Surrogate  # noqa: E402
-from .tasks import make_task, sample_task, sample_tasks, split_task, validate_task  # noqa: E402
+from . import data, dynamics, feasibility, surrogate
+from .casadi_bridge import JaxCallback, UnsupportedPrimitiveError, to_casadi
+from .config import Config, load_config
+from .cost import cost_dict, cost_terms
+from .dynamics import (
+    batch_defects,
+    batch_rollout,
+    rk2,
+    rollout,
+    uav_ode,
+    uav_step,
+    ugv_ode,
+    ugv_step,
+)
+from .guess import Guess, cold_start
+from .handover import complementarity, distance_sq
+from .layout import Layout
+from .ocp import build_nlp, variable_bounds
+from .planner import HandoverPlanner, Solution
+from .plots import plot_mission
+from .surrogate import Prediction, Surrogate
+from .tasks import make_task, sample_task, sample_tasks, split_task, validate_task
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Config", "Guess", "HandoverPlanner", "JaxCallback", "Layout", "Prediction", "Solution", "Surrogate",
-    "UnsupportedPrimitiveError", "data", "feasibility", "surrogate",
-    "batch_defects", "batch_rollout", "build_nlp", "cold_start", "complementarity", "cost_dict", "cost_terms",
-    "distance_sq", "dynamics", "load_config", "make_task", "plot_mission", "rk2", "rollout", "sample_task",
-    "sample_tasks", "split_task", "to_casadi", "uav_ode", "uav_step", "ugv_ode", "ugv_step", "validate_task",
+    "Config",
+    "Guess",
+    "HandoverPlanner",
+    "JaxCallback",
+    "Layout",
+    "Prediction",
+    "Solution",
+    "Surrogate",
+    "UnsupportedPrimitiveError",
+    "batch_defects",
+    "batch_rollout",
+    "build_nlp",
+    "cold_start",
+    "complementarity",
+    "cost_dict",
+    "cost_terms",
+    "data",
+    "distance_sq",
+    "dynamics",
+    "feasibility",
+    "load_config",
+    "make_task",
+    "plot_mission",
+    "rk2",
+    "rollout",
+    "sample_task",
+    "sample_tasks",
+    "split_task",
+    "surrogate",
+    "to_casadi",
+    "uav_ode",
+    "uav_step",
+    "ugv_ode",
+    "ugv_step",
+    "validate_task",
     "variable_bounds",
 ]

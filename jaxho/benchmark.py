@@ -42,7 +42,10 @@ class Run:
         return self.solve_time + self.init_time
 
 
-def _run(i, sol) -> Run:
+def _run(i, sol, failed: bool = False) -> Run:
+    """One solve's record; ``failed`` marks a source that could not run (an oracle without an optimum)."""
+    if failed:
+        return Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
     return Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
                sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source)
 
@@ -58,33 +61,69 @@ def mean_ci(x, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[
     return float(x.mean()), float(lo), float(hi)
 
 
-def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True) -> dict[str, Any]:
-    """Solve ``n`` tasks of stream ``seed`` cold and warm, interleaved; returns runs and the table."""
+def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any, str]]:
+    """The warm-start sources a benchmark compares: ``(label, init, preset)``, ``init`` being an object
+    for ``planner.solve(init=...)`` or ``"oracle"``/``"oracle+duals"`` (the task's cold solution);
+    ``preset`` is ``"cold"`` (the cold options), ``"primal"`` (``warm.preset``) or ``"dual"``
+    (``warm.dual_preset``). The first is the paper's comparison (Table 1)."""
+    out = [("lstm, cold options (paper)", surrogate, "cold"), ("lstm", surrogate, "primal")]
+    if nearest is not None:
+        out += [("nearest", nearest.primal_only(), "primal"), ("nearest + duals", nearest, "dual")]
+    if oracle:
+        out += [("oracle", "oracle", "primal"), ("oracle + duals", "oracle+duals", "dual")]
+    return out
+
+
+def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True, nearest=None,
+                  oracle: bool = False, tasks=None) -> dict[str, Any]:
+    """Solve ``n`` tasks of stream ``seed`` (or the given ``tasks``) cold and from every warm-start
+    source of :func:`sources`, interleaved task by task; returns runs and the tables.
+
+    ``res["cold"]``/``res["warm"]`` are Table 1's columns (the surrogate with the cold options);
+    ``res["variants"]`` maps every source's label to its runs.
+    """
     from .config import load_config
     from .planner import HandoverPlanner
     from .tasks import sample_tasks
 
     cfg = cfg or load_config()
     planner = HandoverPlanner(cfg)
-    tasks = sample_tasks(n, seed, cfg)
+    tasks = sample_tasks(n, seed, cfg) if tasks is None else np.asarray(tasks)
+    n = len(tasks)
+    srcs = sources(surrogate, nearest, oracle)
+    presets = {"cold": "cold", "primal": cfg.warm.preset, "dual": cfg.warm.dual_preset}
     surrogate.predict(tasks[:1])  # compile inference once, outside the timings
-    planner.guess(tasks[0], surrogate)
-    cold, warm, solutions = [], [], []
+    for _, init, _ in srcs:
+        if not isinstance(init, str):
+            planner.guess(tasks[0], init)
+    variants: dict[str, list[Run]] = {"cold": [], **{label: [] for label, _, _ in srcs}}
+    solutions = []
     it = range(n)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc="benchmark: cold vs warm", unit="task")
+        it = tqdm(it, desc=f"benchmark: cold and {len(srcs)} warm starts", unit="task")
     for i in it:
         c = planner.solve(tasks[i])
-        w = planner.solve(tasks[i], init=surrogate)
-        cold.append(_run(i, c))
-        warm.append(_run(i, w))
-        solutions.append((c, w))
+        variants["cold"].append(_run(i, c))
+        first = None
+        for label, init, which in srcs:
+            if isinstance(init, str):
+                init = c.as_guess(with_duals=init == "oracle+duals") if c.success else None
+                if init is None:  # no oracle without a cold optimum
+                    variants[label].append(_run(i, c, failed=True))
+                    continue
+            w = planner.solve(tasks[i], init=init, preset=presets[which])
+            variants[label].append(_run(i, w))
+            first = w if first is None else first
+        solutions.append((c, first))
         if progress:
+            w = variants[srcs[0][0]][-1]
             it.set_postfix_str(f"cold {c.iterations} it {c.solve_time:.2f}s | warm {w.iterations} it {w.total_time:.2f}s")
+    cold, warm = variants["cold"], variants[srcs[0][0]]
     return {"n": n, "seed": seed, "tasks": tasks, "cold": cold, "warm": warm, "solutions": solutions,
-            "table": table(cold, warm)}
+            "variants": variants, "presets": presets, "table": table(cold, warm),
+            "sources": {label: table(cold, runs) for label, runs in variants.items() if label != "cold"}}
 
 
 def table(cold: list[Run], warm: list[Run]) -> dict[str, Any]:
@@ -139,6 +178,30 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
               f"- median cost change warm vs cold: {100 * T['median_cost_change']:+.2f} %; same handover index on "
               f"{100 * T['same_handover']:.0f} % of the tasks; mean inference + guess time {1e3 * T['mean_init_time']:.1f} ms; "
               f"cold fallbacks {T['fallbacks']}"]
+    if len(res.get("sources", {})) > 1:
+        lines += ["", sources_markdown(res)]
+    return "\n".join(lines)
+
+
+def sources_markdown(res: dict[str, Any]) -> str:
+    """Every warm-start source against cold on the same tasks."""
+    pre = res.get("presets", {})
+    lines = ["## Warm-start sources (issue 6)\n",
+             f"IPOPT options: `cold` = the cold start's, primal guesses `{pre.get('primal')}`, guesses with "
+             f"multipliers `{pre.get('dual')}` (configs/default.toml [warm.presets]). Times include inference and "
+             "guess construction; a failed warm solve is retried cold (counted in its time).\n",
+             "| start | options | success | cold fallbacks | mean iterations | mean time [s] | speedup (ratio of means) "
+             "| median per-task speedup | median cost change | same handover |", "|---|---|---|---|---|---|---|---|---|---|"]
+    C = res["table"]["cold"]
+    lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
+                 "| 1.00x | 1.00x | - | - |")
+    for label, T in res["sources"].items():
+        W = T["warm"]
+        which = "cold" if "cold options" in label else ("dual" if "duals" in label else "primal")
+        lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
+                     f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
+                     f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
+                     f"{100 * T['same_handover']:.0f} % |")
     return "\n".join(lines)
 
 
@@ -146,9 +209,10 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.md").write_text(markdown(res, machine) + "\n")
-    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions")}
+    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants")}
     data["cold_runs"] = [asdict(r) for r in res["cold"]]
     data["warm_runs"] = [asdict(r) for r in res["warm"]]
+    data["runs"] = {label: [asdict(r) for r in runs] for label, runs in res.get("variants", {}).items()}
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     return out / f"{name}.md"
 
@@ -182,6 +246,37 @@ def raincloud(res: dict[str, Any], path: str | Path) -> None:
     ax.set_ylabel("IPOPT iterations")
     ax.set_yscale("log")
     ax.set_title("Iterations to convergence, matched runs joined")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def sources_figure(res: dict[str, Any], path: str | Path) -> None:
+    """Warm-start sources side by side: iterations per task (box plots) and speedup over cold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = ["cold", *res["sources"]]
+    its = [[r.iterations for r in res["variants"][k] if r.success] for k in labels]
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.8))
+    ax[0].boxplot(its, vert=False, showfliers=True)
+    ax[0].set_yticks(range(1, len(labels) + 1), labels)
+    ax[0].set_xscale("log")
+    ax[0].set_xlabel("IPOPT iterations (solved runs)")
+    ax[0].invert_yaxis()
+    sp = [1.0] + [res["sources"][k]["speedup_ratio_of_means"] for k in labels[1:]]
+    ok = [100 * res["table"]["cold"]["success_rate"]] + [100 * res["sources"][k]["warm"]["success_rate"] for k in labels[1:]]
+    bars = ax[1].barh(range(len(labels)), sp, color=["gray"] + ["tab:orange"] * (len(labels) - 1))
+    for b, v, o in zip(bars, sp, ok):
+        ax[1].text(b.get_width(), b.get_y() + b.get_height() / 2, f" {v:.2f}x ({o:.0f} % solved)", va="center")
+    ax[1].set_yticks(range(len(labels)), labels)
+    ax[1].invert_yaxis()
+    ax[1].set_xlabel("speedup over cold (ratio of mean times, inference included)")
+    ax[1].set_xlim(0, max(sp) * 1.35)
+    kind = "out-of-distribution" if res.get("ood") else "in-distribution"
+    fig.suptitle(f"Warm-start sources, {res['n']} {kind} tasks (seed {res['seed']})")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

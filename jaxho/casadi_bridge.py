@@ -19,8 +19,9 @@ Values inside the interpreter are numpy arrays: ``float64`` where a value is a c
 from __future__ import annotations
 
 import operator
+from collections.abc import Callable, Sequence
 from functools import reduce
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import casadi as ca
 import jax
@@ -28,7 +29,7 @@ import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["to_casadi", "JaxCallback", "UnsupportedPrimitiveError"]
+__all__ = ["JaxCallback", "UnsupportedPrimitiveError", "to_casadi"]
 
 
 class UnsupportedPrimitiveError(NotImplementedError):
@@ -308,7 +309,7 @@ def _array_to_sx(a) -> ca.SX:
     if a.ndim > 2:
         raise ValueError(f"CasADi matrices are at most 2-D; got an output of shape {a.shape}")
     obj = _as_object(a)
-    cell = lambda v: v if isinstance(v, ca.SX) else ca.SX(float(v))  # noqa: E731
+    cell = lambda v: v if isinstance(v, ca.SX) else ca.SX(float(v))
     if obj.ndim == 0:
         return cell(obj[()])
     if obj.ndim == 1:

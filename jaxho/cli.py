@@ -199,11 +199,31 @@ def cmd_benchmark(args) -> int:
     if sur is None:
         return 2
     n = args.n if args.n is not None else cfg.benchmark.n
-    seed = args.seed if args.seed is not None else cfg.benchmark.seed
-    res = bm.run_benchmark(n, seed, sur, cfg)
+    nearest = None
+    if args.data:
+        from .data import StoreError
+        from .retrieval import NearestMission
+
+        try:
+            nearest = NearestMission.from_store(args.data, split="train")
+        except StoreError as e:
+            print(f"jaxho: {e}", file=sys.stderr)
+            return 2
+    if args.ood:
+        from .tasks import sample_ood_tasks
+
+        seed = args.seed if args.seed is not None else cfg.benchmark.ood_seed
+        tasks = sample_ood_tasks(n, seed, cfg)
+    else:
+        seed = args.seed if args.seed is not None else cfg.benchmark.seed
+        tasks = None
+    res = bm.run_benchmark(n, seed, sur, cfg, nearest=nearest, oracle=args.oracle, tasks=tasks)
+    res["ood"] = bool(args.ood)
     out = Path(args.out)
     md = bm.save(res, out, name=args.name)
     bm.raincloud(res, out / f"{args.name}_iterations.png")
+    if len(res["sources"]) > 1:
+        bm.sources_figure(res, out / f"{args.name}_sources.png")
     i = int(np.argmin([abs(c.iterations - np.median([r.iterations for r in res["cold"]])) for c in res["cold"]]))
     task = res["tasks"][i]
     cold, warm = res["solutions"][i]  # the benchmark's own solves, not new ones
@@ -281,12 +301,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs)")
     t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
     t.add_argument("--robot", choices=["uav", "ugv"], help="train only this network (run both at once: two processes)")
-    t.add_argument("--config", help="config TOML (default: the store's own config)")
+    t.add_argument("--config", help="config TOML (default: the store's problem with the [surrogate] and [training] of configs/default.toml)")
     t.set_defaults(func=cmd_train)
 
     b = sub.add_parser("benchmark", help="the paper's Table 1: cold vs warm on tasks unseen in training")
     b.add_argument("--n", type=int, default=None, help="tasks (default: config benchmark.n)")
-    b.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.seed)")
+    b.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.seed, or ood_seed)")
+    b.add_argument("--data", default=None, help="an expert store: adds nearest-mission retrieval (its training split)")
+    b.add_argument("--oracle", action="store_true", help="add the oracle rows (warm from the cold solution itself)")
+    b.add_argument("--ood", action="store_true", help="out-of-distribution tasks ([benchmark] ood_xy, ood_uav_z)")
     b.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
     b.add_argument("--out", default="benchmarks/results", help="where the table and figures go")
     b.add_argument("--name", default="table1", help="file name stem of the outputs")

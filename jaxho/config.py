@@ -11,9 +11,10 @@ import dataclasses
 import hashlib
 import json
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -143,9 +144,24 @@ class TrainingConfig:
 
 @dataclass(frozen=True)
 class WarmConfig:
-    """Warm-started solves (SPEC section 5)."""
+    """Warm-started solves (SPEC section 5) and the IPOPT option presets they use.
+
+    ``presets`` maps a name to IPOPT options laid over ``[ipopt]`` (stored as sorted pairs so the
+    config stays hashable); ``"cold"`` is the empty preset, the paper's comparison with the cold
+    start's options. ``preset`` applies to primal guesses, ``dual_preset`` to guesses that carry
+    multipliers.
+    """
 
     fallback_cold: bool
+    preset: str
+    dual_preset: str
+    presets: tuple
+
+    def options(self, name: str) -> dict[str, Any]:
+        table = dict(self.presets)
+        if name not in table:
+            raise KeyError(f"unknown warm-start preset {name!r}; known: {sorted(table)}")
+        return dict(table[name])
 
 
 @dataclass(frozen=True)
@@ -155,6 +171,9 @@ class BenchmarkConfig:
     n: int
     seed: int
     demo_seed: int
+    ood_seed: int
+    ood_xy: tuple[float, float]
+    ood_uav_z: tuple[float, float]
 
 
 @dataclass(frozen=True)
@@ -184,7 +203,7 @@ class Config:
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
-    def replace(self, **sections: Mapping[str, Any]) -> "Config":
+    def replace(self, **sections: Mapping[str, Any]) -> Config:
         """A copy with some values changed: ``cfg.replace(nlp={"delta_c": 0.0})``."""
         new = {}
         for name, changes in sections.items():
@@ -210,6 +229,9 @@ def _build(cls, raw: Mapping[str, Any], section: str):
     vals = {}
     for name, f in names.items():
         v = raw[name]
+        if cls is WarmConfig and name == "presets":
+            vals[name] = _presets(v)
+            continue
         if isinstance(v, (list, tuple)):
             v = _tuple(v)
         elif f.type in ("float",) and isinstance(v, int):
@@ -218,6 +240,16 @@ def _build(cls, raw: Mapping[str, Any], section: str):
     obj = cls(**vals)
     _check(obj, section)
     return obj
+
+
+def _presets(v) -> tuple:
+    """``{name: {option: value}}`` (or its pairs form) -> sorted, hashable pairs."""
+    items = v.items() if isinstance(v, Mapping) else v
+    out = []
+    for name, opts in items:
+        opts = opts.items() if isinstance(opts, Mapping) else opts
+        out.append((str(name), tuple(sorted((str(k), val) for k, val in opts))))
+    return tuple(sorted(out))
 
 
 def _check(obj, section: str) -> None:
@@ -241,6 +273,14 @@ def _check(obj, section: str) -> None:
             raise ValueError("config [data]: split needs three non-negative fractions summing to 1")
         if obj.chunk < 1 or obj.commit_every < 1 or obj.n_success < 1:
             raise ValueError("config [data]: chunk, commit_every and n_success must be >= 1")
+    if isinstance(obj, WarmConfig):
+        names = dict(obj.presets)
+        for which in ("preset", "dual_preset"):
+            if getattr(obj, which) not in names:
+                raise ValueError(f"config [warm]: {which} = {getattr(obj, which)!r} is not a preset; "
+                                 f"known: {sorted(names)}")
+        if names.get("cold", ()) != ():
+            raise ValueError("config [warm]: the 'cold' preset must stay empty (the cold start's options)")
     for lo, hi, what in _boxes(obj):
         if np.any(np.asarray(lo) > np.asarray(hi)):
             raise ValueError(f"config [{section}]: {what} has a lower bound above its upper bound")
@@ -265,6 +305,17 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
     if missing:
         raise KeyError(f"config: missing section(s) {sorted(missing)}")
     return Config(**{name: _build(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
+
+
+#: how to use a result, not what it was made with: a stored config takes these from today's defaults
+RUNTIME_SECTIONS = ("warm", "benchmark")
+
+
+def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:
+    """The config recorded beside a result (a store, a model): its own sections, with the runtime
+    sections and any section added to jaxho after it was made taken from ``configs/default.toml``."""
+    raw = {**load_config().to_dict(), **{k: v for k, v in stored.items() if k not in RUNTIME_SECTIONS}}
+    return config_from_dict(raw, source=source)
 
 
 def load_config(path: str | Path | None = None) -> Config:

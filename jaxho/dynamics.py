@@ -10,7 +10,7 @@ UGV state ``[x, y, vx, vy]``, input ``[f_ugv, zeta]``.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

@@ -15,7 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import Config, load_config
-from .dynamics import refine_inputs, uav_inputs_from_states, uav_step, ugv_inputs_from_states, ugv_step
+from .dynamics import (
+    refine_inputs,
+    uav_inputs_from_states,
+    uav_step,
+    ugv_inputs_from_states,
+    ugv_step,
+)
 from .handover import distance_sq
 
 

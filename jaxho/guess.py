@@ -22,7 +22,13 @@ def _input_fitter(cfg: Config):
     """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step."""
     import jax
 
-    from .dynamics import refine_inputs, uav_inputs_from_states, uav_step, ugv_inputs_from_states, ugv_step
+    from .dynamics import (
+        refine_inputs,
+        uav_inputs_from_states,
+        uav_step,
+        ugv_inputs_from_states,
+        ugv_step,
+    )
 
     def fit(xa, xg, dt):
         ua = refine_inputs(uav_step(cfg.uav), xa, uav_inputs_from_states(xa, dt, cfg.uav), dt)
@@ -42,7 +48,7 @@ class Guess:
     lam_g0: np.ndarray | None = None
     init_time: float = 0.0
 
-    def check(self, layout: Layout) -> "Guess":
+    def check(self, layout: Layout) -> Guess:
         w0 = np.asarray(self.w0, dtype=np.float64).reshape(-1)
         if w0.size != layout.n_w:
             raise ValueError(f"guess has {w0.size} entries, the NLP has {layout.n_w}")

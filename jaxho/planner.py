@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -73,6 +74,10 @@ class Solution:
                 f"handover k={self.handover_index}")
 
 
+def _prefixed(options: Mapping[str, Any]) -> dict[str, Any]:
+    return {k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in options.items()}
+
+
 class HandoverPlanner:
     """The handover NLP with IPOPT, built once and reused for every task.
 
@@ -87,12 +92,27 @@ class HandoverPlanner:
         self.nlp: NLP = build_nlp(self.cfg, backend)
         opts = {"print_time": False, "error_on_fail": False, "ipopt.sb": "yes", **self.cfg.ipopt.options()}
         if ipopt:
-            opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in ipopt.items()})
+            opts.update(_prefixed(ipopt))
         self.options = opts
         self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
+        self._solvers: dict[str, Any] = {"cold": self.solver}
         if backend == "callback":
             self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
+
+    def solver_for(self, preset: str):
+        """The IPOPT solver with the warm-start preset ``preset`` laid over the cold options (built once)."""
+        if preset not in self._solvers:
+            extra = _prefixed(self.cfg.warm.options(preset))
+            self._solvers[preset] = ca.nlpsol(f"handover_{preset}", "ipopt", self.nlp.problem(), {**self.options, **extra})
+        return self._solvers[preset]
+
+    def preset_for(self, guess: Guess) -> str:
+        """``"cold"`` for the cold start, else ``warm.dual_preset`` or ``warm.preset`` by whether the
+        guess carries multipliers."""
+        if guess.source == "cold":
+            return "cold"
+        return self.cfg.warm.dual_preset if guess.lam_x0 is not None else self.cfg.warm.preset
 
     def _compile_callbacks(self) -> None:
         """Evaluate every derivative IPOPT will ask for once, so JAX compiles them at build time."""
@@ -125,7 +145,7 @@ class HandoverPlanner:
         t0 = time.perf_counter()
         if hasattr(init, "predict"):
             pred = init.predict(np.asarray(task)[None])
-            source = "surrogate"
+            source = getattr(init, "source", "surrogate")
         elif hasattr(init, "x_uav") and hasattr(init, "dt"):
             pred, source = init, "prediction"
         else:
@@ -140,11 +160,19 @@ class HandoverPlanner:
         if made_for is not None and not np.allclose(np.asarray(made_for).reshape(-1), np.asarray(task)):
             raise ValueError("the prediction was made for another task")
         g = from_trajectories(task, xa, xg, dt, self.cfg, self.layout, source=source)
-        return Guess(g.w0, source=source, init_time=time.perf_counter() - t0)
+        lam_x, lam_g = getattr(pred, "lam_x", None), getattr(pred, "lam_g", None)
+        if lam_x is not None and lam_g is not None:
+            lam_x, lam_g = np.asarray(lam_x).reshape(-1), np.asarray(lam_g).reshape(-1)
+        else:
+            lam_x = lam_g = None
+        return Guess(g.w0, source=source, lam_x0=lam_x, lam_g0=lam_g, init_time=time.perf_counter() - t0)
 
-    def solve(self, task, init=None, fallback: bool | None = None) -> Solution:
+    def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is SPEC's cold start).
 
+        A warm start uses the IPOPT options of its preset (:meth:`preset_for`; ``"cold"`` = the
+        cold start's own options, the paper's comparison), recorded in ``info["preset"]``; ``preset``
+        overrides it for a warm start.
         If a warm-started solve fails and ``fallback`` (default ``warm.fallback_cold``), the task is
         solved again from the cold start; the result then reports both attempts' iterations and time
         and ``info["fallback"]`` holds the warm attempt's status. Bad input raises ``ValueError``; a
@@ -152,10 +180,13 @@ class HandoverPlanner:
         """
         task = validate_task(task, self.cfg)
         guess = self.guess(task, init).check(self.layout)
-        sol = self._solve(task, guess)
+        if preset is not None:
+            self.cfg.warm.options(preset)  # a KeyError naming the known presets
+        chosen = preset if preset is not None and guess.source != "cold" else self.preset_for(guess)
+        sol = self._solve(task, guess, chosen)
         fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
         if not sol.success and fallback and guess.source != "cold":
-            cold = self._solve(task, self.cold_start(task))
+            cold = self._solve(task, self.cold_start(task), "cold")
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
             cold.iterations += sol.iterations
@@ -165,7 +196,8 @@ class HandoverPlanner:
             return cold
         return sol
 
-    def _solve(self, task: np.ndarray, guess: Guess) -> Solution:
+    def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold") -> Solution:
+        solver = self.solver_for(preset)
         lbw, ubw = variable_bounds(task, self.cfg, self.layout)
         args = dict(x0=guess.w0, p=task, lbx=lbw, ubx=ubw, lbg=self.nlp.lbg, ubg=self.nlp.ubg)
         if guess.lam_x0 is not None:
@@ -174,12 +206,12 @@ class HandoverPlanner:
             args["lam_g0"] = guess.lam_g0
         t0 = time.perf_counter()
         try:
-            res = self.solver(**args)
+            res = solver(**args)
             error = None
         except RuntimeError as e:  # evaluation errors inside CasADi are a failed solve, not a crash
             res, error = None, str(e)
         solve_time = time.perf_counter() - t0
-        stats = self.solver.stats()
+        stats = solver.stats()
         status = stats.get("return_status", "Error") if error is None else f"Error: {error.splitlines()[0]}"
         iterations = int(stats.get("iter_count", 0) or 0)
         if res is None:
@@ -188,7 +220,9 @@ class HandoverPlanner:
         else:
             w = np.asarray(res["x"]).ravel()
             lam_x, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
-        return self._solution(task, w, lam_x, lam_g, status, iterations, solve_time, guess)
+        sol = self._solution(task, w, lam_x, lam_g, status, iterations, solve_time, guess)
+        sol.info["preset"] = preset
+        return sol
 
     def _solution(self, task, w, lam_x, lam_g, status, iterations, solve_time, guess: Guess) -> Solution:
         f = self.layout.unpack(w)

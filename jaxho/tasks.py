@@ -68,6 +68,30 @@ def sample_tasks(n: int, seed: int, cfg: Config | None = None, start: int = 0) -
     return np.stack([sample_task(seed, start + i, cfg) for i in range(n)])
 
 
+def in_distribution(tasks, cfg: Config) -> np.ndarray:
+    """``(n,)`` mask: every position of the task inside the ``[tasks]`` ranges."""
+    tasks = np.atleast_2d(np.asarray(tasks, dtype=np.float64))
+    lo, hi = cfg.tasks.xy
+    zlo, zhi = cfg.tasks.uav_z
+    xy = tasks[:, [0, 1, 4, 5, 16, 17, 20, 21]]
+    z = tasks[:, [6, 22]]
+    return np.all((xy >= lo) & (xy <= hi), axis=1) & np.all((z >= zlo) & (z <= zhi), axis=1)
+
+
+def sample_ood_tasks(n: int, seed: int, cfg: Config | None = None) -> np.ndarray:
+    """``n`` out-of-distribution tasks: drawn from the wider ``[benchmark] ood_xy``/``ood_uav_z``
+    ranges, keeping only those with at least one position outside the training ranges."""
+    cfg = cfg or load_config()
+    wide = cfg.replace(tasks={"xy": cfg.benchmark.ood_xy, "uav_z": cfg.benchmark.ood_uav_z})
+    out, i = [], 0
+    while len(out) < n:
+        t = sample_task(seed, i, wide)
+        i += 1
+        if not in_distribution(t, cfg)[0]:
+            out.append(t)
+    return np.stack(out) if out else np.zeros((0, TASK_DIM))
+
+
 def task_box(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper bounds of every task entry (the robots' state boxes)."""
     lo = np.concatenate([cfg.ugv.state_min, cfg.uav.state_min] * 2)

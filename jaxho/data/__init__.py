@@ -12,7 +12,7 @@ from ..config import Config
 from .generate import generate, solve_attempt
 from .store import STATUSES, Store, StoreError
 
-__all__ = ["Dataset", "Store", "StoreError", "generate", "load", "solve_attempt", "STATUSES"]
+__all__ = ["STATUSES", "Dataset", "Store", "StoreError", "generate", "load", "solve_attempt"]
 
 ARRAYS = ("task", "task_index", "success", "status", "iterations", "solve_time", "cost", "handover_index",
           "x_uav", "x_ugv", "u_uav", "u_ugv", "eps", "kappa", "nu", "dt", "lam_x", "lam_g")

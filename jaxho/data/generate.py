@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,7 @@ def _planner(cfg_dict: dict):
     key = cfg.fingerprint()
     if key not in _PLANNERS:
         import jaxho  # noqa: F401  (float64 JAX)
+
         from ..planner import HandoverPlanner
 
         _PLANNERS[key] = HandoverPlanner(cfg)

@@ -12,13 +12,14 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-from ..config import Config, config_from_dict, load_config
+from ..config import Config, config_from_stored
 from ..layout import Layout
 
 FORMAT = "jaxho-expert-store/1"
@@ -84,7 +85,7 @@ class Store:
 
     # ------------------------------------------------------------------ open / create
     @classmethod
-    def open(cls, path: str | Path, cfg: Config | None = None, seed: int | None = None, create: bool = False) -> "Store":
+    def open(cls, path: str | Path, cfg: Config | None = None, seed: int | None = None, create: bool = False) -> Store:
         """Open a store; with ``create`` make it if absent. A given ``cfg``/``seed`` must match it."""
         zarr = _zarr()
         path = Path(path).resolve()
@@ -117,7 +118,7 @@ class Store:
         try:
             group = zarr.open_group(str(path), mode="r+")
             attrs = dict(group.attrs)
-        except Exception as e:  # noqa: BLE001 - any parse failure is a damaged store
+        except Exception as e:
             raise StoreError(f"cannot read the expert store at {path}: {e}") from e
         missing = {"format", "config", "fingerprint", "seed", "committed", "successes"} - set(attrs)
         if missing:
@@ -125,9 +126,7 @@ class Store:
         if attrs.get("format") != FORMAT:
             raise StoreError(f"{path} is not a jaxho expert store (format {attrs.get('format')!r})")
         try:
-            # sections added to jaxho after the store was made come from the defaults
-            raw = {**load_config().to_dict(), **attrs["config"]}
-            stored_cfg = config_from_dict(raw, source=f"{path} (stored)")
+            stored_cfg = config_from_stored(attrs["config"], source=f"{path} (stored)")
         except (KeyError, ValueError, TypeError) as e:
             raise StoreError(f"the config stored in {path} is unreadable: {e}") from e
         if cfg is not None and cfg.fingerprint(IDENTITY_SECTIONS) != attrs["fingerprint"]:

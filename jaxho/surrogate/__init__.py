@@ -5,5 +5,14 @@ from .model import SubNet
 from .predict import DEFAULT_MODEL, Prediction, Surrogate, accuracy
 from .train import loss_weights, p_tf, train
 
-__all__ = ["CheckpointError", "DEFAULT_MODEL", "Prediction", "SubNet", "Surrogate", "accuracy", "loss_weights",
-           "p_tf", "train"]
+__all__ = [
+           "DEFAULT_MODEL",
+           "CheckpointError",
+           "Prediction",
+           "SubNet",
+           "Surrogate",
+           "accuracy",
+           "loss_weights",
+           "p_tf",
+           "train",
+]

@@ -91,7 +91,7 @@ class TrainingCheckpoints:
         try:
             out = self.mngr.restore(epoch, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
                                                                    meta=ocp.args.JsonRestore()))
-        except Exception as e:  # noqa: BLE001 - Orbax raises many types for a damaged directory
+        except Exception as e:
             raise CheckpointError(f"cannot restore training checkpoint {self.dir / str(epoch)}: {e}") from e
         meta = dict(out["meta"])
         if meta.get("format") != FORMAT:
@@ -138,6 +138,6 @@ def load_model(path: str | Path) -> tuple[dict, dict]:
         raise CheckpointError(f"{path} is not a jaxho surrogate model (format {meta.get('format')!r})")
     try:
         weights = ocp.StandardCheckpointer().restore(path / "weights")
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         raise CheckpointError(f"cannot read the weights in {path / 'weights'}: {e}") from e
     return weights, meta

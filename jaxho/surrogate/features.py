@@ -63,7 +63,7 @@ class Normalizer:
     std: np.ndarray
 
     @classmethod
-    def fit(cls, x: np.ndarray, floor: float) -> "Normalizer":
+    def fit(cls, x: np.ndarray, floor: float) -> Normalizer:
         flat = np.asarray(x, dtype=np.float64).reshape(-1, np.shape(x)[-1])
         return cls(flat.mean(0), np.maximum(flat.std(0), floor))
 
@@ -77,7 +77,7 @@ class Normalizer:
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Normalizer":
+    def from_dict(cls, d: dict) -> Normalizer:
         mean, std = np.asarray(d["mean"], dtype=np.float64), np.asarray(d["std"], dtype=np.float64)
         if mean.shape != std.shape or mean.ndim != 1 or np.any(std <= 0) or not np.all(np.isfinite(mean)):
             raise ValueError("normalisation statistics are malformed")

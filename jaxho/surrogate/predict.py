@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..config import Config, config_from_dict, load_config
+from ..config import Config, config_from_stored
 from ..handover import distance_sq
-from ..tasks import validate_tasks
+from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
 from .features import Normalizer, anchor, split_targets, tasks_to_relative
 from .train import ROBOTS, build_models, first_token
@@ -36,13 +36,32 @@ class Prediction:
     dt_ugv: np.ndarray
     distance_sq: np.ndarray  # (n, N)
     handover_index: np.ndarray  # (n,)
+    lam_x: np.ndarray | None = None  # (n, n_w) multiplier guesses, where the source has them
+    lam_g: np.ndarray | None = None  # (n, n_g)
 
     def __len__(self):
         return len(self.tasks)
 
-    def __getitem__(self, i: int) -> "Prediction":
+    def __getitem__(self, i: int) -> Prediction:
         s = slice(i, i + 1) if isinstance(i, (int, np.integer)) else i
-        return Prediction(*(getattr(self, f)[s] for f in self.__dataclass_fields__))
+        return Prediction(*(None if getattr(self, f) is None else getattr(self, f)[s]
+                            for f in self.__dataclass_fields__))
+
+
+def prediction_from_targets(tasks: np.ndarray, Y: np.ndarray, dt_uav: np.ndarray, dt_ugv: np.ndarray,
+                            cfg: Config, lam_x=None, lam_g=None) -> Prediction:
+    """Relative-frame targets ``Y (n, N, 17)`` of ``tasks`` -> an absolute-frame :class:`Prediction`.
+
+    The anchor is added back, node ``N`` is the task's goal, ``dt`` the clipped mean of the two step
+    predictions and the handover index the argmin of the predicted squared handover distance.
+    """
+    N = cfg.nlp.horizon
+    xa, xg, _ = split_targets(Y, anchor(tasks))
+    xa = np.concatenate([xa, tasks[:, None, SLICES["uav_goal"]]], axis=1)
+    xg = np.concatenate([xg, tasks[:, None, SLICES["ugv_goal"]]], axis=1)
+    d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], cfg.nlp.handover_height))
+    dt = np.clip(0.5 * (dt_uav + dt_ugv), cfg.nlp.dt_min, cfg.nlp.dt_max)
+    return Prediction(tasks, xa, xg, dt, dt_uav, dt_ugv, d, np.argmin(d, axis=1), lam_x, lam_g)
 
 
 class Surrogate:
@@ -67,13 +86,12 @@ class Surrogate:
         self._run = jax.jit(run)
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "Surrogate":
+    def load(cls, path: str | Path | None = None) -> Surrogate:
         """Load a model directory; ``None`` is the shipped model ``models/default``."""
         path = Path(path) if path is not None else DEFAULT_MODEL
         weights, meta = load_model(path)
         try:
-            raw = {**load_config().to_dict(), **meta["config"]}
-            cfg = config_from_dict(raw, source=f"{path}/meta.json")
+            cfg = config_from_stored(meta["config"], source=f"{path}/meta.json")
             norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
@@ -106,13 +124,7 @@ class Surrogate:
             Y[:, :, cols[:-1]] = np.asarray(out[r][..., :-1], dtype=np.float64) * std[cols[:-1]] + mean[cols[:-1]]
         dt_uav = np.asarray(out["uav"][..., -1], dtype=np.float64) * std[16] + mean[16]
         dt_ugv = np.asarray(out["ugv"][..., -1], dtype=np.float64) * std[16] + mean[16]
-        Y, dt_uav, dt_ugv = Y[:n], dt_uav[:n], dt_ugv[:n]
-        xa, xg, _ = split_targets(Y, anchor(tasks))
-        xa = np.concatenate([xa, tasks[:, None, 20:32]], axis=1)
-        xg = np.concatenate([xg, tasks[:, None, 16:20]], axis=1)
-        d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], self.cfg.nlp.handover_height))
-        dt = np.clip(0.5 * (dt_uav + dt_ugv), self.cfg.nlp.dt_min, self.cfg.nlp.dt_max)
-        return Prediction(tasks, xa, xg, dt, dt_uav, dt_ugv, d, np.argmin(d, axis=1))
+        return prediction_from_targets(tasks, Y[:n], dt_uav[:n], dt_ugv[:n], self.cfg)
 
 
 def accuracy(pred: Prediction, x_uav, x_ugv, dt, handover_index) -> dict[str, dict[str, float]]:

@@ -150,12 +150,17 @@ def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: 
     can train the two networks at once. Rerunning with the same ``out`` resumes after the last saved
     epoch. When every network has finished, the model is exported to ``out/model``. ``epochs``
     overrides ``training.epochs`` (K_max, which also shapes the P_tf schedule); ``stop_after`` ends
-    this call after that many epochs per network.
+    this call after that many epochs per network. Without ``cfg``, the store's own config is used
+    with the ``[surrogate]`` and ``[training]`` sections of ``configs/default.toml``.
     """
     from ..data import load
 
     ds = load(data)
-    cfg = cfg or ds.config
+    if cfg is None:  # the store's problem, today's network and training settings
+        from ..config import load_config
+
+        shipped = load_config().to_dict()
+        cfg = ds.config.replace(surrogate=shipped["surrogate"], training=shipped["training"])
     if epochs is not None:
         cfg = cfg.replace(training={"epochs": int(epochs)})
     robots = tuple(robots or ROBOTS)

@@ -1,0 +1,96 @@
+"""Nearest-neighbour warm starts: the stored mission whose task is closest, moved to the new task.
+
+The baseline a learned warm start has to beat. Tasks are compared in the surrogate's UAV-anchored
+relative frame (SPEC section 4), where every entry is a position in metres or a zero velocity, so the
+Euclidean distance needs no scaling; the neighbour's trajectories are shifted from its anchor to the
+new task's. Its multipliers come along as a dual guess, so the same object serves primal and
+primal-dual warm starts through ``planner.solve(task, init=nearest)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config
+from .surrogate.features import anchor, make_targets, tasks_to_relative
+from .surrogate.predict import Prediction, prediction_from_targets
+from .tasks import validate_tasks
+
+
+class NearestMission:
+    """A bank of solved missions queried by task distance.
+
+    >>> nearest = NearestMission.from_store("data/expert")       # the training split
+    >>> planner.solve(task, init=nearest)                        # primal (and dual) warm start
+    """
+
+    source = "nearest"
+
+    def __init__(self, tasks, x_uav, x_ugv, dt, lam_x, lam_g, cfg: Config, indices=None):
+        self.cfg = cfg
+        self.tasks = np.asarray(tasks, dtype=np.float64)
+        n, N = len(self.tasks), cfg.nlp.horizon
+        if n == 0:
+            raise ValueError("a nearest-mission bank needs at least one mission")
+        shapes = {"x_uav": (n, N + 1, 12), "x_ugv": (n, N + 1, 4), "dt": (n, N)}
+        for name, arr in (("x_uav", x_uav), ("x_ugv", x_ugv), ("dt", dt)):
+            if np.shape(arr) != shapes[name]:
+                raise ValueError(f"{name} has shape {np.shape(arr)}, expected {shapes[name]}")
+        self.Y = make_targets(np.asarray(x_uav), np.asarray(x_ugv), np.asarray(dt), anchor(self.tasks))
+        self.lam_x = None if lam_x is None else np.asarray(lam_x, dtype=np.float64)
+        self.lam_g = None if lam_g is None else np.asarray(lam_g, dtype=np.float64)
+        self.keys = tasks_to_relative(self.tasks)
+        self.indices = np.arange(n) if indices is None else np.asarray(indices)
+
+    @classmethod
+    def from_store(cls, path: str | Path, split: str = "train") -> NearestMission:
+        """The missions of one split (``"train"``, ``"val"``, ``"test"`` or ``"all"``) of a store."""
+        from .data import load
+
+        ds = load(path)
+        sp = ds.split()
+        if split == "all":
+            idx = np.sort(np.concatenate([sp[k] for k in ("train", "val", "test")]))
+        elif split in sp:
+            idx = sp[split]
+        else:
+            raise ValueError(f"split must be one of {sorted(sp)} or 'all', got {split!r}")
+        return cls(ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.lam_x[idx], ds.lam_g[idx],
+                   ds.config, indices=idx)
+
+    def primal_only(self) -> "NearestMission":
+        """The same bank without multipliers: primal warm starts only."""
+        import copy
+
+        other = copy.copy(self)
+        other.lam_x = other.lam_g = None
+        return other
+
+    def __len__(self) -> int:
+        return len(self.tasks)
+
+    def query(self, tasks) -> tuple[np.ndarray, np.ndarray]:
+        """Bank positions and relative-frame distances (m) of the nearest mission to each task."""
+        tasks = validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
+        q = tasks_to_relative(tasks)
+        # |q - k|^2 = |q|^2 - 2 q.k + |k|^2, in blocks so that 10^4 x 10^4 queries stay small
+        kk = np.sum(self.keys ** 2, axis=1)
+        best = np.empty(len(q), dtype=np.int64)
+        dist = np.empty(len(q))
+        for s in range(0, len(q), 1024):
+            qb = q[s:s + 1024]
+            d2 = np.sum(qb ** 2, axis=1)[:, None] - 2.0 * qb @ self.keys.T + kk[None]
+            best[s:s + 1024] = np.argmin(d2, axis=1)
+            dist[s:s + 1024] = np.sqrt(np.maximum(d2[np.arange(len(qb)), best[s:s + 1024]], 0.0))
+        return best, dist
+
+    def predict(self, tasks) -> Prediction:
+        """The nearest missions' trajectories moved to ``tasks``, with their multipliers."""
+        tasks = validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
+        best, _ = self.query(tasks)
+        Y = self.Y[best]
+        lam_x = None if self.lam_x is None else self.lam_x[best]
+        lam_g = None if self.lam_g is None else self.lam_g[best]
+        return prediction_from_targets(tasks, Y, Y[..., 16], Y[..., 16], self.cfg, lam_x, lam_g)
