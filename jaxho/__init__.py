@@ -7,7 +7,9 @@ The public API on one screen::
     planner = jaxho.HandoverPlanner(cfg)      # the NLP, built once
     sol = planner.solve(tasks[0])             # cold start -> Solution
     sur = jaxho.Surrogate.load()              # the shipped LSTMs (models/default)
-    sol = planner.solve(tasks[0], init=sur)   # warm start from the prediction
+    sol = planner.solve(tasks[0], init=sur)   # warm start from the prediction ([warm] preset)
+    near = jaxho.NearestMission.from_store(p) # the nearest stored mission, with its multipliers ([warm] preset)
+    near = jaxho.NearestMission.from_store(p) # nearest stored mission, with multipliers
     report = jaxho.feasibility.check(...)     # batched feasibility of any trajectories
     ds = jaxho.data.load("data/expert")       # an expert store, with .split()
     jaxho.plot_mission(sol, "mission.png")
@@ -39,6 +41,7 @@ from .layout import Layout
 from .ocp import build_nlp, variable_bounds
 from .planner import HandoverPlanner, Solution
 from .plots import plot_mission
+from .retrieval import NearestMission
 from .surrogate import Prediction, Surrogate
 from .tasks import make_task, sample_task, sample_tasks, split_task, validate_task
 
@@ -50,6 +53,7 @@ __all__ = [
     "HandoverPlanner",
     "JaxCallback",
     "Layout",
+    "NearestMission",
     "Prediction",
     "Solution",
     "Surrogate",

@@ -261,8 +261,12 @@ def sources_figure(res: dict[str, Any], path: str | Path) -> None:
     labels = ["cold", *res["sources"]]
     its = [[r.iterations for r in res["variants"][k] if r.success] for k in labels]
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.8))
-    ax[0].boxplot(its, vert=False, showfliers=True)
-    ax[0].set_yticks(range(1, len(labels) + 1), labels)
+    import inspect
+
+    horizontal = ({"orientation": "horizontal"} if "orientation" in inspect.signature(ax[0].boxplot).parameters
+                  else {"vert": False})  # matplotlib >= 3.10 renamed the argument
+    ax[0].boxplot(its, positions=range(len(labels)), showfliers=True, **horizontal)
+    ax[0].set_yticks(range(len(labels)), labels)
     ax[0].set_xscale("log")
     ax[0].set_xlabel("IPOPT iterations (solved runs)")
     ax[0].invert_yaxis()

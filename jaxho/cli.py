@@ -254,7 +254,7 @@ def cmd_demo(args) -> int:
           f"UAV {task[4:7].round(2)} -> {task[20:23].round(2)}")
     cold = planner.solve(task)
     warm = planner.solve(task, init=sur)
-    for name, s in (("cold", cold), ("warm", warm)):
+    for name, s in (("cold", cold), (f"warm (IPOPT preset {warm.info.get('preset')})", warm)):
         print(f"{name}: {s.status}, {s.iterations} iterations, {s.total_time:.3f} s "
               f"(inference + guess {1e3 * s.init_time:.1f} ms), cost {s.cost['total']:.3f} "
               f"(time {s.cost['time']:.2f}, kappa {s.cost['kappa']:.2f}, state {s.cost['state']:.2f}), "

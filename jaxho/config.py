@@ -140,6 +140,7 @@ class TrainingConfig:
     plateau_rtol: float
     plateau_min_scale: float
     seed: int
+    mirror_y: bool  # augment the training split with its mirror images y -> -y (relative frame)
 
 
 @dataclass(frozen=True)
@@ -307,6 +308,9 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
     return Config(**{name: _build(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
 
 
+#: keys added after results were first stored, with the value that reproduces the older behaviour
+_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False}}
+
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
 RUNTIME_SECTIONS = ("warm", "benchmark")
 
@@ -314,7 +318,10 @@ RUNTIME_SECTIONS = ("warm", "benchmark")
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:
     """The config recorded beside a result (a store, a model): its own sections, with the runtime
     sections and any section added to jaxho after it was made taken from ``configs/default.toml``."""
-    raw = {**load_config().to_dict(), **{k: v for k, v in stored.items() if k not in RUNTIME_SECTIONS}}
+    raw = load_config().to_dict()
+    for k, v in stored.items():
+        if k not in RUNTIME_SECTIONS:
+            raw[k] = {**_OPTIONAL.get(k, {}), **v}
     return config_from_dict(raw, source=source)
 
 

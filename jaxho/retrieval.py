@@ -94,3 +94,22 @@ class NearestMission:
         lam_x = None if self.lam_x is None else self.lam_x[best]
         lam_g = None if self.lam_g is None else self.lam_g[best]
         return prediction_from_targets(tasks, Y, Y[..., 16], Y[..., 16], self.cfg, lam_x, lam_g)
+
+
+class WithMultipliers:
+    """A primal source (e.g. the surrogate) with the multipliers of the nearest stored mission.
+
+    >>> planner.solve(task, init=WithMultipliers(sur, nearest))   # primal-dual warm start
+    """
+
+    def __init__(self, primal, duals: NearestMission):
+        if duals.lam_x is None or duals.lam_g is None:
+            raise ValueError("the dual source holds no multipliers (a primal_only() bank?)")
+        self.primal, self.duals = primal, duals
+        self.source = f"{getattr(primal, 'source', 'surrogate')}+duals"
+
+    def predict(self, tasks) -> Prediction:
+        pred = self.primal.predict(tasks)
+        best, _ = self.duals.query(pred.tasks)
+        pred.lam_x, pred.lam_g = self.duals.lam_x[best], self.duals.lam_g[best]
+        return pred

@@ -24,9 +24,16 @@ def _test_config(tmp: Path) -> tuple[Path, object]:
     raw["data"].update({"commit_every": 2, "commit_seconds": 0.2, "chunk": 8})
     path = tmp / "cfg.toml"
     lines = []
+
+    def table(name, vals):
+        lines.append(f"[{name}]")
+        lines.extend(f"{k} = {json.dumps(v)}" for k, v in vals.items() if not isinstance(v, dict))
+        for k, v in vals.items():
+            if isinstance(v, dict):
+                table(f"{name}.{k}", v)
+
     for section, vals in raw.items():
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in vals.items()]
+        table(section, vals)
     path.write_text("\n".join(lines) + "\n")
     return path, config_from_dict(raw)
 

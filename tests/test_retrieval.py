@@ -77,3 +77,17 @@ def test_ood_tasks_lie_outside_the_training_box_and_inside_the_wide_one(cfg):
     xy = t[:, [0, 1, 4, 5, 16, 17, 20, 21]]
     assert xy.min() >= lo and xy.max() <= hi and xy.min() < 0 and xy.max() > 4
     np.testing.assert_array_equal(t, sample_ood_tasks(200, 5, cfg))
+
+
+def test_with_multipliers_puts_the_neighbours_duals_on_another_prediction(bank, cfg):
+    from jaxho.retrieval import WithMultipliers
+
+    tasks = sample_tasks(3, 21, cfg)
+    both = WithMultipliers(bank.primal_only(), bank)
+    pred = both.predict(tasks)
+    best, _ = bank.query(tasks)
+    np.testing.assert_array_equal(pred.lam_x, bank.lam_x[best])
+    np.testing.assert_array_equal(pred.lam_g, bank.lam_g[best])
+    assert pred.x_uav.shape == (3, 41, 12) and both.source == "nearest+duals"
+    with pytest.raises(ValueError, match="multipliers"):
+        WithMultipliers(bank, bank.primal_only())

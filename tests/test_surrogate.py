@@ -150,6 +150,8 @@ def test_save_then_load_predicts_identically(tiny_cfg, tmp_path):
     for f in ("x_uav", "x_ugv", "dt", "handover_index"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
     np.testing.assert_array_equal(a.x_uav[:, 40], tasks[:, 20:32])  # node N is the goal
+    np.testing.assert_array_equal(a.x_uav[:, 0], tasks[:, 4:16])  # node 0 is the start
+    np.testing.assert_array_equal(a.x_ugv[:, 0], tasks[:, 0:4])
     np.testing.assert_array_equal(b.x_ugv[:, 40], tasks[:, 16:20])
     assert np.all(a.dt >= tiny_cfg.nlp.dt_min) and np.all(a.dt <= tiny_cfg.nlp.dt_max)
     with pytest.raises(ValueError, match=r"tasks\[1\].*x_uav\(0\)\.z"):
@@ -172,3 +174,21 @@ def test_mismatched_missing_or_damaged_checkpoints_are_refused(tiny_cfg, tmp_pat
     (tmp_path / "broken" / "meta.json").write_text("{oops")
     with pytest.raises(CheckpointError, match="damaged"):
         Surrogate.load(tmp_path / "broken")
+
+
+def test_mirror_y_is_an_involution_about_the_anchor(small_store, cfg):
+    from jaxho.data import load
+    from jaxho.surrogate.features import anchor, mirror_y, tasks_to_relative
+
+    ds = load(small_store)
+    t, xa, xg = ds.tasks, ds.x_uav, ds.x_ugv
+    mt, ma, mg = mirror_y(t, xa, xg)
+    np.testing.assert_allclose(anchor(mt), anchor(t))
+    rel, mrel = tasks_to_relative(t), tasks_to_relative(mt)
+    np.testing.assert_allclose(mrel[:, [1, 5, 17, 21]], -rel[:, [1, 5, 17, 21]], atol=1e-12)
+    np.testing.assert_allclose(ma[..., 2], xa[..., 2])  # altitude kept
+    np.testing.assert_allclose(ma[..., 3], -xa[..., 3])  # roll flips
+    np.testing.assert_allclose(ma[..., 4], xa[..., 4])  # pitch kept
+    back = mirror_y(mt, ma, mg)
+    for a, b in zip(back, (t, xa, xg)):
+        np.testing.assert_allclose(a, b, atol=1e-12)

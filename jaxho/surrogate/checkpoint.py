@@ -91,7 +91,7 @@ class TrainingCheckpoints:
         try:
             out = self.mngr.restore(epoch, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
                                                                    meta=ocp.args.JsonRestore()))
-        except Exception as e:
+        except Exception as e:  # Orbax raises many types for a damaged directory
             raise CheckpointError(f"cannot restore training checkpoint {self.dir / str(epoch)}: {e}") from e
         meta = dict(out["meta"])
         if meta.get("format") != FORMAT:

@@ -82,3 +82,29 @@ class Normalizer:
         if mean.shape != std.shape or mean.ndim != 1 or np.any(std <= 0) or not np.all(np.isfinite(mean)):
             raise ValueError("normalisation statistics are malformed")
         return cls(mean, std)
+
+
+#: sign of each state entry under the reflection y -> -y: UAV [p, (roll, pitch, yaw), v, w_B], UGV [x, y, vx, vy]
+UAV_MIRROR = np.array([1, -1, 1, -1, 1, -1, 1, -1, 1, -1, 1, -1], dtype=float)
+UGV_MIRROR = np.array([1, -1, 1, -1], dtype=float)
+
+
+def mirror_y(tasks: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The missions reflected about the line ``y = y_uav,0`` (their anchor's): ``y, roll, yaw, v_y,
+    w_x, w_z`` of the UAV and ``y, v_y`` of the UGV change sign about it; dt is unchanged.
+
+    The NLP is symmetric under this reflection up to the rotor mixer's yaw term, so a mirrored optimum
+    is (nearly) an optimum of the mirrored task: extra training data at no solver cost.
+    """
+    y0 = anchor(tasks)[:, 1]
+
+    def flip(x, signs, ycol, c):
+        out = x * signs
+        out[..., ycol] += 2.0 * c
+        return out
+
+    t = tasks.copy()
+    for sl, signs in ((slice(0, 4), UGV_MIRROR), (slice(4, 16), UAV_MIRROR), (slice(16, 20), UGV_MIRROR),
+                      (slice(20, 32), UAV_MIRROR)):
+        t[:, sl] = flip(tasks[:, sl], signs, 1, y0)
+    return t, flip(x_uav, UAV_MIRROR, 1, y0[:, None]), flip(x_ugv, UGV_MIRROR, 1, y0[:, None])

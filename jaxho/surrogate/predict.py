@@ -22,7 +22,7 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "default"
 
 @dataclass
 class Prediction:
-    """Absolute-frame trajectories for ``n`` tasks; node ``N`` is the task's goal.
+    """Absolute-frame trajectories for ``n`` tasks; node 0 is the task's start, node ``N`` its goal.
 
     ``dt`` is the mean of the two networks' step predictions, clipped to the dt box; ``handover_index``
     is ``argmin_k`` of the predicted squared handover distance ``distance_sq (n, N)``.
@@ -52,11 +52,12 @@ def prediction_from_targets(tasks: np.ndarray, Y: np.ndarray, dt_uav: np.ndarray
                             cfg: Config, lam_x=None, lam_g=None) -> Prediction:
     """Relative-frame targets ``Y (n, N, 17)`` of ``tasks`` -> an absolute-frame :class:`Prediction`.
 
-    The anchor is added back, node ``N`` is the task's goal, ``dt`` the clipped mean of the two step
+    The anchor is added back, node 0 is the task's start and node ``N`` its goal, ``dt`` the clipped mean of the two step
     predictions and the handover index the argmin of the predicted squared handover distance.
     """
     N = cfg.nlp.horizon
     xa, xg, _ = split_targets(Y, anchor(tasks))
+    xa[:, 0], xg[:, 0] = tasks[:, SLICES["uav_start"]], tasks[:, SLICES["ugv_start"]]  # known: the task's
     xa = np.concatenate([xa, tasks[:, None, SLICES["uav_goal"]]], axis=1)
     xg = np.concatenate([xg, tasks[:, None, SLICES["ugv_goal"]]], axis=1)
     d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], cfg.nlp.handover_height))

@@ -22,7 +22,7 @@ from flax import nnx
 
 from ..config import Config, TrainingConfig, config_from_dict
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import UAV_Y, UGV_Y, Normalizer, anchor, make_targets, tasks_to_relative
+from .features import mirror_y, UAV_Y, UGV_Y, Normalizer, anchor, make_targets, tasks_to_relative
 from .model import SubNet
 
 ROBOTS: dict[str, np.ndarray] = {"uav": UAV_Y, "ugv": UGV_Y}
@@ -174,10 +174,15 @@ def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: 
         raise ValueError(f"{data}: need at least one training and one validation mission, have {len(tr)} and {len(va)}")
     norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor)
 
-    def part(idx):
-        return prepare(ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.handover_index[idx], norm_tau, norm_y)
+    def part(idx, mirror=False):
+        tasks, xa, xg, dt, g = ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.handover_index[idx]
+        if mirror:  # the training split and its mirror images (validation stays real)
+            mt, ma, mg = mirror_y(tasks, xa, xg)
+            tasks, xa, xg = np.concatenate([tasks, mt]), np.concatenate([xa, ma]), np.concatenate([xg, mg])
+            dt, g = np.concatenate([dt, dt]), np.concatenate([g, g])
+        return prepare(tasks, xa, xg, dt, g, norm_tau, norm_y)
 
-    train_d, val_d = part(tr), part(va)
+    train_d, val_d = part(tr, t.mirror_y), part(va)
     fingerprint = ds.fingerprint()
     out = Path(out).resolve()
     meta_base = {"config": cfg.to_dict(), "dataset": str(ds.path), "dataset_fingerprint": fingerprint,
