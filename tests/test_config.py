@@ -11,7 +11,8 @@ def test_defaults_hold_the_spec_numbers(cfg):
     assert cfg.uav.hover_thrust == pytest.approx(1.659 * 9.81 / 4)
     assert (cfg.nlp.w_time, cfg.nlp.w_kappa, cfg.nlp.w_state) == (10.0, 1.0, 1.0)
     assert cfg.ipopt.options()["ipopt.tol"] == 1e-8 and cfg.ipopt.options()["ipopt.linear_solver"] == "mumps"
-    assert cfg.surrogate.hidden == 256 and cfg.training.epochs == 200 and cfg.training.learning_rate == 1e-3
+    assert cfg.surrogate.hidden == 256 and cfg.training.learning_rate == 1e-3
+    assert cfg.training.epochs == 60 and cfg.training.mirror_y  # the paper: 200 epochs, no mirror images
     assert cfg.training.batch_size == 64  # the paper's 256 gives 16 updates per epoch and underfits (README)
 
 

@@ -17,10 +17,10 @@ from jaxho.tasks import sample_tasks
 
 
 def test_p_tf_schedule(cfg):
-    paper = cfg.replace(training={"p_tf_decay": 0.75}).training  # SPEC section 4's schedule
+    paper = cfg.replace(training={"p_tf_decay": 0.75, "epochs": 200}).training  # SPEC section 4's schedule
     assert [p_tf(K, paper) for K in (0, 75, 150, 200)] == pytest.approx([1.0, 0.5, 0.1, 0.1])
     assert p_tf(30, paper) == pytest.approx(0.8)
-    t = cfg.training  # the shipped schedule reaches its floor at 0.25 K_max = 50 epochs
+    t = cfg.replace(training={"epochs": 200}).training  # the shipped decay: the floor at 0.25 K_max
     assert [p_tf(K, t) for K in (0, 25, 45, 50, 200)] == pytest.approx([1.0, 0.5, 0.1, 0.1, 0.1])
 
 
