@@ -122,7 +122,8 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
             it.set_postfix_str(f"cold {c.iterations} it {c.solve_time:.2f}s | warm {w.iterations} it {w.total_time:.2f}s")
     cold, warm = variants["cold"], variants[srcs[0][0]]
     return {"n": n, "seed": seed, "tasks": tasks, "cold": cold, "warm": warm, "solutions": solutions,
-            "variants": variants, "presets": presets, "table": table(cold, warm),
+            "variants": variants, "presets": presets, "source_presets": {label: which for label, _, which in srcs},
+            "table": table(cold, warm),
             "sources": {label: table(cold, runs) for label, runs in variants.items() if label != "cold"}}
 
 
@@ -197,7 +198,7 @@ def sources_markdown(res: dict[str, Any]) -> str:
                  "| 1.00x | 1.00x | - | - |")
     for label, T in res["sources"].items():
         W = T["warm"]
-        which = "cold" if "cold options" in label else ("dual" if "duals" in label else "primal")
+        which = res["source_presets"][label]
         lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
                      f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
                      f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "

@@ -42,6 +42,7 @@ class NearestMission:
         self.lam_x = None if lam_x is None else np.asarray(lam_x, dtype=np.float64)
         self.lam_g = None if lam_g is None else np.asarray(lam_g, dtype=np.float64)
         self.keys = tasks_to_relative(self.tasks)
+        self._keys_sq = np.sum(self.keys ** 2, axis=1)
         self.indices = np.arange(n) if indices is None else np.asarray(indices)
 
     @classmethod
@@ -73,10 +74,15 @@ class NearestMission:
 
     def query(self, tasks) -> tuple[np.ndarray, np.ndarray]:
         """Bank positions and relative-frame distances (m) of the nearest mission to each task."""
-        tasks = validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
+        return self._nearest(self._validated(tasks))
+
+    def _validated(self, tasks) -> np.ndarray:
+        return validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
+
+    def _nearest(self, tasks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = tasks_to_relative(tasks)
         # |q - k|^2 = |q|^2 - 2 q.k + |k|^2, in blocks so that 10^4 x 10^4 queries stay small
-        kk = np.sum(self.keys ** 2, axis=1)
+        kk = self._keys_sq
         best = np.empty(len(q), dtype=np.int64)
         dist = np.empty(len(q))
         for s in range(0, len(q), 1024):
@@ -88,8 +94,8 @@ class NearestMission:
 
     def predict(self, tasks) -> Prediction:
         """The nearest missions' trajectories moved to ``tasks``, with their multipliers."""
-        tasks = validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
-        best, _ = self.query(tasks)
+        tasks = self._validated(tasks)
+        best, _ = self._nearest(tasks)
         Y = self.Y[best]
         lam_x = None if self.lam_x is None else self.lam_x[best]
         lam_g = None if self.lam_g is None else self.lam_g[best]
@@ -109,7 +115,7 @@ class WithMultipliers:
         self.source = f"{getattr(primal, 'source', 'surrogate')}+duals"
 
     def predict(self, tasks) -> Prediction:
-        pred = self.primal.predict(tasks)
-        best, _ = self.duals.query(pred.tasks)
+        pred = self.primal.predict(tasks)  # validates the tasks
+        best, _ = self.duals._nearest(pred.tasks)
         pred.lam_x, pred.lam_g = self.duals.lam_x[best], self.duals.lam_g[best]
         return pred

@@ -20,6 +20,9 @@ SLICES = {
     "ugv_goal": slice(16, 20),
     "uav_goal": slice(20, 32),
 }
+#: columns of the x, y of both robots' start and goal, and of the UAV's start and goal altitude
+TASK_XY = np.array([SLICES[k].start + i for k in SLICES for i in (0, 1)])
+TASK_Z = np.array([SLICES["uav_start"].start + 2, SLICES["uav_goal"].start + 2])
 ENTRY_NAMES: tuple[str, ...] = (
     tuple(f"x_ugv(0).{n}" for n in UGV_NAMES)
     + tuple(f"x_uav(0).{n}" for n in UAV_NAMES)
@@ -73,8 +76,7 @@ def in_distribution(tasks, cfg: Config) -> np.ndarray:
     tasks = np.atleast_2d(np.asarray(tasks, dtype=np.float64))
     lo, hi = cfg.tasks.xy
     zlo, zhi = cfg.tasks.uav_z
-    xy = tasks[:, [0, 1, 4, 5, 16, 17, 20, 21]]
-    z = tasks[:, [6, 22]]
+    xy, z = tasks[:, TASK_XY], tasks[:, TASK_Z]
     return np.all((xy >= lo) & (xy <= hi), axis=1) & np.all((z >= zlo) & (z <= zhi), axis=1)
 
 

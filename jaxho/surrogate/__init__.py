@@ -5,14 +5,5 @@ from .model import SubNet
 from .predict import DEFAULT_MODEL, Prediction, Surrogate, accuracy
 from .train import loss_weights, p_tf, train
 
-__all__ = [
-           "DEFAULT_MODEL",
-           "CheckpointError",
-           "Prediction",
-           "SubNet",
-           "Surrogate",
-           "accuracy",
-           "loss_weights",
-           "p_tf",
-           "train",
-]
+__all__ = ["DEFAULT_MODEL", "CheckpointError", "Prediction", "SubNet", "Surrogate", "accuracy", "loss_weights",
+           "p_tf", "train"]

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# positions of the x, y coordinates in a task and in a target vector
-TASK_XY = np.array([0, 1, 4, 5, 16, 17, 20, 21])
+from ..tasks import SLICES, TASK_XY
+
+# positions of the x, y coordinates in a target vector (TASK_XY: in a task)
 Y_XY = np.array([0, 1, 12, 13])
 UAV_Y = np.r_[0:12, 16]  # the UAV subnetwork's outputs: its state and dt
 UGV_Y = np.r_[12:16, 16]  # the UGV subnetwork's outputs
@@ -98,13 +99,12 @@ def mirror_y(tasks: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray) -> tuple[n
     """
     y0 = anchor(tasks)[:, 1]
 
-    def flip(x, signs, ycol, c):
+    def flip(x, signs, c):  # signs, then y -> 2 c - y
         out = x * signs
-        out[..., ycol] += 2.0 * c
+        out[..., 1] += 2.0 * c
         return out
 
     t = tasks.copy()
-    for sl, signs in ((slice(0, 4), UGV_MIRROR), (slice(4, 16), UAV_MIRROR), (slice(16, 20), UGV_MIRROR),
-                      (slice(20, 32), UAV_MIRROR)):
-        t[:, sl] = flip(tasks[:, sl], signs, 1, y0)
-    return t, flip(x_uav, UAV_MIRROR, 1, y0[:, None]), flip(x_ugv, UGV_MIRROR, 1, y0[:, None])
+    for name, sl in SLICES.items():
+        t[:, sl] = flip(tasks[:, sl], UAV_MIRROR if name.startswith("uav") else UGV_MIRROR, y0)
+    return t, flip(x_uav, UAV_MIRROR, y0[:, None]), flip(x_ugv, UGV_MIRROR, y0[:, None])

@@ -20,9 +20,9 @@ import numpy as np
 import optax
 from flax import nnx
 
-from ..config import Config, TrainingConfig, config_from_dict
+from ..config import Config, TrainingConfig, config_from_stored
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import mirror_y, UAV_Y, UGV_Y, Normalizer, anchor, make_targets, tasks_to_relative
+from .features import UAV_Y, UGV_Y, Normalizer, anchor, make_targets, mirror_y, tasks_to_relative
 from .model import SubNet
 
 ROBOTS: dict[str, np.ndarray] = {"uav": UAV_Y, "ugv": UGV_Y}
@@ -215,7 +215,7 @@ def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> None:
     if meta.get("dataset_fingerprint") != fingerprint:
         raise CheckpointError(f"{where} holds a run on another dataset ({meta.get('dataset_fingerprint')}, "
                               f"this one is {fingerprint}); use a new --out")
-    stored = config_from_dict({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
+    stored = config_from_stored({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
     if _identity(stored) != _identity(cfg):
         raise CheckpointError(f"{where} holds a run with other [surrogate]/[training] settings; use a new --out")
 
