@@ -296,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_data_summary)
 
     t = sub.add_parser("train", help="train the two LSTM subnetworks on an expert store (resumable)")
-    t.add_argument("--data", required=True, help="expert store directory")
+    t.add_argument("--data", required=True, nargs="+", help="expert store directory (several: stores of one problem from different seeds)")
     t.add_argument("--out", required=True, help="run directory: checkpoints, curves, model/")
     t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs)")
     t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
@@ -307,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("benchmark", help="the paper's Table 1: cold vs warm on tasks unseen in training")
     b.add_argument("--n", type=int, default=None, help="tasks (default: config benchmark.n)")
     b.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.seed, or ood_seed)")
-    b.add_argument("--data", default=None, help="an expert store: adds nearest-mission retrieval (its training split)")
+    b.add_argument("--data", default=None, nargs="+", help="expert store(s): adds nearest-mission retrieval (the training split)")
     b.add_argument("--oracle", action="store_true", help="add the oracle rows (warm from the cold solution itself)")
     b.add_argument("--ood", action="store_true", help="out-of-distribution tasks ([benchmark] ood_xy, ood_uav_z)")
     b.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")

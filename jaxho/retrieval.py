@@ -46,8 +46,8 @@ class NearestMission:
         self.indices = np.arange(n) if indices is None else np.asarray(indices)
 
     @classmethod
-    def from_store(cls, path: str | Path, split: str = "train") -> NearestMission:
-        """The missions of one split (``"train"``, ``"val"``, ``"test"`` or ``"all"``) of a store."""
+    def from_store(cls, path: str | Path | list, split: str = "train") -> NearestMission:
+        """The missions of one split (``"train"``, ``"val"``, ``"test"`` or ``"all"``) of a store (or of several, as :func:`jaxho.data.load` reads them)."""
         from .data import load
 
         ds = load(path)

@@ -174,6 +174,27 @@ def test_missing_and_damaged_stores_are_clear_errors(tmp_path, killed_and_resume
         load(bad)
 
 
+def test_stores_of_one_problem_read_as_one_dataset_each_keeping_its_split(killed_and_resumed, small_store, cfg, tmp_path):
+    out, *_ = killed_and_resumed
+    a, b = load(out), load(small_store)
+    ab = load([out, small_store])
+    assert len(ab) == len(a) + len(b) and [s for _, s, _ in ab.parts] == [SEED, b.seed]
+    np.testing.assert_array_equal(ab.tasks, np.concatenate([a.tasks, b.tasks]))
+    np.testing.assert_array_equal(ab.lam_g, np.concatenate([a.lam_g, b.lam_g]))
+    sa, sb, sab = a.split(), b.split(), ab.split()
+    for k in sab:  # each store keeps its own split: its test missions never move into training
+        np.testing.assert_array_equal(sab[k], np.concatenate([sa[k], sb[k] + len(a)]))
+    assert ab.fingerprint() not in (a.fingerprint(), b.fingerprint())
+    assert load([out]).fingerprint() == a.fingerprint()
+    with pytest.raises(StoreError, match="same tasks"):
+        load([out, out])
+    other = Store.open(tmp_path / "other", cfg=cfg.replace(nlp={"w_time": 5.0}), seed=99, create=True)
+    with pytest.raises(StoreError, match="different problems.*w_time"):
+        load([small_store, other.path])
+    with pytest.raises(ValueError, match="no expert store"):
+        load([])
+
+
 def test_data_summary_cli(killed_and_resumed, tmp_path, capsys):
     from jaxho.cli import main
 

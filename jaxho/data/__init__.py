@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from ..config import Config
 from .generate import generate, solve_attempt
-from .store import STATUSES, Store, StoreError
+from .store import IDENTITY_SECTIONS, STATUSES, Store, StoreError, _diff
 
 __all__ = ["STATUSES", "Dataset", "Store", "StoreError", "generate", "load", "solve_attempt"]
 
@@ -20,16 +21,20 @@ ARRAYS = ("task", "task_index", "success", "status", "iterations", "solve_time",
 
 @dataclass
 class Dataset:
-    """All committed attempts of a store as numpy arrays (first axis = attempt).
+    """All committed attempts of one store, or of several stores of one problem, as numpy arrays
+    (first axis = attempt).
 
     ``tasks`` is an alias of ``task``; ``status`` holds IPOPT status codes, ``status_names`` the
     strings. :meth:`split` gives the deterministic train/validation/test split over the successes.
+    ``parts`` lists ``(path, seed, attempts)`` of every store in the order of the arrays; ``path``
+    and ``seed`` are the first store's.
     """
 
     path: Path
     config: Config
     seed: int
     arrays: dict[str, np.ndarray] = field(repr=False)
+    parts: tuple[tuple[Path, int, int], ...] = ()
 
     def __getattr__(self, name):
         arrays = self.__dict__.get("arrays", {})
@@ -50,20 +55,25 @@ class Dataset:
     def n_success(self) -> int:
         return int(self.arrays["success"].sum())
 
+    @property
+    def paths(self) -> list[Path]:
+        return [p for p, _, _ in self.parts] or [self.path]
+
     def split(self) -> dict[str, np.ndarray]:
         """Attempt positions of ``train``, ``val`` and ``test``: successes only, by task, fixed by
-        ``config.data.split_seed`` and the attempt indices (not by the order of generation)."""
-        ok = np.flatnonzero(self.arrays["success"])
-        idx = self.arrays["task_index"][ok]
-        # each success gets a key from (split_seed, attempt index): a split that only depends on which
-        # tasks are in the store
-        keys = np.array([_key(self.config.data.split_seed, int(i)) for i in idx])
-        order = ok[np.argsort(keys, kind="stable")]
-        f_train, f_val, _ = self.config.data.split
-        n_train = int(round(f_train * len(order)))
-        n_val = int(round(f_val * len(order)))
-        return {"train": np.sort(order[:n_train]), "val": np.sort(order[n_train:n_train + n_val]),
-                "test": np.sort(order[n_train + n_val:])}
+        ``config.data.split_seed`` and the attempt indices (not by the order of generation).
+
+        Several stores are split each on its own and the parts joined, so a store's test missions
+        stay test missions whatever it is combined with."""
+        parts = self.parts or ((self.path, self.seed, len(self)),)
+        out: dict[str, list[np.ndarray]] = {"train": [], "val": [], "test": []}
+        start = 0
+        for _, _, n in parts:
+            for k, v in _split(self.arrays["success"][start:start + n], self.arrays["task_index"][start:start + n],
+                               self.config).items():
+                out[k].append(v + start)
+            start += n
+        return {k: np.concatenate(v) for k, v in out.items()}
 
     def fingerprint(self) -> str:
         """A hash of the stored tasks and trajectories of the successes (what a model is trained on)."""
@@ -78,7 +88,41 @@ def _key(seed: int, index: int) -> int:
     return int.from_bytes(hashlib.sha256(f"{seed}:{index}".encode()).digest()[:8], "little")
 
 
-def load(path: str | Path) -> Dataset:
-    """Read every committed attempt of the store at ``path``."""
-    store = Store.open(path)
-    return Dataset(store.path, store.cfg, store.seed, {name: store.read(name) for name in ARRAYS})
+def _split(success: np.ndarray, task_index: np.ndarray, cfg: Config) -> dict[str, np.ndarray]:
+    ok = np.flatnonzero(success)
+    # each success gets a key from (split_seed, attempt index): a split that only depends on which
+    # tasks are in the store
+    keys = np.array([_key(cfg.data.split_seed, int(i)) for i in task_index[ok]])
+    order = ok[np.argsort(keys, kind="stable")]
+    f_train, f_val, _ = cfg.data.split
+    n_train = int(round(f_train * len(order)))
+    n_val = int(round(f_val * len(order)))
+    return {"train": np.sort(order[:n_train]), "val": np.sort(order[n_train:n_train + n_val]),
+            "test": np.sort(order[n_train + n_val:])}
+
+
+def load(path: str | Path | Sequence[str | Path]) -> Dataset:
+    """Read every committed attempt of the store at ``path``.
+
+    A sequence of paths reads several stores as one dataset: they must hold the same problem (the
+    config sections a store is identified by) and come from different seeds (the same seed is the
+    same tasks); each keeps its own split (:meth:`Dataset.split`).
+    """
+    paths = [path] if isinstance(path, (str, Path)) else list(path)
+    if not paths:
+        raise ValueError("no expert store given")
+    stores = [Store.open(p) for p in paths]
+    first = stores[0]
+    for i, s in enumerate(stores[1:], 1):
+        if s.cfg.fingerprint(IDENTITY_SECTIONS) != first.cfg.fingerprint(IDENTITY_SECTIONS):
+            diff = _diff(first.cfg.to_dict(), s.cfg.to_dict())
+            raise StoreError(f"{s.path} and {first.path} hold different problems (differ in {diff}); "
+                             "they cannot be read as one dataset")
+        for t in stores[:i]:
+            if s.seed == t.seed:
+                raise StoreError(f"{s.path} and {t.path} were both made with seed {s.seed}, so they hold the "
+                                 "same tasks; combine stores of different seeds")
+    reads = [{name: s.read(name) for name in ARRAYS} for s in stores]
+    arrays = reads[0] if len(reads) == 1 else {n: np.concatenate([r[n] for r in reads]) for n in ARRAYS}
+    parts = tuple((s.path, s.seed, len(r["task_index"])) for s, r in zip(stores, reads))
+    return Dataset(first.path, first.cfg, first.seed, arrays, parts)

@@ -141,9 +141,9 @@ def _identity(cfg: Config) -> dict:
     return {k: d[k] for k in ("surrogate", "training")}
 
 
-def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: int | None = None,
+def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, epochs: int | None = None,
           progress: bool = True, stop_after: int | None = None, robots=None) -> dict[str, Any]:
-    """Train the subnetworks on the store at ``data``; checkpoints and the model go to ``out``.
+    """Train the subnetworks on the store at ``data`` (or several, see :func:`jaxho.data.load`); checkpoints and the model go to ``out``.
 
     Each robot's network is trained on its own (its own optimizer, plateau schedule and checkpoints
     in ``out/ckpt-<robot>``), one after the other, or only those in ``robots`` so that two processes
@@ -185,7 +185,7 @@ def train(data: str | Path, out: str | Path, cfg: Config | None = None, epochs: 
     train_d, val_d = part(tr, t.mirror_y), part(va)
     fingerprint = ds.fingerprint()
     out = Path(out).resolve()
-    meta_base = {"config": cfg.to_dict(), "dataset": str(ds.path), "dataset_fingerprint": fingerprint,
+    meta_base = {"config": cfg.to_dict(), "dataset": " + ".join(str(p) for p in ds.paths), "dataset_fingerprint": fingerprint,
                  "norm_tau": norm_tau.to_dict(), "norm_y": norm_y.to_dict()}
     models = build_models(cfg, t.seed, robots)
     histories, t_run = {}, time.perf_counter()
