@@ -7,6 +7,12 @@ mission-time error and handover-index error against the expert solutions (median
 Inference: ``Surrogate.predict`` on 1 and on 1024 tasks after compilation (median of repeats, one
 process). Training time per epoch comes from the model's training history. ``--write-metrics``
 writes ``metrics.json`` beside the model.
+
+``--spread M`` (default 100, 0 skips it) asks how unique the labels are: the first M test tasks are
+solved again from two other starts (the surrogate's prediction and the nearest training mission),
+and each new optimum is compared node by node with the stored cold optimum. Where two optima of
+equal cost differ by as much as the prediction does, the RMSE against one of them is bounded below
+by that spread, not by the network.
 """
 
 from __future__ import annotations
@@ -35,11 +41,41 @@ def timed(fn, repeats):
     return float(np.median(ts))
 
 
+def rms(a, b):
+    return np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=-1))
+
+
+def optimum_spread(ds, idx, sur, nearest, cfg) -> dict[str, dict[str, float]]:
+    """Medians over tasks ``idx``: each start's guess and its optimum against the stored cold optimum."""
+    from jaxho import HandoverPlanner
+
+    planner = HandoverPlanner(cfg)
+    tasks = ds.tasks[idx]
+    out = {}
+    for label, pred in (("surrogate", sur.predict(tasks)), ("nearest training mission", nearest.primal_only().predict(tasks))):
+        rows = []
+        for j, i in enumerate(idx):
+            sol = planner.solve(tasks[j], init=pred[j], fallback=False)
+            if not sol.success:
+                continue
+            rows.append([rms(pred.x_uav[j, :, :3], ds.x_uav[i, :, :3]), rms(pred.x_ugv[j, :, :2], ds.x_ugv[i, :, :2]),
+                         rms(sol.x_uav[:, :3], ds.x_uav[i, :, :3]), rms(sol.x_ugv[:, :2], ds.x_ugv[i, :, :2]),
+                         sol.cost["total"] / ds.cost[i].sum() - 1.0, sol.handover_index == ds.handover_index[i]])
+        a = np.array(rows, dtype=float)
+        out[label] = {"solved": len(rows), "tasks": len(idx),
+                      "guess_uav_rmse_m": float(np.median(a[:, 0])), "guess_ugv_rmse_m": float(np.median(a[:, 1])),
+                      "optimum_uav_rmse_m": float(np.median(a[:, 2])), "optimum_ugv_rmse_m": float(np.median(a[:, 3])),
+                      "median_cost_change": float(np.median(a[:, 4])), "same_handover": float(a[:, 5].mean()),
+                      "same_optimum_5cm": float(np.mean(a[:, 2] < 0.05))}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data", required=True)
+    ap.add_argument("--data", required=True, nargs="+", help="expert store(s); the test split of each")
     ap.add_argument("--model", default=None)
     ap.add_argument("--write-metrics", action="store_true")
+    ap.add_argument("--spread", type=int, default=100, help="test tasks for the optimum-spread study (0: skip)")
     args = ap.parse_args()
     sur = Surrogate.load(args.model)
     ds = load(args.data)
@@ -57,7 +93,7 @@ def main() -> None:
     train_time = sur.meta.get("train_time", {})
     per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
     rows = [[k, v["median"], v["mean"], v["p90"]] for k, v in acc.items()]
-    md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {args.data}; "
+    md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {' + '.join(args.data)}; "
           f"{machine()}.\n", "## Accuracy on the test split\n",
           markdown_table(["metric", "median", "mean", "p90"], rows), "", "## Time\n",
           markdown_table(["what", "value"], [
@@ -68,7 +104,22 @@ def main() -> None:
               *[[f"final validation loss (autoregressive), {r}", (final.get(r) or {}).get("val", float("nan"))]
                 for r in final],
           ])]
-    data = {"accuracy": acc, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
+    spread = {}
+    if args.spread > 0:
+        from jaxho import NearestMission
+
+        spread = optimum_spread(ds, te[:args.spread], sur, NearestMission.from_store(args.data, "train"), sur.cfg)
+        md += ["", f"## How unique are the labels? ({args.spread} test tasks solved again from two other starts)\n",
+               "Node-wise position RMSE against the stored cold optimum (median): of the start itself, and of the "
+               "optimum IPOPT reaches from it (default warm preset). `same optimum` = that optimum within 5 cm "
+               "of the cold one.\n",
+               markdown_table(["start", "solved", "start UAV [m]", "start UGV [m]", "its optimum UAV [m]",
+                               "its optimum UGV [m]", "median cost change", "same handover", "same optimum"],
+                              [[k, f"{v['solved']}/{v['tasks']}", v["guess_uav_rmse_m"], v["guess_ugv_rmse_m"],
+                                v["optimum_uav_rmse_m"], v["optimum_ugv_rmse_m"], f"{100 * v['median_cost_change']:+.3f} %",
+                                f"{100 * v['same_handover']:.0f} %", f"{100 * v['same_optimum_5cm']:.0f} %"]
+                               for k, v in spread.items()])]
+    data = {"accuracy": acc, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)

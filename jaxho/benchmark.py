@@ -69,8 +69,9 @@ def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any
     out = [("lstm, cold options (paper)", surrogate, "cold"), ("lstm", surrogate, "primal")]
     if nearest is not None:
         out += [("nearest", nearest.primal_only(), "primal"), ("nearest + duals", nearest, "dual")]
-    if oracle:
-        out += [("oracle", "oracle", "primal"), ("oracle + duals", "oracle+duals", "dual")]
+    if oracle:  # the exact cold optimum: under the cold options it bounds what any primal guess gets there
+        out += [("oracle, cold options (paper)", "oracle", "cold"), ("oracle", "oracle", "primal"),
+                ("oracle + duals", "oracle+duals", "dual")]
     return out
 
 
