@@ -191,6 +191,10 @@ def test_stores_of_one_problem_read_as_one_dataset_each_keeping_its_split(killed
     other = Store.open(tmp_path / "other", cfg=cfg.replace(nlp={"w_time": 5.0}), seed=99, create=True)
     with pytest.raises(StoreError, match="different problems.*w_time"):
         load([small_store, other.path])
+    resplit = Store.open(tmp_path / "resplit", cfg=cfg.replace(data={"split_seed": cfg.data.split_seed + 1}), seed=98,
+                         create=True)
+    with pytest.raises(StoreError, match="split differently"):
+        load([small_store, resplit.path])
     with pytest.raises(ValueError, match="no expert store"):
         load([])
 

@@ -118,6 +118,10 @@ def load(path: str | Path | Sequence[str | Path]) -> Dataset:
             diff = _diff(first.cfg.to_dict(), s.cfg.to_dict())
             raise StoreError(f"{s.path} and {first.path} hold different problems (differ in {diff}); "
                              "they cannot be read as one dataset")
+        if (s.cfg.data.split_seed, s.cfg.data.split) != (first.cfg.data.split_seed, first.cfg.data.split):
+            raise StoreError(f"{s.path} and {first.path} are split differently (data.split_seed, data.split: "
+                             f"{s.cfg.data.split_seed}, {s.cfg.data.split} vs {first.cfg.data.split_seed}, "
+                             f"{first.cfg.data.split}); read as one they would move missions between splits")
         for t in stores[:i]:
             if s.seed == t.seed:
                 raise StoreError(f"{s.path} and {t.path} were both made with seed {s.seed}, so they hold the "
