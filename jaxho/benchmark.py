@@ -36,18 +36,31 @@ class Run:
     cost_total: float
     handover_index: int
     init_source: str
+    max_violation: float = float("nan")  # worst RK2 defect, box violation or start/goal error of the solution
 
     @property
     def total_time(self) -> float:
         return self.solve_time + self.init_time
 
 
-def _run(i, sol, failed: bool = False) -> Run:
+def violation(sol, cfg) -> float:
+    """The largest RK2 defect (with the solution's own inputs), box violation or start/goal error."""
+    from .feasibility import check
+
+    if not np.all(np.isfinite(sol.w)):
+        return float("nan")
+    r = check(sol.task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
+    return float(max(np.max(getattr(r, f)) for f in ("defect_uav", "defect_ugv", "state_violation", "input_violation",
+                                                     "dt_violation", "start_error", "goal_error")))
+
+
+def _run(i, sol, failed: bool = False, cfg=None) -> Run:
     """One solve's record; ``failed`` marks a source that could not run (an oracle without an optimum)."""
     if failed:
         return Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
     return Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
-               sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source)
+               sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source,
+               violation(sol, cfg) if cfg is not None else float("nan"))
 
 
 def mean_ci(x, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -106,7 +119,7 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
         it = tqdm(it, desc=f"benchmark: cold and {len(srcs)} warm starts", unit="task")
     for i in it:
         c = planner.solve(tasks[i])
-        variants["cold"].append(_run(i, c))
+        variants["cold"].append(_run(i, c, cfg=cfg))
         first = None
         for label, init, which in srcs:
             if isinstance(init, str):
@@ -115,7 +128,7 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
                     variants[label].append(_run(i, c, failed=True))
                     continue
             w = planner.solve(tasks[i], init=init, preset=presets[which])
-            variants[label].append(_run(i, w))
+            variants[label].append(_run(i, w, cfg=cfg))
             first = w if first is None else first
         solutions.append((c, first))
         if progress:
@@ -138,6 +151,7 @@ def table(cold: list[Run], warm: list[Run]) -> dict[str, Any]:
             "iter_ci": mean_ci(it)[1:], "cost_time": float(np.mean([r.cost_time for r in ok])),
             "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
             "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
+            "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
         }
 
     C, W = rows(cold), rows(warm)
@@ -179,7 +193,9 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
               f"[{C['time_ci'][0]:.3f}, {C['time_ci'][1]:.3f}] s, warm [{W['time_ci'][0]:.3f}, {W['time_ci'][1]:.3f}] s",
               f"- median cost change warm vs cold: {100 * T['median_cost_change']:+.2f} %; same handover index on "
               f"{100 * T['same_handover']:.0f} % of the tasks; mean inference + guess time {1e3 * T['mean_init_time']:.1f} ms; "
-              f"cold fallbacks {T['fallbacks']}"]
+              f"cold fallbacks {T['fallbacks']}",
+              f"- worst RK2 defect, box violation or start/goal error of a solved run: cold {C['max_violation']:.1e}, "
+              f"warm {W['max_violation']:.1e}"]
     if len(res.get("sources", {})) > 1:
         lines += ["", sources_markdown(res)]
     return "\n".join(lines)
@@ -193,17 +209,18 @@ def sources_markdown(res: dict[str, Any]) -> str:
              f"multipliers `{pre.get('dual')}` (configs/default.toml [warm.presets]). Times include inference and "
              "guess construction; a failed warm solve is retried cold (counted in its time).\n",
              "| start | options | success | cold fallbacks | mean iterations | mean time [s] | speedup (ratio of means) "
-             "| median per-task speedup | median cost change | same handover |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| median per-task speedup | median cost change | same handover | worst violation |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     C = res["table"]["cold"]
     lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
-                 "| 1.00x | 1.00x | - | - |")
+                 f"| 1.00x | 1.00x | - | - | {C['max_violation']:.1e} |")
     for label, T in res["sources"].items():
         W = T["warm"]
         which = res["source_presets"][label]
         lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
                      f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
                      f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
-                     f"{100 * T['same_handover']:.0f} % |")
+                     f"{100 * T['same_handover']:.0f} % | {W['max_violation']:.1e} |")
     return "\n".join(lines)
 
 

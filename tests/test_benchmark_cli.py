@@ -24,6 +24,8 @@ def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, cap
     assert len(data["cold_runs"]) == 2 and len(data["warm_runs"]) == 2
     assert all(r["success"] for r in data["cold_runs"] + data["warm_runs"])  # warm falls back to cold if needed
     assert data["warm_runs"][0]["init_time"] > 0
+    assert all(0 <= r["max_violation"] < 1e-6 for r in data["cold_runs"] + data["warm_runs"])  # solutions are feasible
+    assert "worst RK2 defect" in text
     assert (out / "table1_iterations.png").stat().st_size > 10_000
     assert (out / "table1_mission.png").stat().st_size > 10_000
     fig = tmp_path / "demo.png"
@@ -36,3 +38,16 @@ def test_demo_and_benchmark_refuse_a_missing_model(tmp_path, capsys):
     assert main(["demo", "--model", str(tmp_path / "none")]) == 2
     assert main(["benchmark", "--n", "1", "--model", str(tmp_path / "none")]) == 2
     assert capsys.readouterr().err.count("no surrogate model") == 2
+
+
+def test_violation_finds_a_broken_solution(solved, cfg):
+    import copy
+
+    _, sol = solved[0]
+    assert bm.violation(sol, cfg) < 1e-6
+    bad = copy.deepcopy(sol)
+    bad.u_uav[10, 0] += 0.5  # one rotor off by 0.5 N on one step: that step's RK2 defect shows it
+    assert bm.violation(bad, cfg) > 1e-4
+    bad = copy.deepcopy(sol)
+    bad.x_ugv[0, 0] += 0.2  # the start moved
+    assert bm.violation(bad, cfg) >= 0.2 - 1e-9
