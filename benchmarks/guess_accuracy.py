@@ -25,6 +25,7 @@ single_thread()
 import numpy as np  # noqa: E402
 
 import jaxho  # noqa: E402
+from jaxho.surrogate.predict import rms  # noqa: E402
 
 ALPHAS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0)
 
@@ -54,7 +55,7 @@ def main() -> None:
             xa = (1 - a) * c.x_uav + a * pred.x_uav[j]
             xg = (1 - a) * c.x_ugv + a * pred.x_ugv[j]
             dt = (1 - a) * c.dt + a * pred.dt[j]
-            err = float(np.sqrt(np.mean(np.sum((xa[:, :3] - c.x_uav[:, :3]) ** 2, axis=-1))))
+            err = float(rms(xa[:, :3], c.x_uav[:, :3]))
             for d in ("primal", "duals"):
                 extra = {"lam_x": c.lam_x, "lam_g": c.lam_g} if d == "duals" else {}
                 w = planner.solve(task, init=SimpleNamespace(x_uav=xa, x_ugv=xg, dt=dt, **extra))

@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 import jaxho  # noqa: E402
 from jaxho.data import load  # noqa: E402
 from jaxho.surrogate import Surrogate, accuracy  # noqa: E402
+from jaxho.surrogate.predict import rms  # noqa: E402
 
 
 def timed(fn, repeats):
@@ -39,10 +40,6 @@ def timed(fn, repeats):
         fn()
         ts.append(time.perf_counter() - t0)
     return float(np.median(ts))
-
-
-def rms(a, b):
-    return np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=-1))
 
 
 def optimum_spread(ds, idx, sur, nearest, cfg) -> dict[str, dict[str, float]]:
@@ -108,7 +105,7 @@ def main() -> None:
     if args.spread > 0:
         from jaxho import NearestMission
 
-        spread = optimum_spread(ds, te[:args.spread], sur, NearestMission.from_store(args.data, "train"), sur.cfg)
+        spread = optimum_spread(ds, te[:args.spread], sur, NearestMission.from_dataset(ds, "train"), sur.cfg)
         md += ["", f"## How unique are the labels? ({args.spread} test tasks solved again from two other starts)\n",
                "Node-wise position RMSE against the stored cold optimum (median): of the start itself, and of the "
                "optimum IPOPT reaches from it (default warm preset). `same optimum` = that optimum within 5 cm "

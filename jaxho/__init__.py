@@ -9,7 +9,6 @@ The public API on one screen::
     sur = jaxho.Surrogate.load()              # the shipped LSTMs (models/default)
     sol = planner.solve(tasks[0], init=sur)   # warm start from the prediction ([warm] preset)
     near = jaxho.NearestMission.from_store(p) # the nearest stored mission, with its multipliers ([warm] preset)
-    near = jaxho.NearestMission.from_store(p) # nearest stored mission, with multipliers
     report = jaxho.feasibility.check(...)     # batched feasibility of any trajectories
     ds = jaxho.data.load("data/expert")       # an expert store, with .split()
     jaxho.plot_mission(sol, "mission.png")

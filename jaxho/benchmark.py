@@ -50,8 +50,7 @@ def violation(sol, cfg) -> float:
     if not np.all(np.isfinite(sol.w)):
         return float("nan")
     r = check(sol.task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
-    return float(max(np.max(getattr(r, f)) for f in ("defect_uav", "defect_ugv", "state_violation", "input_violation",
-                                                     "dt_violation", "start_error", "goal_error")))
+    return float(r.worst[0])
 
 
 def _run(i, sol, failed: bool = False, cfg=None) -> Run:

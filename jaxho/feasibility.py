@@ -42,12 +42,16 @@ class Report:
     def __len__(self) -> int:
         return len(self.defect_uav)
 
+    @property
+    def worst(self) -> np.ndarray:
+        """Per trajectory, the largest RK2 defect, box violation or start/goal error."""
+        return np.max(np.stack([self.defect_uav, self.defect_ugv, self.state_violation, self.input_violation,
+                                self.dt_violation, self.start_error, self.goal_error]), axis=0)
+
     def feasible(self, tol: float = 1e-6, handover_radius: float | None = None) -> np.ndarray:
         """Dynamics, boxes, start and goal within ``tol`` (and, if given, the handover distance within
         ``handover_radius``; the NLP's is ``sqrt(nu_max + delta_c)`` with the relaxed complementarity)."""
-        ok = ((self.defect_uav <= tol) & (self.defect_ugv <= tol) & (self.state_violation <= tol)
-              & (self.input_violation <= tol) & (self.dt_violation <= tol) & (self.start_error <= tol)
-              & (self.goal_error <= tol))
+        ok = self.worst <= tol
         if handover_radius is not None:
             ok &= self.handover_distance <= handover_radius + tol
         return ok

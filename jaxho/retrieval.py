@@ -50,7 +50,11 @@ class NearestMission:
         """The missions of one split (``"train"``, ``"val"``, ``"test"`` or ``"all"``) of a store (or of several, as :func:`jaxho.data.load` reads them)."""
         from .data import load
 
-        ds = load(path)
+        return cls.from_dataset(load(path), split)
+
+    @classmethod
+    def from_dataset(cls, ds, split: str = "train") -> NearestMission:
+        """The missions of one split of a loaded :class:`jaxho.data.Dataset`."""
         sp = ds.split()
         if split == "all":
             idx = np.sort(np.concatenate([sp[k] for k in ("train", "val", "test")]))

@@ -128,15 +128,17 @@ class Surrogate:
         return prediction_from_targets(tasks, Y[:n], dt_uav[:n], dt_ugv[:n], self.cfg)
 
 
+def rms(a, b) -> np.ndarray:
+    """Root mean square over the nodes (axis -2) of the Euclidean error (axis -1)."""
+    return np.sqrt(np.mean(np.sum((np.asarray(a) - np.asarray(b)) ** 2, axis=-1), axis=-1))
+
+
 def accuracy(pred: Prediction, x_uav, x_ugv, dt, handover_index) -> dict[str, dict[str, float]]:
     """Per-trajectory errors of a prediction against solutions, summarised by median and mean.
 
     Position RMSE over the nodes (3-D for the UAV, 2-D for the UGV), velocity RMSE, UAV attitude RMSE,
     relative mission-time error and absolute handover-index error.
     """
-    def rms(a, b):
-        return np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=-1))
-
     per = {
         "uav_position_rmse_m": rms(pred.x_uav[:, :, 0:3], x_uav[:, :, 0:3]),
         "ugv_position_rmse_m": rms(pred.x_ugv[:, :, 0:2], x_ugv[:, :, 0:2]),
