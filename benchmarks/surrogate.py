@@ -5,7 +5,8 @@
 Accuracy: per test mission, position RMSE of each robot, velocity and attitude RMSE, relative
 mission-time error and handover-index error against the expert solutions (median, mean, p90).
 Inference: ``Surrogate.predict`` on 1 and on 1024 tasks after compilation (median of repeats, one
-process). Training time per epoch comes from the model's training history. ``--write-metrics``
+process). Both for the configured ``[inference] reflections`` (the headline numbers: each task's
+prediction averaged with its mirror images') and for the network alone (``reflections=()``). Training time per epoch comes from the model's training history. ``--write-metrics``
 writes ``metrics.json`` beside the model.
 
 ``--spread M`` (default 100, 0 skips it) asks how unique the labels are: the first M test tasks are
@@ -79,20 +80,32 @@ def main() -> None:
     if ds.fingerprint() != sur.meta.get("dataset_fingerprint"):
         print(f"warning: the model was trained on dataset {sur.meta.get('dataset_fingerprint')}, this is {ds.fingerprint()}")
     te = ds.split()["test"]
-    pred = sur.predict(ds.tasks[te])
-    acc = accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te])
     one = jaxho.sample_tasks(1, 999, sur.cfg)
     many = jaxho.sample_tasks(1024, 999, sur.cfg)
-    t1 = timed(lambda: sur.predict(one), 50)
-    t1024 = timed(lambda: sur.predict(many), 10)
+    variants = {}  # reflections -> accuracy and times
+    for refl in dict.fromkeys([tuple(sur.cfg.inference.reflections), ()]):
+        pred = sur.predict(ds.tasks[te], reflections=refl)
+        variants[refl] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
+                          "predict_1_s": timed(lambda: sur.predict(one, reflections=refl), 50),
+                          "predict_1024_s": timed(lambda: sur.predict(many, reflections=refl), 10)}
+    head = variants[tuple(sur.cfg.inference.reflections)]
+    acc, t1, t1024 = head["accuracy"], head["predict_1_s"], head["predict_1024_s"]
     final = sur.meta.get("final") or {}
     epochs = sur.meta.get("epochs", {})
     train_time = sur.meta.get("train_time", {})
     per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
     rows = [[k, v["median"], v["mean"], v["p90"]] for k, v in acc.items()]
+    name = lambda r: f"reflections {list(r)}" + (" (configured)" if r == tuple(sur.cfg.inference.reflections) else "")  # noqa: E731
     md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {' + '.join(args.data)}; "
-          f"{machine()}.\n", "## Accuracy on the test split\n",
-          markdown_table(["metric", "median", "mean", "p90"], rows), "", "## Time\n",
+          f"{machine()}.\n", f"## Accuracy on the test split ({name(tuple(sur.cfg.inference.reflections))})\n",
+          markdown_table(["metric", "median", "mean", "p90"], rows), "",
+          "## Mirror images averaged vs the network alone\n",
+          markdown_table(["prediction", "UAV position [m]", "UGV position [m]", "mission time", "handover index",
+                          "1 task [ms]", "1024 tasks [ms]"],
+                         [[name(r), v["accuracy"]["uav_position_rmse_m"]["median"], v["accuracy"]["ugv_position_rmse_m"]["median"],
+                           v["accuracy"]["mission_time_rel_error"]["median"], v["accuracy"]["handover_index_error"]["median"],
+                           1e3 * v["predict_1_s"], 1e3 * v["predict_1024_s"]] for r, v in variants.items()]),
+          "", "## Time\n",
           markdown_table(["what", "value"], [
               ["predict 1 task [ms]", 1e3 * t1], ["predict 1024 tasks [ms]", 1e3 * t1024],
               *[[f"training time per epoch, {r} network [s]", v] for r, v in per_epoch.items()],
@@ -116,7 +129,8 @@ def main() -> None:
                                 v["optimum_uav_rmse_m"], v["optimum_ugv_rmse_m"], f"{100 * v['median_cost_change']:+.3f} %",
                                 f"{100 * v['same_handover']:.0f} %", f"{100 * v['same_optimum_5cm']:.0f} %"]
                                for k, v in spread.items()])]
-    data = {"accuracy": acc, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
+    data = {"accuracy": acc, "reflections": list(sur.cfg.inference.reflections),
+            "by_reflections": {",".join(r) or "none": v for r, v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)

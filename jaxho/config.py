@@ -21,8 +21,8 @@ import numpy as np
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
 
 
-def _tuple(x) -> tuple[float, ...]:
-    return tuple(float(v) for v in x)
+def _tuple(x) -> tuple:
+    return tuple(v if isinstance(v, str) else float(v) for v in x)
 
 
 @dataclass(frozen=True)
@@ -166,6 +166,18 @@ class WarmConfig:
 
 
 @dataclass(frozen=True)
+class InferenceConfig:
+    """How the surrogate predicts (a runtime setting, not part of a trained model).
+
+    ``reflections``: the task's mirror images (``"x"``, ``"y"``: reflection about the anchor) whose
+    predictions are reflected back and averaged with the task's own, over the group they generate
+    (``["x", "y"]``: 4 predictions per task); ``[]`` = the network alone.
+    """
+
+    reflections: tuple
+
+
+@dataclass(frozen=True)
 class BenchmarkConfig:
     """The Table 1 benchmark and the demo (SPEC section 7)."""
 
@@ -188,6 +200,7 @@ class Config:
     surrogate: SurrogateConfig
     training: TrainingConfig
     warm: WarmConfig
+    inference: InferenceConfig
     benchmark: BenchmarkConfig
     source: str = field(default="", compare=False)
 
@@ -216,7 +229,7 @@ class Config:
 
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
-             "warm": WarmConfig, "benchmark": BenchmarkConfig}
+             "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -282,6 +295,11 @@ def _check(obj, section: str) -> None:
                                  f"known: {sorted(names)}")
         if names.get("cold", ()) != ():
             raise ValueError("config [warm]: the 'cold' preset must stay empty (the cold start's options)")
+    if isinstance(obj, InferenceConfig):
+        bad = [r for r in obj.reflections if r not in ("x", "y")]
+        if bad or len(set(obj.reflections)) != len(obj.reflections):
+            raise ValueError(f"config [inference]: reflections must be distinct names from ['x', 'y'], "
+                             f"got {list(obj.reflections)}")
     for lo, hi, what in _boxes(obj):
         if np.any(np.asarray(lo) > np.asarray(hi)):
             raise ValueError(f"config [{section}]: {what} has a lower bound above its upper bound")
@@ -312,7 +330,7 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False}}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "benchmark")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:

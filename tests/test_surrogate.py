@@ -192,3 +192,65 @@ def test_mirror_y_is_an_involution_about_the_anchor(small_store, cfg):
     back = mirror_y(mt, ma, mg)
     for a, b in zip(back, (t, xa, xg)):
         np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_reflections_are_exact_symmetries_of_the_dynamics(cfg, axis):
+    """With its rotors permuted, the reflected quadrotor obeys the reflected ODE (yaw torque included),
+    and the UGV with its heading reflected; so the mirror images the surrogate averages over are real."""
+    from jaxho.dynamics import ugv_ode, uav_ode
+    from jaxho.surrogate.features import MIRRORS
+
+    _, s_uav, s_ugv, perm = MIRRORS[axis]
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        xa = rng.uniform(-1, 1, 12) * np.r_[3, 3, 3, 0.7, 0.7, 3, 2, 2, 1, 4, 4, 2]
+        ua = rng.uniform(0, cfg.uav.thrust_max, 4)
+        xg, f, zeta = rng.uniform(-1, 1, 4), rng.uniform(0, 25), rng.uniform(-np.pi, np.pi)
+        np.testing.assert_allclose(uav_ode(xa * s_uav, ua[perm], cfg.uav), np.asarray(uav_ode(xa, ua, cfg.uav)) * s_uav,
+                                   atol=1e-12)
+        zeta_m = -zeta if axis == "y" else np.pi - zeta
+        np.testing.assert_allclose(ugv_ode(xg * s_ugv, np.array([f, zeta_m]), cfg.ugv),
+                                   np.asarray(ugv_ode(xg, np.array([f, zeta]), cfg.ugv)) * s_ugv, atol=1e-12)
+    # and the permutation is not the identity: the unpermuted rotors break the identity
+    xa, ua = np.zeros(12), np.array([1.0, 2.0, 3.0, 5.0])
+    assert not np.allclose(uav_ode(xa * s_uav, ua, cfg.uav), np.asarray(uav_ode(xa, ua, cfg.uav)) * s_uav)
+
+
+def _centred_tasks(n, cfg, seed):
+    """Tasks whose mirror images about the anchor stay inside the boxes (anchor at the box centre)."""
+    t = sample_tasks(n, seed, cfg)
+    for c in (4, 5):  # the UAV start x, y; the other x-y are shifted along so the task stays the same
+        d = 2.0 - t[:, c]
+        for col in (c - 4, c, c + 12, c + 16):
+            t[:, col] += d
+    return np.clip(t, -1.9, 5.9)
+
+
+def test_symmetrised_prediction_is_the_average_of_the_reflected_predictions(tiny_cfg, tmp_path):
+    from jaxho.surrogate.features import reflect
+
+    models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
+    sur = Surrogate(models, nt, ny, tiny_cfg, {})
+    t = _centred_tasks(3, tiny_cfg, 21)
+    plain, mirrored = sur.predict(t, reflections=()), sur.predict(reflect(t, axis="y"), reflections=())
+    _, xa_back, xg_back = reflect(reflect(t, axis="y"), mirrored.x_uav, mirrored.x_ugv, axis="y")
+    sym = sur.predict(t, reflections=("y",))
+    np.testing.assert_allclose(sym.x_uav[:, 1:40], 0.5 * (plain.x_uav + xa_back)[:, 1:40], atol=1e-5)
+    np.testing.assert_allclose(sym.x_ugv[:, 1:40], 0.5 * (plain.x_ugv + xg_back)[:, 1:40], atol=1e-5)
+    np.testing.assert_allclose(sym.dt, np.clip(0.5 * (plain.dt_uav + plain.dt_ugv + mirrored.dt_uav + mirrored.dt_ugv) / 2,
+                                               tiny_cfg.nlp.dt_min, tiny_cfg.nlp.dt_max), atol=1e-6)
+    assert not np.allclose(plain.x_uav, sym.x_uav, atol=1e-3)  # the untrained network is not symmetric
+    # over the whole group the prediction is exactly equivariant: predict(mirror) = mirror(predict)
+    for axis in ("x", "y"):
+        p, q = sur.predict(t, reflections=("x", "y")), sur.predict(reflect(t, axis=axis), reflections=("x", "y"))
+        _, qa, qg = reflect(reflect(t, axis=axis), q.x_uav, q.x_ugv, axis=axis)
+        np.testing.assert_allclose(qa, p.x_uav, atol=1e-5)
+        np.testing.assert_allclose(qg, p.x_ugv, atol=1e-5)
+        np.testing.assert_allclose(q.dt, p.dt, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown reflection 'z'"):
+        sur.predict(t, reflections=("z",))
+    with pytest.raises(ValueError, match="repeat"):
+        sur.predict(t, reflections=("x", "x"))
+    with pytest.raises(ValueError, match=r"\[inference\]"):
+        tiny_cfg.replace(inference={"reflections": ["y", "q"]})

@@ -88,23 +88,64 @@ class Normalizer:
 #: sign of each state entry under the reflection y -> -y: UAV [p, (roll, pitch, yaw), v, w_B], UGV [x, y, vx, vy]
 UAV_MIRROR = np.array([1, -1, 1, -1, 1, -1, 1, -1, 1, -1, 1, -1], dtype=float)
 UGV_MIRROR = np.array([1, -1, 1, -1], dtype=float)
+#: ... and under x -> -x
+UAV_MIRROR_X = np.array([-1, 1, 1, 1, -1, -1, -1, 1, 1, 1, -1, -1], dtype=float)
+UGV_MIRROR_X = np.array([-1, 1, -1, 1], dtype=float)
+
+#: axis name -> (coordinate, UAV signs, UGV signs, rotor permutation). With its rotors permuted so,
+#: the reflected quadrotor obeys the reflected dynamics exactly (the yaw torque included), and the
+#: NLP's cost and boxes are symmetric except the absolute x-y box: a reflected optimum is an optimum
+#: of the reflected task wherever it stays inside that box.
+MIRRORS = {
+    "x": (0, UAV_MIRROR_X, UGV_MIRROR_X, np.array([3, 2, 1, 0])),
+    "y": (1, UAV_MIRROR, UGV_MIRROR, np.array([2, 3, 0, 1])),
+}
+
+
+def reflect(tasks: np.ndarray, x_uav: np.ndarray | None = None, x_ugv: np.ndarray | None = None, axis: str = "y"):
+    """Tasks (and, if given, trajectories) reflected about the anchor's line ``x = x_uav,0``
+    (``axis="x"``) or ``y = y_uav,0`` (``"y"``); an involution. Returns the tasks alone when no
+    trajectories are given, else ``(tasks, x_uav, x_ugv)``."""
+    if axis not in MIRRORS:
+        raise ValueError(f"unknown reflection {axis!r}; known: {sorted(MIRRORS)}")
+    i, s_uav, s_ugv, _ = MIRRORS[axis]
+    c = anchor(tasks)[:, i]
+
+    def flip(x, signs, c):  # signs, then the coordinate -> 2 c - coordinate
+        out = np.asarray(x, dtype=np.float64) * signs
+        out[..., i] += 2.0 * c
+        return out
+
+    t = np.array(tasks, dtype=np.float64, copy=True)
+    for name, sl in SLICES.items():
+        t[:, sl] = flip(tasks[:, sl], s_uav if name.startswith("uav") else s_ugv, c)
+    if x_uav is None and x_ugv is None:
+        return t
+    return t, flip(x_uav, s_uav, c[:, None]), flip(x_ugv, s_ugv, c[:, None])
+
+
+def target_signs(axis: str) -> np.ndarray:
+    """``(17,)``: how a relative-frame target vector changes under the reflection (dt does not)."""
+    _, s_uav, s_ugv, _ = MIRRORS[axis]
+    return np.concatenate([s_uav, s_ugv, [1.0]])
+
+
+def reflection_group(axes) -> list[tuple[str, ...]]:
+    """Every combination of ``axes`` (the group they generate): ``["x", "y"] -> [(), (x,), (y,), (x, y)]``."""
+    axes = tuple(axes)
+    for a in axes:
+        if a not in MIRRORS:
+            raise ValueError(f"unknown reflection {a!r}; known: {sorted(MIRRORS)}")
+    if len(set(axes)) != len(axes):
+        raise ValueError(f"reflections repeat: {list(axes)}")
+    return [tuple(a for j, a in enumerate(axes) if m >> j & 1) for m in range(1 << len(axes))]
 
 
 def mirror_y(tasks: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The missions reflected about the line ``y = y_uav,0`` (their anchor's): ``y, roll, yaw, v_y,
     w_x, w_z`` of the UAV and ``y, v_y`` of the UGV change sign about it; dt is unchanged.
 
-    The NLP is symmetric under this reflection up to the rotor mixer's yaw term, so a mirrored optimum
-    is (nearly) an optimum of the mirrored task: extra training data at no solver cost.
+    The NLP is symmetric under this reflection (see :data:`MIRRORS`), so a mirrored optimum is an
+    optimum of the mirrored task: extra training data at no solver cost.
     """
-    y0 = anchor(tasks)[:, 1]
-
-    def flip(x, signs, c):  # signs, then y -> 2 c - y
-        out = x * signs
-        out[..., 1] += 2.0 * c
-        return out
-
-    t = tasks.copy()
-    for name, sl in SLICES.items():
-        t[:, sl] = flip(tasks[:, sl], UAV_MIRROR if name.startswith("uav") else UGV_MIRROR, y0)
-    return t, flip(x_uav, UAV_MIRROR, y0[:, None]), flip(x_ugv, UGV_MIRROR, y0[:, None])
+    return reflect(tasks, x_uav, x_ugv, "y")

@@ -14,7 +14,7 @@ from ..config import Config, config_from_stored
 from ..handover import distance_sq
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
-from .features import Normalizer, anchor, split_targets, tasks_to_relative
+from .features import Normalizer, anchor, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
 from .train import ROBOTS, build_models, first_token
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "default"
@@ -106,25 +106,44 @@ class Surrogate:
             assign(m, weights[r], f"{path}: {r} network")
         return cls(models, norm_tau, norm_y, cfg, meta)
 
-    def predict(self, tasks) -> Prediction:
-        """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes."""
+    def predict(self, tasks, reflections=None) -> Prediction:
+        """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
+
+        ``reflections`` (default ``[inference] reflections``): the mirror images of each task that
+        are predicted too, reflected back and averaged with its own prediction (see
+        :func:`~jaxho.surrogate.features.reflection_group`); ``()`` is the network alone.
+        """
         tasks = np.asarray(tasks, dtype=np.float64)
         if tasks.ndim == 1:
             tasks = tasks[None]
         tasks = validate_tasks(tasks, self.cfg)
+        group = reflection_group(self.cfg.inference.reflections if reflections is None else reflections)
         n = len(tasks)
         N = self.cfg.nlp.horizon
         size = 1 << max(0, (n - 1).bit_length())  # pad to a power of two: few compiled shapes
         pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
-        tau = self.norm_tau(tasks_to_relative(pad)).astype(np.float32)
-        in0 = first_token(pad, self.norm_y).astype(np.float32)
+        variants = []
+        for axes in group:  # the mirror images share the anchor, so the relative frame is common
+            t = pad
+            for a in axes:
+                t = reflect(t, axis=a)
+            variants.append(t)
+        stacked = np.concatenate(variants)
+        tau = self.norm_tau(tasks_to_relative(stacked)).astype(np.float32)
+        in0 = first_token(stacked, self.norm_y).astype(np.float32)
         out = self._run(self._states, tau, in0)
-        Y = np.zeros((size, N, 17))
         std, mean = self.norm_y.std, self.norm_y.mean
+        Yall = np.zeros((len(stacked), N, 17))
+        dts = {}
         for r, cols in ROBOTS.items():
-            Y[:, :, cols[:-1]] = np.asarray(out[r][..., :-1], dtype=np.float64) * std[cols[:-1]] + mean[cols[:-1]]
-        dt_uav = np.asarray(out["uav"][..., -1], dtype=np.float64) * std[16] + mean[16]
-        dt_ugv = np.asarray(out["ugv"][..., -1], dtype=np.float64) * std[16] + mean[16]
+            o = np.asarray(out[r], dtype=np.float64)
+            Yall[:, :, cols[:-1]] = o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]
+            dts[r] = (o[..., -1] * std[16] + mean[16]).reshape(len(group), size, N).mean(0)
+        Y = np.zeros((size, N, 17))
+        for j, axes in enumerate(group):  # reflect each image's prediction back and average
+            signs = np.prod([target_signs(a) for a in axes], axis=0) if axes else 1.0
+            Y += Yall[j * size:(j + 1) * size] * signs / len(group)
+        dt_uav, dt_ugv = dts["uav"], dts["ugv"]
         return prediction_from_targets(tasks, Y[:n], dt_uav[:n], dt_ugv[:n], self.cfg)
 
 
