@@ -6,8 +6,9 @@ Accuracy: per test mission, position RMSE of each robot, velocity and attitude R
 mission-time error and handover-index error against the expert solutions (median, mean, p90).
 Inference: ``Surrogate.predict`` on 1 and on 1024 tasks after compilation (median of repeats, one
 process). Both for the configured ``[inference] reflections`` (the headline numbers: each task's
-prediction averaged with its mirror images') and for the network alone (``reflections=()``). Training time per epoch comes from the model's training history. ``--write-metrics``
-writes ``metrics.json`` beside the model.
+prediction averaged with its mirror images') and for the network alone (``reflections=()``).
+Training time per epoch comes from the model's training history. ``--write-metrics`` writes
+``metrics.json`` beside the model.
 
 ``--spread M`` (default 100, 0 skips it) asks how unique the labels are: the first M test tasks are
 solved again from two other starts (the surrogate's prediction and the nearest training mission),
@@ -95,7 +96,9 @@ def main() -> None:
     train_time = sur.meta.get("train_time", {})
     per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
     rows = [[k, v["median"], v["mean"], v["p90"]] for k, v in acc.items()]
-    name = lambda r: f"reflections {list(r)}" + (" (configured)" if r == tuple(sur.cfg.inference.reflections) else "")  # noqa: E731
+    def name(r):
+        return f"reflections {list(r)}" + (" (configured)" if r == tuple(sur.cfg.inference.reflections) else "")
+
     md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {' + '.join(args.data)}; "
           f"{machine()}.\n", f"## Accuracy on the test split ({name(tuple(sur.cfg.inference.reflections))})\n",
           markdown_table(["metric", "median", "mean", "p90"], rows), "",

@@ -133,16 +133,15 @@ class Surrogate:
         in0 = first_token(stacked, self.norm_y).astype(np.float32)
         out = self._run(self._states, tau, in0)
         std, mean = self.norm_y.std, self.norm_y.mean
-        Yall = np.zeros((len(stacked), N, 17))
+        Yall = np.zeros((len(group), size, N, 17))
         dts = {}
         for r, cols in ROBOTS.items():
-            o = np.asarray(out[r], dtype=np.float64)
-            Yall[:, :, cols[:-1]] = o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]
-            dts[r] = (o[..., -1] * std[16] + mean[16]).reshape(len(group), size, N).mean(0)
-        Y = np.zeros((size, N, 17))
-        for j, axes in enumerate(group):  # reflect each image's prediction back and average
-            signs = np.prod([target_signs(a) for a in axes], axis=0) if axes else 1.0
-            Y += Yall[j * size:(j + 1) * size] * signs / len(group)
+            o = np.asarray(out[r], dtype=np.float64).reshape(len(group), size, N, len(cols))
+            Yall[..., cols[:-1]] = o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]
+            dts[r] = (o[..., -1] * std[16] + mean[16]).mean(0)
+        # reflect each image's prediction back (a sign per target entry), then average the images
+        signs = np.array([np.prod([target_signs(a) for a in axes] or [np.ones(17)], axis=0) for axes in group])
+        Y = (Yall * signs[:, None, None, :]).mean(0)
         dt_uav, dt_ugv = dts["uav"], dts["ugv"]
         return prediction_from_targets(tasks, Y[:n], dt_uav[:n], dt_ugv[:n], self.cfg)
 
