@@ -92,6 +92,7 @@ def main() -> None:
     head = variants[tuple(sur.cfg.inference.reflections)]
     acc, t1, t1024 = head["accuracy"], head["predict_1_s"], head["predict_1024_s"]
     final = sur.meta.get("final") or {}
+    exported = sur.meta.get("exported") or {}  # models exported before restore_best have no such record
     epochs = sur.meta.get("epochs", {})
     train_time = sur.meta.get("train_time", {})
     per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
@@ -116,6 +117,8 @@ def main() -> None:
               *[[f"total training time, {r} [min]", v / 60] for r, v in train_time.items()],
               *[[f"final validation loss (autoregressive), {r}", (final.get(r) or {}).get("val", float("nan"))]
                 for r in final],
+              *[[f"exported epoch, {r}", e["epoch"]] for r, e in exported.items() if e],
+              *[[f"exported validation loss, {r}", e["val"]] for r, e in exported.items() if e],
           ])]
     spread = {}
     if args.spread > 0:

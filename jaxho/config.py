@@ -141,6 +141,7 @@ class TrainingConfig:
     plateau_min_scale: float
     seed: int
     mirror_y: bool  # augment the training split with its mirror images y -> -y (relative frame)
+    restore_best: bool  # export the weights of the epoch with the lowest validation loss (else the last epoch's)
 
 
 @dataclass(frozen=True)
@@ -327,7 +328,7 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour
-_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False}}
+_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False}}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
 RUNTIME_SECTIONS = ("warm", "inference", "benchmark")

@@ -136,9 +136,15 @@ def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubN
             for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}
 
 
+#: [training] keys that choose what is exported, not how the networks are trained (a run may change them)
+_EXPORT_ONLY = ("restore_best",)
+
+
 def _identity(cfg: Config) -> dict:
     d = cfg.to_dict()
-    return {k: d[k] for k in ("surrogate", "training")}
+    ident = {k: d[k] for k in ("surrogate", "training")}
+    ident["training"] = {k: v for k, v in ident["training"].items() if k not in _EXPORT_ONLY}
+    return ident
 
 
 def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, epochs: int | None = None,
@@ -190,7 +196,7 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     models = build_models(cfg, t.seed, robots)
     histories, t_run = {}, time.perf_counter()
     for r in robots:
-        histories[r] = _train_robot(r, models[r], train_d, val_d, cfg, out / f"ckpt-{r}", meta_base, progress, stop_after)
+        histories[r] = _train_robot(r, models[r], train_d, val_d, cfg, out, meta_base, progress, stop_after)
     result = {"history": histories, "out": str(out), "train_time_this_run": time.perf_counter() - t_run,
               "dataset_fingerprint": fingerprint, "finished": False}
     # export once every network has finished (possibly trained by another process)
@@ -204,10 +210,12 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
                 final[r] = done
     if len(final) == len(ROBOTS):
         model_dir = out / "model"
+        exported = {r: (_restore_best(r, m, h, cfg, out, fingerprint) if t.restore_best else h[-1]["epoch"])
+                    for r, (m, h) in final.items()}
         export(model_dir, {r: m for r, (m, _) in final.items()}, cfg, norm_tau, norm_y, fingerprint,
-               {r: h for r, (_, h) in final.items()})
+               {r: h for r, (_, h) in final.items()}, exported=exported)
         plot_history({r: h for r, (_, h) in final.items()}, out / "training_curves.png")
-        result.update(finished=True, model=str(model_dir))
+        result.update(finished=True, model=str(model_dir), exported_epoch=exported)
     return result
 
 
@@ -218,6 +226,26 @@ def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> None:
     stored = config_from_stored({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
     if _identity(stored) != _identity(cfg):
         raise CheckpointError(f"{where} holds a run with other [surrogate]/[training] settings; use a new --out")
+
+
+def _best_dir(out: Path, r: str) -> Path:
+    """Where robot ``r``'s lowest-validation-loss weights are kept (one epoch, replaced atomically)."""
+    return out / f"best-{r}"
+
+
+def _restore_best(r: str, model: SubNet, history: list[dict], cfg: Config, out: Path, fingerprint: str) -> int:
+    """Load robot ``r``'s lowest-validation-loss weights into ``model``; the epoch they are from."""
+    best = TrainingCheckpoints(_best_dir(out, r), keep=1)
+    try:
+        epoch = best.latest()
+        if epoch is None:  # no finite validation loss was ever seen: keep the last epoch
+            return history[-1]["epoch"]
+        state, meta = best.restore(epoch)
+        _check_meta(meta, cfg, fingerprint, _best_dir(out, r))
+        assign(model, state["model"], f"{r} best weights")
+        return int(epoch)
+    finally:
+        best.close()
 
 
 def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
@@ -238,9 +266,16 @@ def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
         ckpts.close()
 
 
-def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg: Config, directory: Path,
+def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg: Config, out: Path,
                  meta_base: dict, progress: bool, stop_after: int | None) -> list[dict]:
+    """Train robot ``r``'s network up to ``training.epochs``, resuming from ``out/ckpt-<r>``.
+
+    Every epoch's full state goes to ``out/ckpt-<r>`` (the last two kept); whenever the validation
+    loss is the lowest so far, the weights also go to ``out/best-<r>`` (saved first, so a kill between
+    the two saves only repeats an epoch that reproduces the same loss).
+    """
     t = cfg.training
+    directory = out / f"ckpt-{r}"
     cols = ROBOTS[r]
     N = train_d.y.shape[1]
     w_val = loss_weights(val_d.g, N, t).astype(np.float32)
@@ -248,6 +283,8 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
     plateau = make_plateau(t)
     pstate = plateau.init(jnp.zeros(()))
     ckpts = TrainingCheckpoints(directory)
+    best = TrainingCheckpoints(_best_dir(out, r), keep=1)
+    best_val = np.inf
     history: list[dict] = []
     start = 1
     last = ckpts.latest()
@@ -259,6 +296,13 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
         pstate = jax.tree.map(jnp.asarray, type(pstate)(**state["plateau"]))
         history = list(meta["history"])
         start = last + 1
+        if best.latest() is not None:
+            _, bmeta = best.restore(best.latest())
+            _check_meta(bmeta, cfg, meta_base["dataset_fingerprint"], _best_dir(out, r))
+            best_val = float(bmeta["val"])
+        elif np.isfinite(history[-1]["val"]):  # a run begun before best weights were kept: its last epoch seeds them
+            best.save(last, {"model": state["model"]}, {**meta_base, "robot": r, "epoch": last, "val": history[-1]["val"]})
+            best_val = float(history[-1]["val"])
     robot_key = jax.random.fold_in(jax.random.key(t.seed), list(ROBOTS).index(r))
     tau_v, in0_v, y_v = val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols]
     bar = None
@@ -287,6 +331,9 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
             rec = {"epoch": K, "p_tf": p, "train": total / len(train_d), "val": val, "lr_scale": float(pstate.scale),
                    "time": time.perf_counter() - t_epoch}
             history.append(rec)
+            if val < best_val:
+                best.save(K, {"model": pure(model)}, {**meta_base, "robot": r, "epoch": K, "val": val})
+                best_val = val
             state = {"model": pure(model), "optimizer": pure(opt), "plateau": pstate._asdict()}
             ckpts.save(K, state, {**meta_base, "robot": r, "history": history})
             done_here += 1
@@ -297,20 +344,24 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
         if bar is not None:
             bar.close()
         ckpts.close()
+        best.close()
     return history
 
 
 def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normalizer, fingerprint: str,
-           history: dict[str, list[dict]], metrics: dict | None = None) -> Path:
+           history: dict[str, list[dict]], metrics: dict | None = None, exported: dict[str, int] | None = None) -> Path:
     """Write a shippable model: weights of both networks, statistics, config (no optimizer state).
 
-    ``history`` maps each robot to its per-epoch records (``epoch``, ``train``, ``val``, ``time``, ...).
+    ``history`` maps each robot to its per-epoch records (``epoch``, ``train``, ``val``, ``time``, ...);
+    ``exported`` the epoch each network's weights are from (default: its last).
     """
+    exported = {r: (h[-1]["epoch"] if h else 0) for r, h in history.items()} | (exported or {})
     weights = {r: nnx.to_pure_dict(nnx.state(m, nnx.Param)) for r, m in models.items()}
     meta = {"config": cfg.to_dict(), "norm_tau": norm_tau.to_dict(), "norm_y": norm_y.to_dict(),
             "dataset_fingerprint": fingerprint, "epochs": {r: len(h) for r, h in history.items()},
             "train_time": {r: float(sum(e["time"] for e in h)) for r, h in history.items()},
-            "final": {r: (h[-1] if h else None) for r, h in history.items()}}
+            "final": {r: (h[-1] if h else None) for r, h in history.items()},
+            "exported": {r: next((e for e in h if e["epoch"] == exported[r]), None) for r, h in history.items()}}
     if metrics is not None:
         meta["metrics"] = metrics
     return save_model(path, weights, meta)
