@@ -136,16 +136,21 @@ def test_export_takes_each_network_at_its_lowest_validation_loss(small_store, ti
     cfg = tiny_cfg.replace(training={"epochs": 4, "learning_rate": 3e-2})  # a large step: the loss is not monotone
     run = tmp_path / "run"
     snaps = {r: {} for r in ROBOTS}  # each epoch's weights, read back from the training checkpoints
-    for _ in range(4):
+    for K in range(1, 5):
         res = train(small_store, run, cfg=cfg, progress=False, stop_after=1)
         for r in ROBOTS:
             ck = TrainingCheckpoints(run / f"ckpt-{r}")
             snaps[r][ck.latest()] = ck.restore(ck.latest())[0]["model"]
             ck.close()
+        if K == 3:  # a copy as if begun before best weights were kept
+            shutil.copytree(run, tmp_path / "old", ignore=shutil.ignore_patterns("best-*"))
     assert res["finished"]
     val = {r: [h["val"] for h in res["history"][r]] for r in ROBOTS}
     best = {r: 1 + int(np.argmin(val[r])) for r in ROBOTS}
     assert res["exported_epoch"] == best and any(b != 4 for b in best.values()), val
+    # resuming it, the best of the epochs still kept (2 and 3) seeds the best weights
+    old = train(small_store, tmp_path / "old", cfg=cfg, progress=False)
+    assert old["exported_epoch"] == {r: 2 + int(np.argmin(val[r][1:])) for r in ROBOTS}
     weights, meta = load_model(run / "model")
     assert {r: meta["exported"][r]["epoch"] for r in ROBOTS} == best
     assert {r: meta["final"][r]["epoch"] for r in ROBOTS} == {r: 4 for r in ROBOTS}

@@ -80,6 +80,10 @@ class TrainingCheckpoints:
     def latest(self) -> int | None:
         return self.mngr.latest_step()
 
+    def epochs(self) -> list[int]:
+        """The epochs kept, oldest first."""
+        return sorted(self.mngr.all_steps())
+
     def save(self, epoch: int, state: dict, meta: dict) -> None:
         ocp = _ocp()
         self.mngr.save(epoch, args=ocp.args.Composite(state=ocp.args.StandardSave(state),

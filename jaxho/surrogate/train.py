@@ -300,9 +300,14 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
             _, bmeta = best.restore(best.latest())
             _check_meta(bmeta, cfg, meta_base["dataset_fingerprint"], _best_dir(out, r))
             best_val = float(bmeta["val"])
-        elif np.isfinite(history[-1]["val"]):  # a run begun before best weights were kept: its last epoch seeds them
-            best.save(last, {"model": state["model"]}, {**meta_base, "robot": r, "epoch": last, "val": history[-1]["val"]})
-            best_val = float(history[-1]["val"])
+        else:  # a run begun before best weights were kept: the best of its kept epochs seeds them
+            val_of = {h["epoch"]: h["val"] for h in history}
+            kept = [k for k in ckpts.epochs() if np.isfinite(val_of.get(k, np.nan))]
+            if kept:
+                k = min(kept, key=val_of.__getitem__)
+                seed = state if k == last else ckpts.restore(k)[0]
+                best.save(k, {"model": seed["model"]}, {**meta_base, "robot": r, "epoch": k, "val": val_of[k]})
+                best_val = float(val_of[k])
     robot_key = jax.random.fold_in(jax.random.key(t.seed), list(ROBOTS).index(r))
     tau_v, in0_v, y_v = val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols]
     bar = None
