@@ -172,10 +172,15 @@ class InferenceConfig:
 
     ``reflections``: the task's mirror images (``"x"``, ``"y"``: reflection about the anchor) whose
     predictions are reflected back and averaged with the task's own, over the group they generate
-    (``["x", "y"]``: 4 predictions per task); ``[]`` = the network alone.
+    (``["x", "y"]``: 4 predictions per task); ``[]`` = the network alone. ``matmul``: the type the
+    networks' matrix products read their operands in (``"float32"`` or ``"bfloat16"``; products
+    accumulate and every other operation stays in float32). ``chunk``: rows (images included) per
+    network call; larger batches run in chunks of this many (a power of two).
     """
 
     reflections: tuple
+    matmul: str
+    chunk: int
 
 
 @dataclass(frozen=True)
@@ -301,6 +306,10 @@ def _check(obj, section: str) -> None:
         if bad or len(set(obj.reflections)) != len(obj.reflections):
             raise ValueError(f"config [inference]: reflections must be distinct names from ['x', 'y'], "
                              f"got {list(obj.reflections)}")
+        if obj.matmul not in MATMUL_TYPES:
+            raise ValueError(f"config [inference]: matmul = {obj.matmul!r}; choose from {list(MATMUL_TYPES)}")
+        if obj.chunk < 1 or obj.chunk & (obj.chunk - 1):
+            raise ValueError(f"config [inference]: chunk = {obj.chunk} must be a power of two")
     for lo, hi, what in _boxes(obj):
         if np.any(np.asarray(lo) > np.asarray(hi)):
             raise ValueError(f"config [{section}]: {what} has a lower bound above its upper bound")
@@ -329,6 +338,9 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour
 _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False}}
+
+#: the operand types of the surrogate's matrix products (``[inference] matmul``)
+MATMUL_TYPES = ("float32", "bfloat16")
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
 RUNTIME_SECTIONS = ("warm", "inference", "benchmark")

@@ -289,3 +289,27 @@ def test_symmetrised_prediction_is_the_average_of_the_reflected_predictions(tiny
         sur.predict(t, reflections=("x", "x"))
     with pytest.raises(ValueError, match=r"\[inference\]"):
         tiny_cfg.replace(inference={"reflections": ["y", "q"]})
+
+
+def test_bfloat16_products_and_chunked_batches_agree_with_float32_in_one_call(tiny_cfg, tmp_path):
+    models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
+    t = _centred_tasks(40, tiny_cfg, 5)
+    whole = Surrogate(models, nt, ny, tiny_cfg.replace(inference={"chunk": 1024}), {})
+    ref = whole.predict(t, reflections=("x", "y"), matmul="float32")  # 4 x 64 rows in one call
+    # float32 in chunks of 16 rows: the same numbers
+    chunked = Surrogate(models, nt, ny, tiny_cfg.replace(inference={"chunk": 16}), {})
+    got = chunked.predict(t, reflections=("x", "y"), matmul="float32")
+    np.testing.assert_allclose(got.x_uav, ref.x_uav, atol=1e-5)
+    np.testing.assert_allclose(got.dt, ref.dt, atol=1e-6)
+    # bfloat16 operands: close to float32 (8 significant bits per operand, float32 sums), not equal
+    bf = chunked.predict(t, reflections=("x", "y"), matmul="bfloat16")
+    span = np.ptp(ref.x_uav, axis=(0, 1))
+    err = np.abs(bf.x_uav - ref.x_uav).max(axis=(0, 1)) / np.maximum(span, 1e-9)
+    assert 0 < err.max() < 0.02, err
+    np.testing.assert_allclose(bf.dt, ref.dt, rtol=0.02)
+    with pytest.raises(ValueError, match="matmul = 'float16'"):
+        whole.predict(t, matmul="float16")
+    with pytest.raises(ValueError, match=r"\[inference\].*matmul"):
+        tiny_cfg.replace(inference={"matmul": "int8"})
+    with pytest.raises(ValueError, match=r"\[inference\].*power of two"):
+        tiny_cfg.replace(inference={"chunk": 1000})

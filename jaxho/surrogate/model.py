@@ -17,6 +17,26 @@ from flax import nnx
 TASK_DIM = 32
 
 
+def bfloat16_dot(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None, **kwargs):
+    """``lax.dot_general`` on bfloat16 operands, accumulated and returned in float32."""
+    return jax.lax.dot_general(lhs.astype(jnp.bfloat16), rhs.astype(jnp.bfloat16), dimension_numbers,
+                               preferred_element_type=jnp.float32)
+
+
+def use_matmul(model: nnx.Module, matmul: str) -> nnx.Module:
+    """Make every linear layer of ``model`` read its operands as ``matmul`` (``"float32"``: lax's own).
+
+    Meant for a model merged inside a traced inference function; the parameters stay float32.
+    """
+    if matmul not in ("float32", "bfloat16"):
+        raise ValueError(f"matmul = {matmul!r}; choose from ['float32', 'bfloat16']")
+    if matmul == "bfloat16":
+        for _, m in nnx.iter_modules(model):
+            if isinstance(m, nnx.Linear):
+                m.dot_general = bfloat16_dot
+    return model
+
+
 class MLP(nnx.Module):
     """Two linear layers with a ReLU between them."""
 

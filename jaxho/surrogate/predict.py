@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..config import Config, config_from_stored
+from ..config import MATMUL_TYPES, Config, config_from_stored
 from ..handover import distance_sq
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
 from .features import Normalizer, anchor, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
+from .model import use_matmul
 from .train import ROBOTS, build_models, first_token
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "default"
@@ -76,15 +77,15 @@ class Surrogate:
             graphs[r], states[r] = nnx.split(m)
         self._states = states
 
-        def run(states, tau, in0):
+        def run(states, tau, in0, matmul):
             out = {}
             for r, cols in ROBOTS.items():
-                model = nnx.merge(graphs[r], states[r])
+                model = use_matmul(nnx.merge(graphs[r], states[r]), matmul)
                 teacher = jnp.zeros((tau.shape[0], cfg.nlp.horizon, len(cols)), tau.dtype)
                 out[r] = model(tau, in0[:, cols], teacher, 0.0, jax.random.key(0))
             return out
 
-        self._run = jax.jit(run)
+        self._run = jax.jit(run, static_argnames="matmul")
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> Surrogate:
@@ -106,13 +107,18 @@ class Surrogate:
             assign(m, weights[r], f"{path}: {r} network")
         return cls(models, norm_tau, norm_y, cfg, meta)
 
-    def predict(self, tasks, reflections=None) -> Prediction:
+    def predict(self, tasks, reflections=None, matmul: str | None = None) -> Prediction:
         """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
 
         ``reflections`` (default ``[inference] reflections``): the mirror images of each task that
         are predicted too, reflected back and averaged with its own prediction (see
         :func:`~jaxho.surrogate.features.reflection_group`); ``()`` is the network alone.
+        ``matmul`` (default ``[inference] matmul``): ``"float32"`` or ``"bfloat16"``, the operand
+        type of the networks' matrix products.
         """
+        matmul = self.cfg.inference.matmul if matmul is None else matmul
+        if matmul not in MATMUL_TYPES:
+            raise ValueError(f"matmul = {matmul!r}; choose from {list(MATMUL_TYPES)}")
         tasks = np.asarray(tasks, dtype=np.float64)
         if tasks.ndim == 1:
             tasks = tasks[None]
@@ -131,7 +137,9 @@ class Surrogate:
         stacked = np.concatenate(variants)
         tau = self.norm_tau(tasks_to_relative(stacked)).astype(np.float32)
         in0 = first_token(stacked, self.norm_y).astype(np.float32)
-        out = self._run(self._states, tau, in0)
+        chunk = min(len(stacked), self.cfg.inference.chunk)  # both powers of two (or fewer rows than one chunk)
+        parts = [self._run(self._states, tau[i:i + chunk], in0[i:i + chunk], matmul) for i in range(0, len(stacked), chunk)]
+        out = {r: np.concatenate([np.asarray(p[r]) for p in parts]) for r in ROBOTS}
         std, mean = self.norm_y.std, self.norm_y.mean
         Yall = np.zeros((len(group), size, N, 17))
         dts = {}
