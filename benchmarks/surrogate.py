@@ -5,8 +5,9 @@
 Accuracy: per test mission, position RMSE of each robot, velocity and attitude RMSE, relative
 mission-time error and handover-index error against the expert solutions (median, mean, p90).
 Inference: ``Surrogate.predict`` on 1 and on 1024 tasks after compilation (median of repeats, one
-process). Both for the configured ``[inference] reflections`` (the headline numbers: each task's
-prediction averaged with its mirror images') and for the network alone (``reflections=()``).
+process). For the configured ``[inference]`` (the headline numbers: each task's prediction averaged
+with its mirror images', bfloat16 products), for the network alone (``reflections=()``) and for both
+with float32 products.
 Training time per epoch comes from the model's training history. ``--write-metrics`` writes
 ``metrics.json`` beside the model.
 
@@ -83,13 +84,15 @@ def main() -> None:
     te = ds.split()["test"]
     one = jaxho.sample_tasks(1, 999, sur.cfg)
     many = jaxho.sample_tasks(1024, 999, sur.cfg)
-    variants = {}  # reflections -> accuracy and times
-    for refl in dict.fromkeys([tuple(sur.cfg.inference.reflections), ()]):
-        pred = sur.predict(ds.tasks[te], reflections=refl)
-        variants[refl] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
-                          "predict_1_s": timed(lambda: sur.predict(one, reflections=refl), 50),
-                          "predict_1024_s": timed(lambda: sur.predict(many, reflections=refl), 10)}
-    head = variants[tuple(sur.cfg.inference.reflections)]
+    inf = sur.cfg.inference
+    conf = (tuple(inf.reflections), inf.matmul)
+    variants = {}  # (reflections, matmul) -> accuracy and times; the configured pair first
+    for refl, mm in dict.fromkeys([conf, ((), inf.matmul), (conf[0], "float32"), ((), "float32")]):
+        pred = sur.predict(ds.tasks[te], reflections=refl, matmul=mm)
+        variants[refl, mm] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
+                              "predict_1_s": timed(lambda: sur.predict(one, reflections=refl, matmul=mm), 50),
+                              "predict_1024_s": timed(lambda: sur.predict(many, reflections=refl, matmul=mm), 10)}
+    head = variants[conf]
     acc, t1, t1024 = head["accuracy"], head["predict_1_s"], head["predict_1024_s"]
     final = sur.meta.get("final") or {}
     exported = sur.meta.get("exported") or {}  # models exported before restore_best have no such record
@@ -97,13 +100,13 @@ def main() -> None:
     train_time = sur.meta.get("train_time", {})
     per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
     rows = [[k, v["median"], v["mean"], v["p90"]] for k, v in acc.items()]
-    def name(r):
-        return f"reflections {list(r)}" + (" (configured)" if r == tuple(sur.cfg.inference.reflections) else "")
+    def name(v):
+        return f"reflections {list(v[0])}, {v[1]} products" + (" (configured)" if v == conf else "")
 
     md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {' + '.join(args.data)}; "
-          f"{machine()}.\n", f"## Accuracy on the test split ({name(tuple(sur.cfg.inference.reflections))})\n",
+          f"{machine()}; chunks of {inf.chunk} rows.\n", f"## Accuracy on the test split ({name(conf)})\n",
           markdown_table(["metric", "median", "mean", "p90"], rows), "",
-          "## Mirror images averaged vs the network alone\n",
+          "## Mirror images averaged vs the network alone; bfloat16 vs float32 products\n",
           markdown_table(["prediction", "UAV position [m]", "UGV position [m]", "mission time", "handover index",
                           "1 task [ms]", "1024 tasks [ms]"],
                          [[name(r), v["accuracy"]["uav_position_rmse_m"]["median"], v["accuracy"]["ugv_position_rmse_m"]["median"],
@@ -135,8 +138,8 @@ def main() -> None:
                                 v["optimum_uav_rmse_m"], v["optimum_ugv_rmse_m"], f"{100 * v['median_cost_change']:+.3f} %",
                                 f"{100 * v['same_handover']:.0f} %", f"{100 * v['same_optimum_5cm']:.0f} %"]
                                for k, v in spread.items()])]
-    data = {"accuracy": acc, "reflections": list(sur.cfg.inference.reflections),
-            "by_reflections": {",".join(r) or "none": v for r, v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
+    data = {"accuracy": acc, "reflections": list(conf[0]), "matmul": conf[1], "chunk": inf.chunk,
+            "by_variant": {f"{','.join(r) or 'none'}/{mm}": v for (r, mm), v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)
