@@ -141,7 +141,7 @@ class TrainingConfig:
     plateau_min_scale: float
     seed: int
     mirror_y: bool  # augment the training split with its mirror images y -> -y (relative frame)
-    restore_best: bool  # export the weights of the epoch with the lowest validation loss (else the last epoch's)
+    restore_best: bool  # export the weights of the epoch with the lowest median validation position RMSE (else the last epoch's)
 
 
 @dataclass(frozen=True)

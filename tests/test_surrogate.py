@@ -130,39 +130,39 @@ def test_train_resumes_exactly_and_exports_a_loadable_model(small_store, tiny_cf
         train(small_store, tmp_path / "b", cfg=tiny_cfg.replace(training={"learning_rate": 1e-2}), progress=False)
 
 
-def test_export_takes_each_network_at_its_lowest_validation_loss(small_store, tiny_cfg, tmp_path):
+def test_export_takes_each_network_at_its_lowest_validation_position_error(small_store, tiny_cfg, tmp_path):
     from jaxho.surrogate.checkpoint import TrainingCheckpoints, load_model
 
-    cfg = tiny_cfg.replace(training={"epochs": 4, "learning_rate": 3e-2})  # a large step: the loss is not monotone
+    cfg = tiny_cfg.replace(training={"epochs": 3, "learning_rate": 3e-2})  # a large step: the error is not monotone
     run = tmp_path / "run"
     snaps = {r: {} for r in ROBOTS}  # each epoch's weights, read back from the training checkpoints
-    for K in range(1, 5):
+    for K in range(1, 4):
         res = train(small_store, run, cfg=cfg, progress=False, stop_after=1)
         for r in ROBOTS:
             ck = TrainingCheckpoints(run / f"ckpt-{r}")
             snaps[r][ck.latest()] = ck.restore(ck.latest())[0]["model"]
             ck.close()
-        if K == 3:  # a copy as if begun before best weights were kept
+        if K == 2:  # a copy as if begun before best weights were kept
             shutil.copytree(run, tmp_path / "old", ignore=shutil.ignore_patterns("best-*"))
     assert res["finished"]
-    val = {r: [h["val"] for h in res["history"][r]] for r in ROBOTS}
+    val = {r: [h["val_position_m"] for h in res["history"][r]] for r in ROBOTS}
     best = {r: 1 + int(np.argmin(val[r])) for r in ROBOTS}
-    assert res["exported_epoch"] == best and any(b != 4 for b in best.values()), val
-    # resuming it, the best of the epochs still kept (2 and 3) seeds the best weights
+    assert res["exported_epoch"] == best and any(b != 3 for b in best.values()), val
+    # resuming it, the best of the epochs it kept (1 and 2, not only its last) seeds the best weights
     old = train(small_store, tmp_path / "old", cfg=cfg, progress=False)
-    assert old["exported_epoch"] == {r: 2 + int(np.argmin(val[r][1:])) for r in ROBOTS}
+    assert old["exported_epoch"] == best
     weights, meta = load_model(run / "model")
     assert {r: meta["exported"][r]["epoch"] for r in ROBOTS} == best
-    assert {r: meta["final"][r]["epoch"] for r in ROBOTS} == {r: 4 for r in ROBOTS}
+    assert {r: meta["final"][r]["epoch"] for r in ROBOTS} == {r: 3 for r in ROBOTS}
     for r in ROBOTS:
         got, want = jax.tree.leaves(weights[r]), jax.tree.leaves(snaps[r][best[r]])
         assert len(got) == len(want) and all(np.array_equal(a, b) for a, b in zip(got, want))
     # what is exported is not part of the run's identity: the finished run re-exports its last epoch
     last = train(small_store, run, cfg=cfg.replace(training={"restore_best": False}), progress=False)
-    assert last["exported_epoch"] == {r: 4 for r in ROBOTS}
+    assert last["exported_epoch"] == {r: 3 for r in ROBOTS}
     weights, _ = load_model(run / "model")
     for r in ROBOTS:
-        assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(weights[r]), jax.tree.leaves(snaps[r][4])))
+        assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(weights[r]), jax.tree.leaves(snaps[r][3])))
 
 
 def _export_tiny(path, cfg):

@@ -85,10 +85,21 @@ def train_step(model, optimizer, tau, in0, y, w, p, key, lr_scale):
     return loss
 
 
+#: how many of each network's leading outputs are its position (the UAV's x, y, z; the UGV's x, y)
+POSITION_DIMS = {"uav": 3, "ugv": 2}
+
+
 @nnx.jit
-def eval_loss(model, tau, in0, y, w):
-    """The weighted MSE in pure autoregressive mode (``p_tf = 0``)."""
-    return weighted_mse(model(tau, in0, y, 0.0, jax.random.key(0)), y, w)
+def evaluate(model, tau, in0, y, w, pos_std):
+    """Autoregressive (``p_tf = 0``) weighted MSE and each mission's position RMSE in metres.
+
+    ``pos_std``: the z-score standard deviations of the leading position outputs; the RMSE runs over
+    the decoded steps of the Euclidean position error (the anchor shift cancels in a difference).
+    """
+    y_hat = model(tau, in0, y, 0.0, jax.random.key(0))
+    k = pos_std.shape[0]
+    err = (y_hat[..., :k] - y[..., :k]) * pos_std
+    return weighted_mse(y_hat, y, w), jnp.sqrt(jnp.mean(jnp.sum(err ** 2, axis=-1), axis=-1))
 
 
 # ------------------------------------------------------------------ data
@@ -196,7 +207,8 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     models = build_models(cfg, t.seed, robots)
     histories, t_run = {}, time.perf_counter()
     for r in robots:
-        histories[r] = _train_robot(r, models[r], train_d, val_d, cfg, out, meta_base, progress, stop_after)
+        pos_std = norm_y.std[ROBOTS[r][:POSITION_DIMS[r]]].astype(np.float32)
+        histories[r] = _train_robot(r, models[r], train_d, val_d, pos_std, cfg, out, meta_base, progress, stop_after)
     result = {"history": histories, "out": str(out), "train_time_this_run": time.perf_counter() - t_run,
               "dataset_fingerprint": fingerprint, "finished": False}
     # export once every network has finished (possibly trained by another process)
@@ -229,16 +241,16 @@ def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> None:
 
 
 def _best_dir(out: Path, r: str) -> Path:
-    """Where robot ``r``'s lowest-validation-loss weights are kept (one epoch, replaced atomically)."""
+    """Where robot ``r``'s best weights are kept (one epoch, replaced atomically)."""
     return out / f"best-{r}"
 
 
 def _restore_best(r: str, model: SubNet, history: list[dict], cfg: Config, out: Path, fingerprint: str) -> int:
-    """Load robot ``r``'s lowest-validation-loss weights into ``model``; the epoch they are from."""
+    """Load robot ``r``'s best weights (lowest median validation position RMSE) into ``model``; their epoch."""
     best = TrainingCheckpoints(_best_dir(out, r), keep=1)
     try:
         epoch = best.latest()
-        if epoch is None:  # no finite validation loss was ever seen: keep the last epoch
+        if epoch is None:  # no finite validation error was ever seen: keep the last epoch
             return history[-1]["epoch"]
         state, meta = best.restore(epoch)
         _check_meta(meta, cfg, fingerprint, _best_dir(out, r))
@@ -266,13 +278,15 @@ def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
         ckpts.close()
 
 
-def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg: Config, out: Path,
-                 meta_base: dict, progress: bool, stop_after: int | None) -> list[dict]:
+def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, pos_std: np.ndarray, cfg: Config,
+                 out: Path, meta_base: dict, progress: bool, stop_after: int | None) -> list[dict]:
     """Train robot ``r``'s network up to ``training.epochs``, resuming from ``out/ckpt-<r>``.
 
-    Every epoch's full state goes to ``out/ckpt-<r>`` (the last two kept); whenever the validation
-    loss is the lowest so far, the weights also go to ``out/best-<r>`` (saved first, so a kill between
-    the two saves only repeats an epoch that reproduces the same loss).
+    Each epoch records the autoregressive validation loss (``val``, which drives the plateau
+    schedule) and the validation missions' median position RMSE in metres (``val_position_m``).
+    Every epoch's full state goes to ``out/ckpt-<r>`` (the last two kept); whenever
+    ``val_position_m`` is the lowest so far, the weights also go to ``out/best-<r>`` (saved first,
+    so a kill between the two saves only repeats an epoch that reproduces the same numbers).
     """
     t = cfg.training
     directory = out / f"ckpt-{r}"
@@ -284,8 +298,14 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
     pstate = plateau.init(jnp.zeros(()))
     ckpts = TrainingCheckpoints(directory)
     best = TrainingCheckpoints(_best_dir(out, r), keep=1)
-    best_val = np.inf
+    best_pos = np.inf
     history: list[dict] = []
+    tau_v, in0_v, y_v = val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols]
+
+    def validate(m) -> tuple[float, float]:
+        loss, pos = evaluate(m, tau_v, in0_v, y_v, w_val, pos_std)
+        return float(loss), float(np.median(np.asarray(pos)))
+
     start = 1
     last = ckpts.latest()
     if last is not None:
@@ -296,20 +316,20 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
         pstate = jax.tree.map(jnp.asarray, type(pstate)(**state["plateau"]))
         history = list(meta["history"])
         start = last + 1
-        if best.latest() is not None:
-            _, bmeta = best.restore(best.latest())
+        bmeta = best.restore(best.latest())[1] if best.latest() is not None else {}
+        if "val_position_m" in bmeta:
             _check_meta(bmeta, cfg, meta_base["dataset_fingerprint"], _best_dir(out, r))
-            best_val = float(bmeta["val"])
-        else:  # a run begun before best weights were kept: the best of its kept epochs seeds them
-            val_of = {h["epoch"]: h["val"] for h in history}
-            kept = [k for k in ckpts.epochs() if np.isfinite(val_of.get(k, np.nan))]
-            if kept:
-                k = min(kept, key=val_of.__getitem__)
-                seed = state if k == last else ckpts.restore(k)[0]
-                best.save(k, {"model": seed["model"]}, {**meta_base, "robot": r, "epoch": k, "val": val_of[k]})
-                best_val = float(val_of[k])
+            best_pos = float(bmeta["val_position_m"])
+        else:  # a run begun before these best weights were kept: the best of its kept epochs seeds them
+            scratch = build_models(cfg, t.seed, (r,))[r]
+            for k in ckpts.epochs():
+                weights = state["model"] if k == last else ckpts.restore(k)[0]["model"]
+                assign(scratch, weights, f"{r} weights of epoch {k}")
+                pos = validate(scratch)[1]
+                if pos < best_pos:
+                    best.save(k, {"model": weights}, {**meta_base, "robot": r, "epoch": k, "val_position_m": pos})
+                    best_pos = pos
     robot_key = jax.random.fold_in(jax.random.key(t.seed), list(ROBOTS).index(r))
-    tau_v, in0_v, y_v = val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols]
     bar = None
     if progress and start <= t.epochs:
         from tqdm import tqdm
@@ -331,20 +351,21 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, cfg:
                 loss = train_step(model, opt, train_d.tau[idx], train_d.in0[idx][:, cols], train_d.y[idx][:, :, cols],
                                   w, p, key, pstate.scale)
                 total += float(loss) * len(idx)
-            val = float(eval_loss(model, tau_v, in0_v, y_v, w_val))
+            val, pos = validate(model)
             _, pstate = plateau.update(jnp.zeros(()), pstate, value=val)  # once per epoch
-            rec = {"epoch": K, "p_tf": p, "train": total / len(train_d), "val": val, "lr_scale": float(pstate.scale),
-                   "time": time.perf_counter() - t_epoch}
+            rec = {"epoch": K, "p_tf": p, "train": total / len(train_d), "val": val, "val_position_m": pos,
+                   "lr_scale": float(pstate.scale), "time": time.perf_counter() - t_epoch}
             history.append(rec)
-            if val < best_val:
-                best.save(K, {"model": pure(model)}, {**meta_base, "robot": r, "epoch": K, "val": val})
-                best_val = val
+            if pos < best_pos:
+                best.save(K, {"model": pure(model)}, {**meta_base, "robot": r, "epoch": K, "val_position_m": pos})
+                best_pos = pos
             state = {"model": pure(model), "optimizer": pure(opt), "plateau": pstate._asdict()}
             ckpts.save(K, state, {**meta_base, "robot": r, "history": history})
             done_here += 1
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix_str(f"P_tf {p:.2f} | train {rec['train']:.4f} | val {val:.4f} | lr x{rec['lr_scale']:.2g}")
+                bar.set_postfix_str(f"P_tf {p:.2f} | train {rec['train']:.4f} | val {val:.4f} | val pos {pos:.3f} m "
+                                    f"| lr x{rec['lr_scale']:.2g}")
     finally:
         if bar is not None:
             bar.close()
