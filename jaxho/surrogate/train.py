@@ -9,6 +9,7 @@ epochs with a progress bar, saves an Orbax checkpoint after every epoch and resu
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -321,6 +322,9 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, pos_
             _check_meta(bmeta, cfg, meta_base["dataset_fingerprint"], _best_dir(out, r))
             best_pos = float(bmeta["val_position_m"])
         else:  # a run begun before these best weights were kept: the best of its kept epochs seeds them
+            best.close()
+            shutil.rmtree(_best_dir(out, r), ignore_errors=True)  # weights kept by another rule, if any
+            best = TrainingCheckpoints(_best_dir(out, r), keep=1)
             scratch = build_models(cfg, t.seed, (r,))[r]
             for k in ckpts.epochs():
                 weights = state["model"] if k == last else ckpts.restore(k)[0]["model"]
