@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ..config import MATMUL_TYPES
+
 TASK_DIM = 32
 
 
@@ -28,8 +30,8 @@ def use_matmul(model: nnx.Module, matmul: str) -> nnx.Module:
 
     Meant for a model merged inside a traced inference function; the parameters stay float32.
     """
-    if matmul not in ("float32", "bfloat16"):
-        raise ValueError(f"matmul = {matmul!r}; choose from ['float32', 'bfloat16']")
+    if matmul not in MATMUL_TYPES:
+        raise ValueError(f"matmul = {matmul!r}; choose from {list(MATMUL_TYPES)}")
     if matmul == "bfloat16":
         for _, m in nnx.iter_modules(model):
             if isinstance(m, nnx.Linear):

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..config import MATMUL_TYPES, Config, config_from_stored
+from ..config import Config, config_from_stored
 from ..handover import distance_sq
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
@@ -117,8 +117,6 @@ class Surrogate:
         type of the networks' matrix products.
         """
         matmul = self.cfg.inference.matmul if matmul is None else matmul
-        if matmul not in MATMUL_TYPES:
-            raise ValueError(f"matmul = {matmul!r}; choose from {list(MATMUL_TYPES)}")
         tasks = np.asarray(tasks, dtype=np.float64)
         if tasks.ndim == 1:
             tasks = tasks[None]
