@@ -5,9 +5,9 @@
 Accuracy: per test mission, position RMSE of each robot, velocity and attitude RMSE, relative
 mission-time error and handover-index error against the expert solutions (median, mean, p90).
 Inference: ``Surrogate.predict`` on 1 and on 1024 tasks after compilation (median of repeats, one
-process). For the configured ``[inference]`` (the headline numbers: each task's prediction averaged
-with its mirror images', bfloat16 products), for the network alone (``reflections=()``) and for both
-with float32 products.
+process). For the configured ``[inference]`` (the headline numbers: the UAV network's prediction of
+each task averaged with its mirror images', the UGV network alone, bfloat16 products), for both
+networks with their images, for both alone (``reflections=()``), and for these with float32 products.
 Training time per epoch comes from the model's training history. ``--write-metrics`` writes
 ``metrics.json`` beside the model.
 
@@ -30,6 +30,7 @@ from _common import machine, markdown_table, write
 import numpy as np  # noqa: E402
 
 import jaxho  # noqa: E402
+from jaxho.config import per_robot_reflections  # noqa: E402
 from jaxho.data import load  # noqa: E402
 from jaxho.surrogate import Surrogate, accuracy  # noqa: E402
 from jaxho.surrogate.predict import rms  # noqa: E402
@@ -85,9 +86,11 @@ def main() -> None:
     one = jaxho.sample_tasks(1, 999, sur.cfg)
     many = jaxho.sample_tasks(1024, 999, sur.cfg)
     inf = sur.cfg.inference
-    conf = (tuple(inf.reflections), inf.matmul)
-    variants = {}  # (reflections, matmul) -> accuracy and times; the configured pair first
-    for refl, mm in dict.fromkeys([conf, ((), inf.matmul), (conf[0], "float32"), ((), "float32")]):
+    conf = (inf.reflections, inf.matmul)
+    both, alone = per_robot_reflections(["x", "y"]), per_robot_reflections([])
+    variants = {}  # (reflections per network, matmul) -> accuracy and times; the configured pair first
+    for refl, mm in dict.fromkeys([conf, (both, inf.matmul), (alone, inf.matmul), (conf[0], "float32"),
+                                   (both, "float32"), (alone, "float32")]):
         pred = sur.predict(ds.tasks[te], reflections=refl, matmul=mm)
         variants[refl, mm] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
                               "predict_1_s": timed(lambda: sur.predict(one, reflections=refl, matmul=mm), 50),
@@ -100,8 +103,11 @@ def main() -> None:
     train_time = sur.meta.get("train_time", {})
     per_epoch = {r: train_time[r] / max(epochs[r], 1) for r in train_time}
     rows = [[k, v["median"], v["mean"], v["p90"]] for k, v in acc.items()]
+    def images(refl):
+        return ", ".join(f"{r.upper()} {list(axes)}" for r, axes in refl)
+
     def name(v):
-        return f"reflections {list(v[0])}, {v[1]} products" + (" (configured)" if v == conf else "")
+        return f"reflections {images(v[0])}; {v[1]} products" + (" (configured)" if v == conf else "")
 
     md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {' + '.join(args.data)}; "
           f"{machine()}; chunks of {inf.chunk} rows.\n", f"## Accuracy on the test split ({name(conf)})\n",
@@ -138,8 +144,9 @@ def main() -> None:
                                 v["optimum_uav_rmse_m"], v["optimum_ugv_rmse_m"], f"{100 * v['median_cost_change']:+.3f} %",
                                 f"{100 * v['same_handover']:.0f} %", f"{100 * v['same_optimum_5cm']:.0f} %"]
                                for k, v in spread.items()])]
-    data = {"accuracy": acc, "reflections": list(conf[0]), "matmul": conf[1], "chunk": inf.chunk,
-            "by_variant": {f"{','.join(r) or 'none'}/{mm}": v for (r, mm), v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
+    data = {"accuracy": acc, "reflections": {r: list(axes) for r, axes in conf[0]}, "matmul": conf[1], "chunk": inf.chunk,
+            "by_variant": {"/".join(f"{r}:{','.join(axes) or 'none'}" for r, axes in refl) + f"/{mm}": v
+                           for (refl, mm), v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)

@@ -170,9 +170,11 @@ class WarmConfig:
 class InferenceConfig:
     """How the surrogate predicts (a runtime setting, not part of a trained model).
 
-    ``reflections``: the task's mirror images (``"x"``, ``"y"``: reflection about the anchor) whose
-    predictions are reflected back and averaged with the task's own, over the group they generate
-    (``["x", "y"]``: 4 predictions per task); ``[]`` = the network alone. ``matmul``: the type the
+    ``reflections``: per robot (``(("uav", axes), ("ugv", axes))``; the TOML gives a table
+    ``{uav = [...], ugv = [...]}``, or one list for both), the task's mirror images (``"x"``, ``"y"``:
+    reflection about the anchor) whose predictions by that robot's network are reflected back and
+    averaged with the task's own, over the group they generate (``["x", "y"]``: 4 predictions per
+    task); ``[]`` = the network alone. ``matmul``: the type the
     networks' matrix products read their operands in (``"float32"`` or ``"bfloat16"``; products
     accumulate and every other operation stays in float32). ``chunk``: rows (images included) per
     network call; larger batches run in chunks of this many (a power of two).
@@ -181,6 +183,10 @@ class InferenceConfig:
     reflections: tuple
     matmul: str
     chunk: int
+
+    def reflections_of(self, robot: str) -> tuple[str, ...]:
+        """The mirror images (axis names) averaged into ``robot``'s prediction."""
+        return dict(self.reflections)[robot]
 
 
 @dataclass(frozen=True)
@@ -252,6 +258,9 @@ def _build(cls, raw: Mapping[str, Any], section: str):
         if cls is WarmConfig and name == "presets":
             vals[name] = _presets(v)
             continue
+        if cls is InferenceConfig and name == "reflections":
+            vals[name] = per_robot_reflections(v, f"config [{section}]")
+            continue
         if isinstance(v, (list, tuple)):
             v = _tuple(v)
         elif f.type in ("float",) and isinstance(v, int):
@@ -270,6 +279,41 @@ def _presets(v) -> tuple:
         opts = opts.items() if isinstance(opts, Mapping) else opts
         out.append((str(name), tuple(sorted((str(k), val) for k, val in opts))))
     return tuple(sorted(out))
+
+
+#: the surrogate's two networks, in the order their reflections are stored
+SURROGATE_ROBOTS = ("uav", "ugv")
+#: the mirror images the surrogate knows (``jaxho.surrogate.features.MIRRORS``)
+REFLECTION_AXES = ("x", "y")
+
+
+def per_robot_reflections(v, where: str = "config [inference]") -> tuple:
+    """``[axes]`` (both robots), ``{robot: [axes]}`` (both named) or its pairs form -> ``((robot, axes), ...)``,
+    each ``axes`` distinct names from :data:`REFLECTION_AXES`."""
+    if isinstance(v, Mapping) or (isinstance(v, (list, tuple)) and v and all(isinstance(p, (list, tuple)) for p in v)):
+        try:
+            table = dict(v.items() if isinstance(v, Mapping) else v)
+        except (TypeError, ValueError):
+            table = {}
+        if set(table) != set(SURROGATE_ROBOTS):
+            raise ValueError(f"{where}: reflections must name each of {list(SURROGATE_ROBOTS)} "
+                             f"(or be one list for both), got {sorted(map(str, table))}")
+    elif isinstance(v, (list, tuple)):
+        table = dict.fromkeys(SURROGATE_ROBOTS, v)
+    else:
+        raise ValueError(f"{where}: reflections must be a list of axis names or a table "
+                         f"{{uav = [...], ugv = [...]}}, got {v!r}")
+    out = []
+    for robot in SURROGATE_ROBOTS:
+        axes = table[robot]
+        if isinstance(axes, str) or not isinstance(axes, (list, tuple)):
+            raise ValueError(f"{where}: reflections of the {robot} must be a list, got {axes!r}")
+        bad = [a for a in axes if a not in REFLECTION_AXES]
+        if bad or len(set(axes)) != len(axes):
+            raise ValueError(f"{where}: reflections of the {robot} must be distinct names from "
+                             f"{list(REFLECTION_AXES)}, got {list(axes)}")
+        out.append((robot, tuple(axes)))
+    return tuple(out)
 
 
 def _check(obj, section: str) -> None:
@@ -302,10 +346,6 @@ def _check(obj, section: str) -> None:
         if names.get("cold", ()) != ():
             raise ValueError("config [warm]: the 'cold' preset must stay empty (the cold start's options)")
     if isinstance(obj, InferenceConfig):
-        bad = [r for r in obj.reflections if r not in ("x", "y")]
-        if bad or len(set(obj.reflections)) != len(obj.reflections):
-            raise ValueError(f"config [inference]: reflections must be distinct names from ['x', 'y'], "
-                             f"got {list(obj.reflections)}")
         if obj.matmul not in MATMUL_TYPES:
             raise ValueError(f"config [inference]: matmul = {obj.matmul!r}; choose from {list(MATMUL_TYPES)}")
         if obj.chunk < 1 or obj.chunk & (obj.chunk - 1):

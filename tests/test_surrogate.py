@@ -283,12 +283,44 @@ def test_symmetrised_prediction_is_the_average_of_the_reflected_predictions(tiny
         np.testing.assert_allclose(qa, p.x_uav, atol=1e-5)
         np.testing.assert_allclose(qg, p.x_ugv, atol=1e-5)
         np.testing.assert_allclose(q.dt, p.dt, atol=1e-6)
-    with pytest.raises(ValueError, match="unknown reflection 'z'"):
+    with pytest.raises(ValueError, match=r"distinct names from \['x', 'y'\], got \['z'\]"):
         sur.predict(t, reflections=("z",))
-    with pytest.raises(ValueError, match="repeat"):
+    with pytest.raises(ValueError, match=r"got \['x', 'x'\]"):
         sur.predict(t, reflections=("x", "x"))
     with pytest.raises(ValueError, match=r"\[inference\]"):
         tiny_cfg.replace(inference={"reflections": ["y", "q"]})
+
+
+def test_reflections_set_per_network_use_each_networks_own_images(tiny_cfg, tmp_path):
+    from jaxho.config import REFLECTION_AXES, SURROGATE_ROBOTS
+    from jaxho.surrogate.features import MIRRORS
+    from jaxho.surrogate.train import ROBOTS
+
+    assert REFLECTION_AXES == tuple(sorted(MIRRORS)) and SURROGATE_ROBOTS == tuple(ROBOTS)
+    models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
+    cfg = tiny_cfg.replace(inference={"reflections": {"uav": ["x", "y"], "ugv": []}})
+    assert cfg.inference.reflections_of("uav") == ("x", "y") and cfg.inference.reflections_of("ugv") == ()
+    sur = Surrogate(models, nt, ny, cfg, {})
+    t = _centred_tasks(5, tiny_cfg, 8)
+    both, alone, mixed = sur.predict(t, ("x", "y")), sur.predict(t, ()), sur.predict(t)  # the configured mix
+    np.testing.assert_allclose(mixed.x_uav, both.x_uav, atol=1e-6)
+    np.testing.assert_allclose(mixed.dt_uav, both.dt_uav, atol=1e-7)
+    np.testing.assert_allclose(mixed.x_ugv, alone.x_ugv, atol=1e-6)
+    np.testing.assert_allclose(mixed.dt_ugv, alone.dt_ugv, atol=1e-7)
+    assert not np.allclose(both.x_ugv, alone.x_ugv, atol=1e-3)  # so the UGV's images would have changed it
+    # a mapping naming one network keeps the configured images of the other
+    swapped = sur.predict(t, {"ugv": ["x", "y"]})
+    np.testing.assert_allclose(swapped.x_ugv, both.x_ugv, atol=1e-6)
+    np.testing.assert_allclose(swapped.x_uav, both.x_uav, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown network"):
+        sur.predict(t, {"boat": ["x"]})
+    with pytest.raises(ValueError, match="string 'xy'"):
+        sur.predict(t, "xy")
+    with pytest.raises(ValueError, match=r"\[inference\]: reflections must name each of \['uav', 'ugv'\]"):
+        tiny_cfg.replace(inference={"reflections": {"uav": ["x"]}})
+    # the stored form (pairs) reads back to the same config
+    assert tiny_cfg.replace(inference={"reflections": cfg.to_dict()["inference"]["reflections"]}) \
+        .inference.reflections == cfg.inference.reflections
 
 
 def test_bfloat16_products_and_chunked_batches_agree_with_float32_in_one_call(tiny_cfg, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..config import Config, config_from_stored
+from ..config import Config, config_from_stored, per_robot_reflections
 from ..handover import distance_sq
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
@@ -77,15 +78,12 @@ class Surrogate:
             graphs[r], states[r] = nnx.split(m)
         self._states = states
 
-        def run(states, tau, in0, matmul):
-            out = {}
-            for r, cols in ROBOTS.items():
-                model = use_matmul(nnx.merge(graphs[r], states[r]), matmul)
-                teacher = jnp.zeros((tau.shape[0], cfg.nlp.horizon, len(cols)), tau.dtype)
-                out[r] = model(tau, in0[:, cols], teacher, 0.0, jax.random.key(0))
-            return out
+        def run(robot, state, tau, in0, matmul):
+            model = use_matmul(nnx.merge(graphs[robot], state), matmul)
+            teacher = jnp.zeros((tau.shape[0], cfg.nlp.horizon, len(ROBOTS[robot])), tau.dtype)
+            return model(tau, in0, teacher, 0.0, jax.random.key(0))
 
-        self._run = jax.jit(run, static_argnames="matmul")
+        self._run = jax.jit(run, static_argnames=("robot", "matmul"))
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> Surrogate:
@@ -112,7 +110,9 @@ class Surrogate:
 
         ``reflections`` (default ``[inference] reflections``): the mirror images of each task that
         are predicted too, reflected back and averaged with its own prediction (see
-        :func:`~jaxho.surrogate.features.reflection_group`); ``()`` is the network alone.
+        :func:`~jaxho.surrogate.features.reflection_group`); ``()`` is the network alone. One
+        sequence of axis names applies to both networks; a mapping ``{"uav": ..., "ugv": ...}`` sets
+        them per network (a network it leaves out keeps the configured images).
         ``matmul`` (default ``[inference] matmul``): ``"float32"`` or ``"bfloat16"``, the operand
         type of the networks' matrix products.
         """
@@ -121,35 +121,47 @@ class Surrogate:
         if tasks.ndim == 1:
             tasks = tasks[None]
         tasks = validate_tasks(tasks, self.cfg)
-        group = reflection_group(self.cfg.inference.reflections if reflections is None else reflections)
+        groups = {r: reflection_group(axes) for r, axes in self._reflections(reflections).items()}
         n = len(tasks)
         N = self.cfg.nlp.horizon
         size = 1 << max(0, (n - 1).bit_length())  # pad to a power of two: few compiled shapes
         pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
-        variants = []
-        for axes in group:  # the mirror images share the anchor, so the relative frame is common
-            t = pad
-            for a in axes:
-                t = reflect(t, axis=a)
-            variants.append(t)
-        stacked = np.concatenate(variants)
-        tau = self.norm_tau(tasks_to_relative(stacked)).astype(np.float32)
-        in0 = first_token(stacked, self.norm_y).astype(np.float32)
-        chunk = min(len(stacked), self.cfg.inference.chunk)  # both powers of two (or fewer rows than one chunk)
-        parts = [self._run(self._states, tau[i:i + chunk], in0[i:i + chunk], matmul) for i in range(0, len(stacked), chunk)]
-        out = {r: np.concatenate([np.asarray(p[r]) for p in parts]) for r in ROBOTS}
+        images = {(): pad}  # the mirror images share the anchor, so the relative frame is common
         std, mean = self.norm_y.std, self.norm_y.mean
-        Yall = np.zeros((len(group), size, N, 17))
+        Y = np.zeros((size, N, 17))
         dts = {}
         for r, cols in ROBOTS.items():
-            o = np.asarray(out[r], dtype=np.float64).reshape(len(group), size, N, len(cols))
-            Yall[..., cols[:-1]] = o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]
+            group = groups[r]
+            for axes in group:
+                if axes not in images:
+                    images[axes] = reflect(images[axes[:-1]], axis=axes[-1])
+            stacked = np.concatenate([images[axes] for axes in group])
+            tau = self.norm_tau(tasks_to_relative(stacked)).astype(np.float32)
+            in0 = first_token(stacked, self.norm_y)[:, cols].astype(np.float32)
+            chunk = min(len(stacked), self.cfg.inference.chunk)  # both powers of two (or fewer rows than one chunk)
+            o = np.concatenate([np.asarray(self._run(r, self._states[r], tau[i:i + chunk], in0[i:i + chunk], matmul))
+                                for i in range(0, len(stacked), chunk)])
+            o = o.astype(np.float64).reshape(len(group), size, N, len(cols))
+            # reflect each image's prediction back (a sign per target entry), then average the images
+            signs = np.array([np.prod([target_signs(a)[cols[:-1]] for a in axes] or [np.ones(len(cols) - 1)], axis=0)
+                              for axes in group])
+            Y[..., cols[:-1]] = ((o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]) * signs[:, None, None, :]).mean(0)
             dts[r] = (o[..., -1] * std[16] + mean[16]).mean(0)
-        # reflect each image's prediction back (a sign per target entry), then average the images
-        signs = np.array([np.prod([target_signs(a) for a in axes] or [np.ones(17)], axis=0) for axes in group])
-        Y = (Yall * signs[:, None, None, :]).mean(0)
-        dt_uav, dt_ugv = dts["uav"], dts["ugv"]
-        return prediction_from_targets(tasks, Y[:n], dt_uav[:n], dt_ugv[:n], self.cfg)
+        return prediction_from_targets(tasks, Y[:n], dts["uav"][:n], dts["ugv"][:n], self.cfg)
+
+    def _reflections(self, reflections) -> dict[str, tuple[str, ...]]:
+        """``predict``'s ``reflections`` -> ``{robot: axes}`` (checked by the config's own rule)."""
+        conf = dict(self.cfg.inference.reflections)
+        if reflections is None:
+            return conf
+        if isinstance(reflections, Mapping):
+            unknown = set(reflections) - set(ROBOTS)
+            if unknown:
+                raise ValueError(f"reflections for unknown network(s) {sorted(unknown)}; known: {list(ROBOTS)}")
+            reflections = {**conf, **reflections}
+        elif isinstance(reflections, str):
+            raise ValueError(f"reflections must be a sequence of axis names, got the string {reflections!r}")
+        return dict(per_robot_reflections(reflections, "predict"))
 
 
 def rms(a, b) -> np.ndarray:
