@@ -398,24 +398,28 @@ def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normal
 
 
 def plot_history(history: dict[str, list[dict]], path) -> None:
-    """Training curves of every robot: losses, learning-rate scale and P_tf per epoch."""
+    """Training curves of every robot: losses, the validation position error (the export rule's
+    number, where recorded), learning-rate scale and P_tf per epoch."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 3.5))
     for r, hist in history.items():
         ep = [h["epoch"] for h in hist]
         ax[0].semilogy(ep, [h["train"] for h in hist], label=f"train {r}")
         ax[0].semilogy(ep, [h["val"] for h in hist], "--", label=f"val {r} (autoregressive)")
-        ax[1].semilogy(ep, [h["lr_scale"] for h in hist], label=f"lr scale {r}")
+        pos = [(h["epoch"], h["val_position_m"]) for h in hist if "val_position_m" in h]
+        if pos:
+            ax[1].plot(*zip(*pos), ".-", label=f"{r}")
+        ax[2].semilogy(ep, [h["lr_scale"] for h in hist], label=f"lr scale {r}")
     hist = next(iter(history.values()))
-    ax[1].plot([h["epoch"] for h in hist], [h["p_tf"] for h in hist], "k:", label="P_tf")
-    ax[0].set_xlabel("epoch")
-    ax[1].set_xlabel("epoch")
-    ax[0].legend(fontsize=7)
-    ax[1].legend(fontsize=7)
+    ax[2].plot([h["epoch"] for h in hist], [h["p_tf"] for h in hist], "k:", label="P_tf")
+    ax[1].set_ylabel("median validation position RMSE [m]")
+    for a in ax:
+        a.set_xlabel("epoch")
+        a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
