@@ -419,7 +419,8 @@ def plot_history(history: dict[str, list[dict]], path) -> None:
     ax[1].set_ylabel("median validation position RMSE [m]")
     for a in ax:
         a.set_xlabel("epoch")
-        a.legend(fontsize=7)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
