@@ -298,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train the two LSTM subnetworks on an expert store (resumable)")
     t.add_argument("--data", required=True, nargs="+", help="expert store directory (several: stores of one problem from different seeds)")
     t.add_argument("--out", required=True, help="run directory: checkpoints, curves, model/")
-    t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs)")
+    t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs); above a finished run's, it extends that run")
     t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
     t.add_argument("--robot", choices=["uav", "ugv"], help="train only this network (run both at once: two processes)")
     t.add_argument("--config", help="config TOML (default: the store's problem with the [surrogate] and [training] of configs/default.toml)")

@@ -130,6 +130,31 @@ def test_train_resumes_exactly_and_exports_a_loadable_model(small_store, tiny_cf
         train(small_store, tmp_path / "b", cfg=tiny_cfg.replace(training={"learning_rate": 1e-2}), progress=False)
 
 
+def test_a_finished_run_extends_to_more_epochs_one_network_at_a_time(small_store, tiny_cfg, tmp_path):
+    from jaxho.surrogate.checkpoint import load_model
+
+    run = tmp_path / "run"
+    base = train(small_store, run, cfg=tiny_cfg, progress=False)
+    assert base["finished"]
+    with pytest.raises(CheckpointError, match="shorten"):
+        train(small_store, run, cfg=tiny_cfg, epochs=1, progress=False)
+    # the UAV network alone goes on from its epoch 2; the UGV network is finished at its own run's 2 epochs
+    ext = train(small_store, run, cfg=tiny_cfg, epochs=4, progress=False, robots=["uav"])
+    assert ext["finished"] and [h["epoch"] for h in ext["history"]["uav"]] == [1, 2, 3, 4]
+    assert ext["history"]["uav"][:2] == base["history"]["uav"]
+    # P_tf is at its floor from epoch 1 under both K_max, so the extension is the straight 4-epoch run
+    straight = train(small_store, tmp_path / "straight", cfg=tiny_cfg, epochs=4, progress=False, robots=["uav"])
+    for got, want in zip(ext["history"]["uav"], straight["history"]["uav"]):
+        assert got["p_tf"] == want["p_tf"]
+        assert got["train"] == pytest.approx(want["train"], rel=1e-6) and got["val"] == pytest.approx(want["val"], rel=1e-6)
+    _, meta = load_model(run / "model")
+    assert meta["epochs"] == {"uav": 4, "ugv": 2} and meta["config"]["training"]["epochs"] == 4
+    # an unfinished run is finished first, not stretched mid-schedule
+    train(small_store, tmp_path / "part", cfg=tiny_cfg, progress=False, stop_after=1)
+    with pytest.raises(CheckpointError, match="stopped at epoch 1 of its 2"):
+        train(small_store, tmp_path / "part", cfg=tiny_cfg, epochs=3, progress=False)
+
+
 def test_export_takes_each_network_at_its_lowest_validation_position_error(small_store, tiny_cfg, tmp_path):
     from jaxho.surrogate.checkpoint import TrainingCheckpoints, load_model
 

@@ -153,9 +153,11 @@ _EXPORT_ONLY = ("restore_best",)
 
 
 def _identity(cfg: Config) -> dict:
+    """The settings a run must keep to be resumed: ``[surrogate]`` and ``[training]`` except what only
+    chooses the export and ``epochs`` (a finished run may be extended, see :func:`_check_meta`)."""
     d = cfg.to_dict()
     ident = {k: d[k] for k in ("surrogate", "training")}
-    ident["training"] = {k: v for k, v in ident["training"].items() if k not in _EXPORT_ONLY}
+    ident["training"] = {k: v for k, v in ident["training"].items() if k not in (*_EXPORT_ONLY, "epochs")}
     return ident
 
 
@@ -167,7 +169,10 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     in ``out/ckpt-<robot>``), one after the other, or only those in ``robots`` so that two processes
     can train the two networks at once. Rerunning with the same ``out`` resumes after the last saved
     epoch. When every network has finished, the model is exported to ``out/model``. ``epochs``
-    overrides ``training.epochs`` (K_max, which also shapes the P_tf schedule); ``stop_after`` ends
+    overrides ``training.epochs`` (K_max, which also shapes the P_tf schedule); above a finished
+    network's K_max it extends that run from its last epoch (its optimizer, plateau and best weights
+    kept, P_tf following the new K_max), and each network counts as finished at its own run's K_max,
+    so one network can be extended alone. ``stop_after`` ends
     this call after that many epochs per network. Without ``cfg``, the store's own config is used
     with the ``[surrogate]`` and ``[training]`` sections of ``configs/default.toml``.
     """
@@ -232,13 +237,22 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     return result
 
 
-def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> None:
+def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> int:
+    """Refuse a checkpoint of another dataset or other settings; its run's ``K_max``.
+
+    ``cfg``'s ``epochs`` may exceed the run's (an extension, once the run has finished: see
+    :func:`_train_robot`), not fall short of it."""
     if meta.get("dataset_fingerprint") != fingerprint:
         raise CheckpointError(f"{where} holds a run on another dataset ({meta.get('dataset_fingerprint')}, "
                               f"this one is {fingerprint}); use a new --out")
     stored = config_from_stored({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
     if _identity(stored) != _identity(cfg):
         raise CheckpointError(f"{where} holds a run with other [surrogate]/[training] settings; use a new --out")
+    k_run = stored.training.epochs
+    if k_run > cfg.training.epochs:
+        raise CheckpointError(f"{where} holds a run of {k_run} epochs; --epochs {cfg.training.epochs} would shorten it "
+                              f"(pass --epochs {k_run}, or more to extend it)")
+    return k_run
 
 
 def _best_dir(out: Path, r: str) -> Path:
@@ -268,10 +282,11 @@ def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
     ckpts = TrainingCheckpoints(directory)
     try:
         last = ckpts.latest()
-        if last is None or last < cfg.training.epochs:
+        if last is None:
             return None
         state, meta = ckpts.restore(last)
-        _check_meta(meta, cfg, fingerprint, directory)
+        if last < _check_meta(meta, cfg, fingerprint, directory):  # finished = at its own run's K_max
+            return None
         model = build_models(cfg, cfg.training.seed, (r,))[r]
         assign(model, state["model"], f"{r} weights")
         return model, list(meta["history"])
@@ -311,7 +326,10 @@ def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, pos_
     last = ckpts.latest()
     if last is not None:
         state, meta = ckpts.restore(last)
-        _check_meta(meta, cfg, meta_base["dataset_fingerprint"], directory)
+        k_run = _check_meta(meta, cfg, meta_base["dataset_fingerprint"], directory)
+        if last < k_run < t.epochs:
+            raise CheckpointError(f"{directory}: the run stopped at epoch {last} of its {k_run}; finish it "
+                                  f"(--epochs {k_run}) before extending it to {t.epochs}")
         assign(model, state["model"], f"{r} weights")
         assign(opt, state["optimizer"], f"{r} optimizer")
         pstate = jax.tree.map(jnp.asarray, type(pstate)(**state["plateau"]))
