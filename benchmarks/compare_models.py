@@ -2,9 +2,10 @@
 
     python benchmarks/compare_models.py [VARIANT ...] [--n 50] [--ood]
 
-A variant is ``MODEL[:IMAGES]``: ``MODEL`` a model directory or ``default`` (the shipped one),
+A variant is ``MODEL[:IMAGES[:FUSE]]``: ``MODEL`` a model directory or ``default`` (the shipped one),
 ``IMAGES`` one of ``configured`` (``[inference] reflections``, the default), ``both`` (both
-networks with their mirror images) or ``none`` (both networks alone). Each variant's prediction
+networks with their mirror images) or ``none`` (both networks alone), ``FUSE`` ``configured``
+(``[inference] fuse``, the default) or ``off`` (the networks' positions unfused). Each variant's prediction
 warm-starts IPOPT with the default warm preset and no cold fallback, on the first ``n`` tasks of the
 Table 1 stream (``--ood``: the out-of-distribution stream). Iteration counts are deterministic, so a
 difference between two variants on the same tasks is the variants', not the machine's; the table
@@ -29,19 +30,21 @@ from jaxho.surrogate import Surrogate  # noqa: E402
 from jaxho.tasks import sample_ood_tasks, sample_tasks  # noqa: E402
 
 IMAGES = {"configured": None, "both": ["x", "y"], "none": []}
+FUSE = {"configured": None, "off": 0.0}
 
 
-def parse_variant(text: str) -> tuple[str, str]:
-    model, _, images = text.partition(":")
-    images = images or "configured"
-    if images not in IMAGES:
-        raise SystemExit(f"variant {text!r}: images must be one of {sorted(IMAGES)}")
-    return model, images
+def parse_variant(text: str) -> tuple[str, str, str]:
+    model, images, fuse, *rest = text.split(":") + ["", ""]
+    images, fuse = images or "configured", fuse or "configured"
+    if images not in IMAGES or fuse not in FUSE or any(rest):
+        raise SystemExit(f"variant {text!r}: MODEL[:IMAGES[:FUSE]] with IMAGES one of {sorted(IMAGES)}, "
+                         f"FUSE one of {sorted(FUSE)}")
+    return model, images, fuse
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("variants", nargs="*", default=["default", "default:both"], help="MODEL[:configured|both|none]")
+    ap.add_argument("variants", nargs="*", default=["default", "default:both"], help="MODEL[:configured|both|none[:configured|off]]")
     ap.add_argument("--n", type=int, default=50)
     ap.add_argument("--ood", action="store_true", help="the out-of-distribution task stream")
     ap.add_argument("--name", default=None, help="results file name (default compare_models[_ood])")
@@ -54,12 +57,12 @@ def main() -> None:
     surrogates: dict[str, Surrogate] = {}
     rows, results = [], {}
     for text in args.variants:
-        model, images = parse_variant(text)
+        model, images, fuse = parse_variant(text)
         if model not in surrogates:
             surrogates[model] = Surrogate.load(None if model == "default" else model)
         sur = surrogates[model]
         refl = IMAGES[images]
-        pred = sur.predict(tasks, reflections=refl)
+        pred = sur.predict(tasks, reflections=refl, fuse=FUSE[fuse])
         its, secs, ok = [], [], []
         for i in range(len(tasks)):
             t0 = time.perf_counter()
@@ -70,7 +73,8 @@ def main() -> None:
         its = np.array(its, dtype=float)
         used = sur.cfg.inference.reflections if refl is None else per_robot_reflections(refl)
         results[text] = {"iterations": its.tolist(), "success": [bool(s) for s in ok], "solve_s": secs,
-                         "reflections": {r: list(a) for r, a in used}}
+                         "reflections": {r: list(a) for r, a in used},
+                         "fuse": dict(sur.cfg.inference.fuse) if FUSE[fuse] is None else FUSE[fuse]}
         print(f"{text}: mean {its.mean():.1f} iterations, {np.mean(ok):.0%} success", flush=True)
     first = next(iter(results.values()))
     base = np.array(first["iterations"])

@@ -94,9 +94,11 @@ def main() -> None:
     res = {p: anatomy(sur.predict(ds.tasks[i]), ds, i, dt_min) for p, i in parts.items()}
 
     te = res["test"]
+    seen = ds.fingerprint() == sur.meta.get("dataset_fingerprint")
+    note = "" if seen else (" **The model was trained on another dataset: some of these training missions are unseen by it.**")
     groups = [(0, 1), (1, 5), (5, 35), (35, 40), (40, 41)]
     md = [f"# Error anatomy\n\nmodel {names[0]} (configured `[inference]`), {len(parts['test'])} test missions and "
-          f"{len(parts['train (sample)'])} training missions of {' + '.join(args.data)}; {machine()}.\n",
+          f"{len(parts['train (sample)'])} training missions of {' + '.join(args.data)}; {machine()}.{note}\n",
           "## Node-wise RMSE vs the path alone, per axis, the handover place (medians)\n",
           markdown_table(["split", "robot", "node-wise RMSE [m]", "time-free path RMSE [m]", "per axis x / y (/ z) [m]",
                           "at the expert's handover node [m]"],
@@ -119,7 +121,7 @@ def main() -> None:
                            f"{v['time']['error_from_free_steps_s']:+.3f}", v["time"]["true_T_mean_s"]]
                           for p, v in res.items()])]
     data = {"models": names, "test_missions": int(len(parts["test"])), "train_sample": int(len(parts["train (sample)"])),
-            "dt_min": dt_min, "anatomy": res, "dataset_fingerprint": ds.fingerprint()}
+            "dt_min": dt_min, "trained_on_this_dataset": seen, "anatomy": res, "dataset_fingerprint": ds.fingerprint()}
     if len(models) > 1:
         te_idx = parts["test"]
         preds = [m.predict(ds.tasks[te_idx], reflections=("x", "y")) for m in models]

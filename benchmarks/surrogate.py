@@ -1,13 +1,16 @@
 """Surrogate accuracy on the test split, inference time, training time per epoch.
 
-    python benchmarks/surrogate.py --data data/expert [--model models/default] [--write-metrics]
+    python benchmarks/surrogate.py --data data/expert [--model models/default] [--write-metrics] [--fuse-scan]
 
 Accuracy: per test mission, position RMSE of each robot, velocity and attitude RMSE, relative
 mission-time error and handover-index error against the expert solutions (median, mean, p90).
 Inference: ``Surrogate.predict`` on 1 and on 1024 tasks after compilation (median of repeats, one
 process). For the configured ``[inference]`` (the headline numbers: the UAV network's prediction of
 each task averaged with its mirror images', the UGV network alone, bfloat16 products), for both
-networks with their images, for both alone (``reflections=()``), and for these with float32 products.
+networks with their images, for both alone (``reflections=()``), for these with float32 products,
+and the configured images without the position fusion (``fuse=0``).
+``--fuse-scan`` chooses ``[inference] fuse``: the median position RMSE on the *validation* split for a
+grid of weights per network (the test split is only reported, at the configured weights).
 Training time per epoch comes from the model's training history. ``--write-metrics`` writes
 ``metrics.json`` beside the model.
 
@@ -30,9 +33,10 @@ from _common import machine, markdown_table, write
 import numpy as np  # noqa: E402
 
 import jaxho  # noqa: E402
-from jaxho.config import per_robot_reflections  # noqa: E402
+from jaxho.config import per_robot_reflections, per_robot_weights  # noqa: E402
 from jaxho.data import load  # noqa: E402
 from jaxho.surrogate import Surrogate, accuracy  # noqa: E402
+from jaxho.surrogate.fuse import KINEMATICS, fuse_positions  # noqa: E402
 from jaxho.surrogate.predict import rms  # noqa: E402
 
 
@@ -77,6 +81,7 @@ def main() -> None:
     ap.add_argument("--model", default=None)
     ap.add_argument("--write-metrics", action="store_true")
     ap.add_argument("--spread", type=int, default=100, help="test tasks for the optimum-spread study (0: skip)")
+    ap.add_argument("--fuse-scan", action="store_true", help="scan [inference] fuse on the validation split")
     args = ap.parse_args()
     sur = Surrogate.load(args.model)
     ds = load(args.data)
@@ -88,13 +93,16 @@ def main() -> None:
     inf = sur.cfg.inference
     conf = (inf.reflections, inf.matmul)
     both, alone = per_robot_reflections(["x", "y"]), per_robot_reflections([])
-    variants = {}  # (reflections per network, matmul) -> accuracy and times; the configured pair first
-    for refl, mm in dict.fromkeys([conf, (both, inf.matmul), (alone, inf.matmul), (conf[0], "float32"),
-                                   (both, "float32"), (alone, "float32")]):
-        pred = sur.predict(ds.tasks[te], reflections=refl, matmul=mm)
-        variants[refl, mm] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
-                              "predict_1_s": timed(lambda: sur.predict(one, reflections=refl, matmul=mm), 50),
-                              "predict_1024_s": timed(lambda: sur.predict(many, reflections=refl, matmul=mm), 10)}
+    fused = inf.fuse
+    off = per_robot_weights(0.0)
+    conf = (*conf, fused)
+    variants = {}  # (reflections per network, matmul, fusion) -> accuracy and times; the configured one first
+    for refl, mm, fu in dict.fromkeys([conf, (both, inf.matmul, fused), (alone, inf.matmul, fused), (conf[0], inf.matmul, off),
+                                       (conf[0], "float32", fused), (both, "float32", fused), (alone, "float32", fused)]):
+        pred = sur.predict(ds.tasks[te], reflections=refl, matmul=mm, fuse=fu)
+        variants[refl, mm, fu] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
+                                  "predict_1_s": timed(lambda: sur.predict(one, reflections=refl, matmul=mm, fuse=fu), 50),
+                                  "predict_1024_s": timed(lambda: sur.predict(many, reflections=refl, matmul=mm, fuse=fu), 10)}
     head = variants[conf]
     acc, t1, t1024 = head["accuracy"], head["predict_1_s"], head["predict_1024_s"]
     final = sur.meta.get("final") or {}
@@ -107,12 +115,13 @@ def main() -> None:
         return ", ".join(f"{r.upper()} {list(axes)}" for r, axes in refl)
 
     def name(v):
-        return f"reflections {images(v[0])}; {v[1]} products" + (" (configured)" if v == conf else "")
+        fuse = "fused " + ", ".join(f"{r.upper()} {lam:g}" for r, lam in v[2]) if any(lam for _, lam in v[2]) else "unfused"
+        return f"reflections {images(v[0])}; {v[1]} products; {fuse}" + (" (configured)" if v == conf else "")
 
     md = [f"# Surrogate benchmark\n\nmodel {args.model or 'models/default'}, {len(te)} test missions of {' + '.join(args.data)}; "
           f"{machine()}; chunks of {inf.chunk} rows.\n", f"## Accuracy on the test split ({name(conf)})\n",
           markdown_table(["metric", "median", "mean", "p90"], rows), "",
-          "## Mirror images averaged vs the network alone; bfloat16 vs float32 products\n",
+          "## Mirror images averaged vs the network alone; bfloat16 vs float32 products; fused vs unfused positions\n",
           markdown_table(["prediction", "UAV position [m]", "UGV position [m]", "mission time", "handover index",
                           "1 task [ms]", "1024 tasks [ms]"],
                          [[name(r), v["accuracy"]["uav_position_rmse_m"]["median"], v["accuracy"]["ugv_position_rmse_m"]["median"],
@@ -129,6 +138,21 @@ def main() -> None:
               *[[f"exported epoch, {r}", e["epoch"]] for r, e in exported.items() if e],
               *[[f"exported validation loss, {r}", e["val"]] for r, e in exported.items() if e],
           ])]
+    scan = {}
+    if args.fuse_scan:
+        va = ds.split()["val"]
+        grid = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0, 100.0, 160.0, 320.0]
+        raw = sur.predict(ds.tasks[va], fuse=0.0)
+        for robot, dims in (("uav", 3), ("ugv", 2)):
+            pos, vel = KINEMATICS[robot]
+            x = getattr(raw, f"x_{robot}")
+            ref = getattr(ds, f"x_{robot}")[va][..., :dims]
+            scan[robot] = {lam: float(np.median(rms(fuse_positions(x[..., pos], x[..., vel], raw.dt, lam), ref)))
+                           for lam in grid}
+        md += ["", f"## Choosing `[inference] fuse`: median position RMSE [m] on the {len(va)} validation missions "
+               f"(configured images; configured: " + ", ".join(f"{r.upper()} {lam:g}" for r, lam in fused) + ")\n",
+               markdown_table(["weight", *[f"{r.upper()}" for r in scan]],
+                              [[f"{lam:g}", *[scan[r][lam] for r in scan]] for lam in grid])]
     spread = {}
     if args.spread > 0:
         from jaxho import NearestMission
@@ -145,8 +169,9 @@ def main() -> None:
                                 f"{100 * v['same_handover']:.0f} %", f"{100 * v['same_optimum_5cm']:.0f} %"]
                                for k, v in spread.items()])]
     data = {"accuracy": acc, "reflections": {r: list(axes) for r, axes in conf[0]}, "matmul": conf[1], "chunk": inf.chunk,
-            "by_variant": {"/".join(f"{r}:{','.join(axes) or 'none'}" for r, axes in refl) + f"/{mm}": v
-                           for (refl, mm), v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
+            "fuse": dict(fused), "fuse_scan_val": scan,
+            "by_variant": {"/".join(f"{r}:{','.join(axes) or 'none'}" for r, axes in refl) + f"/{mm}/fuse:"
+                           + ",".join(f"{lam:g}" for _, lam in fu): v for (refl, mm, fu), v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)

@@ -177,16 +177,24 @@ class InferenceConfig:
     task); ``[]`` = the network alone. ``matmul``: the type the
     networks' matrix products read their operands in (``"float32"`` or ``"bfloat16"``; products
     accumulate and every other operation stays in float32). ``chunk``: rows (images included) per
-    network call; larger batches run in chunks of this many (a power of two).
+    network call; larger batches run in chunks of this many (a power of two). ``fuse``: per robot
+    (pairs like ``reflections``; the TOML gives ``{uav = ..., ugv = ...}`` or one number for both)
+    the weight ``lam >= 0`` of the kinematic term when the predicted positions are fused with the
+    increments the predicted velocities and steps imply (:mod:`jaxho.surrogate.fuse`); 0 = off.
     """
 
     reflections: tuple
     matmul: str
     chunk: int
+    fuse: tuple
 
     def reflections_of(self, robot: str) -> tuple[str, ...]:
         """The mirror images (axis names) averaged into ``robot``'s prediction."""
         return dict(self.reflections)[robot]
+
+    def fuse_of(self, robot: str) -> float:
+        """The kinematic weight of ``robot``'s position fusion (0: the network's positions as they are)."""
+        return dict(self.fuse)[robot]
 
 
 @dataclass(frozen=True)
@@ -261,6 +269,9 @@ def _build(cls, raw: Mapping[str, Any], section: str):
         if cls is InferenceConfig and name == "reflections":
             vals[name] = per_robot_reflections(v, f"config [{section}]")
             continue
+        if cls is InferenceConfig and name == "fuse":
+            vals[name] = per_robot_weights(v, f"config [{section}] fuse")
+            continue
         if isinstance(v, (list, tuple)):
             v = _tuple(v)
         elif f.type in ("float",) and isinstance(v, int):
@@ -313,6 +324,28 @@ def per_robot_reflections(v, where: str = "config [inference]") -> tuple:
             raise ValueError(f"{where}: reflections of the {robot} must be distinct names from "
                              f"{list(REFLECTION_AXES)}, got {list(axes)}")
         out.append((robot, tuple(axes)))
+    return tuple(out)
+
+
+def per_robot_weights(v, where: str = "config [inference] fuse") -> tuple:
+    """One number (both robots), ``{robot: number}`` (both named) or its pairs form ->
+    ``((robot, float), ...)``, each finite and ``>= 0``."""
+    if isinstance(v, Mapping) or isinstance(v, (list, tuple)):
+        try:
+            table = dict(v.items() if isinstance(v, Mapping) else v)
+        except (TypeError, ValueError):
+            table = {}
+        if set(table) != set(SURROGATE_ROBOTS):
+            raise ValueError(f"{where}: must name each of {list(SURROGATE_ROBOTS)} (or be one number for both), "
+                             f"got {sorted(map(str, table))}")
+    else:
+        table = dict.fromkeys(SURROGATE_ROBOTS, v)
+    out = []
+    for robot in SURROGATE_ROBOTS:
+        w = table[robot]
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or w < 0:
+            raise ValueError(f"{where}: the {robot}'s weight must be a finite number >= 0, got {w!r}")
+        out.append((robot, float(w)))
     return tuple(out)
 
 

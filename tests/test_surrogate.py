@@ -293,15 +293,18 @@ def test_symmetrised_prediction_is_the_average_of_the_reflected_predictions(tiny
     models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
     sur = Surrogate(models, nt, ny, tiny_cfg, {})
     t = _centred_tasks(3, tiny_cfg, 21)
-    plain, mirrored = sur.predict(t, reflections=()), sur.predict(reflect(t, axis="y"), reflections=())
+    # the networks' own outputs (no fusion: it is not linear in the averaged steps)
+    plain, mirrored = sur.predict(t, reflections=(), fuse=0), sur.predict(reflect(t, axis="y"), reflections=(), fuse=0)
     _, xa_back, xg_back = reflect(reflect(t, axis="y"), mirrored.x_uav, mirrored.x_ugv, axis="y")
-    sym = sur.predict(t, reflections=("y",))
+    sym = sur.predict(t, reflections=("y",), fuse=0)
     np.testing.assert_allclose(sym.x_uav[:, 1:40], 0.5 * (plain.x_uav + xa_back)[:, 1:40], atol=1e-5)
     np.testing.assert_allclose(sym.x_ugv[:, 1:40], 0.5 * (plain.x_ugv + xg_back)[:, 1:40], atol=1e-5)
     np.testing.assert_allclose(sym.dt, np.clip(0.5 * (plain.dt_uav + plain.dt_ugv + mirrored.dt_uav + mirrored.dt_ugv) / 2,
                                                tiny_cfg.nlp.dt_min, tiny_cfg.nlp.dt_max), atol=1e-6)
     assert not np.allclose(plain.x_uav, sym.x_uav, atol=1e-3)  # the untrained network is not symmetric
-    # over the whole group the prediction is exactly equivariant: predict(mirror) = mirror(predict)
+    # over the whole group the prediction is exactly equivariant: predict(mirror) = mirror(predict),
+    # with the configured position fusion too (it commutes with the reflections)
+    assert min(lam for _, lam in tiny_cfg.inference.fuse) > 0
     for axis in ("x", "y"):
         p, q = sur.predict(t, reflections=("x", "y")), sur.predict(reflect(t, axis=axis), reflections=("x", "y"))
         _, qa, qg = reflect(reflect(t, axis=axis), q.x_uav, q.x_ugv, axis=axis)
@@ -327,14 +330,15 @@ def test_reflections_set_per_network_use_each_networks_own_images(tiny_cfg, tmp_
     assert cfg.inference.reflections_of("uav") == ("x", "y") and cfg.inference.reflections_of("ugv") == ()
     sur = Surrogate(models, nt, ny, cfg, {})
     t = _centred_tasks(5, tiny_cfg, 8)
-    both, alone, mixed = sur.predict(t, ("x", "y")), sur.predict(t, ()), sur.predict(t)  # the configured mix
+    # the networks' own outputs: a fused UAV path also depends on the UGV's steps (dt is their mean)
+    both, alone, mixed = sur.predict(t, ("x", "y"), fuse=0), sur.predict(t, (), fuse=0), sur.predict(t, fuse=0)  # the configured mix
     np.testing.assert_allclose(mixed.x_uav, both.x_uav, atol=1e-6)
     np.testing.assert_allclose(mixed.dt_uav, both.dt_uav, atol=1e-7)
     np.testing.assert_allclose(mixed.x_ugv, alone.x_ugv, atol=1e-6)
     np.testing.assert_allclose(mixed.dt_ugv, alone.dt_ugv, atol=1e-7)
     assert not np.allclose(both.x_ugv, alone.x_ugv, atol=1e-3)  # so the UGV's images would have changed it
     # a mapping naming one network keeps the configured images of the other
-    swapped = sur.predict(t, {"ugv": ["x", "y"]})
+    swapped = sur.predict(t, {"ugv": ["x", "y"]}, fuse=0)
     np.testing.assert_allclose(swapped.x_ugv, both.x_ugv, atol=1e-6)
     np.testing.assert_allclose(swapped.x_uav, both.x_uav, atol=1e-6)
     with pytest.raises(ValueError, match="unknown network"):
@@ -346,6 +350,36 @@ def test_reflections_set_per_network_use_each_networks_own_images(tiny_cfg, tmp_
     # the stored form (pairs) reads back to the same config
     assert tiny_cfg.replace(inference={"reflections": cfg.to_dict()["inference"]["reflections"]}) \
         .inference.reflections == cfg.inference.reflections
+
+
+def test_predict_fuses_each_networks_positions_with_its_velocities(tiny_cfg, tmp_path):
+    from jaxho.handover import distance_sq
+    from jaxho.surrogate.fuse import KINEMATICS, fuse_positions
+
+    models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
+    cfg = tiny_cfg.replace(inference={"fuse": {"uav": 20.0, "ugv": 100.0}})
+    assert cfg.inference.fuse_of("uav") == 20.0 and cfg.inference.fuse_of("ugv") == 100.0
+    sur = Surrogate(models, nt, ny, cfg, {})
+    t = _centred_tasks(5, tiny_cfg, 8)
+    raw, fused, one = sur.predict(t, fuse=0), sur.predict(t), sur.predict(t, fuse={"ugv": 0})
+    np.testing.assert_array_equal(fused.dt, raw.dt)
+    for robot, lam in (("uav", 20.0), ("ugv", 100.0)):
+        pos, vel = KINEMATICS[robot]
+        x_raw, x_fused = getattr(raw, f"x_{robot}"), getattr(fused, f"x_{robot}")
+        np.testing.assert_allclose(x_fused[..., pos], fuse_positions(x_raw[..., pos], x_raw[..., vel], raw.dt, lam), atol=1e-12)
+        np.testing.assert_array_equal(np.delete(x_fused, pos, axis=-1), np.delete(x_raw, pos, axis=-1))  # only positions move
+        assert not np.allclose(x_fused[:, 1:-1, pos], x_raw[:, 1:-1, pos], atol=1e-3)
+    np.testing.assert_array_equal(fused.x_uav[:, 0], t[:, 4:16])  # the task's start and goal are held
+    np.testing.assert_array_equal(fused.x_ugv[:, -1], t[:, 16:20])
+    d = np.asarray(distance_sq(fused.x_uav[:, :-1], fused.x_ugv[:, :-1], cfg.nlp.handover_height))
+    np.testing.assert_allclose(fused.distance_sq, d)  # the handover follows the fused positions
+    np.testing.assert_array_equal(fused.handover_index, np.argmin(d, axis=1))
+    np.testing.assert_array_equal(one.x_uav, fused.x_uav)  # a mapping naming one network keeps the other's
+    np.testing.assert_array_equal(one.x_ugv, raw.x_ugv)
+    with pytest.raises(ValueError, match="unknown network"):
+        sur.predict(t, fuse={"boat": 1.0})
+    with pytest.raises(ValueError, match="uav's weight"):
+        sur.predict(t, fuse=-1.0)
 
 
 def test_bfloat16_products_and_chunked_batches_agree_with_float32_in_one_call(tiny_cfg, tmp_path):

@@ -11,11 +11,25 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..config import Config, config_from_stored, per_robot_reflections
+from ..config import (
+    Config,
+    config_from_stored,
+    per_robot_reflections,
+    per_robot_weights,
+)
 from ..handover import distance_sq
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
-from .features import Normalizer, anchor, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
+from .features import (
+    Normalizer,
+    anchor,
+    reflect,
+    reflection_group,
+    split_targets,
+    target_signs,
+    tasks_to_relative,
+)
+from .fuse import KINEMATICS, fuse_positions
 from .model import use_matmul
 from .train import ROBOTS, build_models, first_token
 
@@ -27,7 +41,8 @@ class Prediction:
     """Absolute-frame trajectories for ``n`` tasks; node 0 is the task's start, node ``N`` its goal.
 
     ``dt`` is the mean of the two networks' step predictions, clipped to the dt box; ``handover_index``
-    is ``argmin_k`` of the predicted squared handover distance ``distance_sq (n, N)``.
+    is ``argmin_k`` of the predicted squared handover distance ``distance_sq (n, N)`` (of the
+    positions after fusion, where ``[inference] fuse`` asks for it).
     """
 
     tasks: np.ndarray
@@ -51,19 +66,26 @@ class Prediction:
 
 
 def prediction_from_targets(tasks: np.ndarray, Y: np.ndarray, dt_uav: np.ndarray, dt_ugv: np.ndarray,
-                            cfg: Config, lam_x=None, lam_g=None) -> Prediction:
+                            cfg: Config, lam_x=None, lam_g=None, fuse: Mapping[str, float] | None = None) -> Prediction:
     """Relative-frame targets ``Y (n, N, 17)`` of ``tasks`` -> an absolute-frame :class:`Prediction`.
 
     The anchor is added back, node 0 is the task's start and node ``N`` its goal, ``dt`` the clipped mean of the two step
-    predictions and the handover index the argmin of the predicted squared handover distance.
+    predictions; ``fuse`` (``{robot: lam}``) fuses each robot's positions with its velocities' increments over
+    ``dt`` (:func:`~jaxho.surrogate.fuse.fuse_positions`, ends held); the handover index is the argmin of the
+    predicted squared handover distance.
     """
     N = cfg.nlp.horizon
     xa, xg, _ = split_targets(Y, anchor(tasks))
     xa[:, 0], xg[:, 0] = tasks[:, SLICES["uav_start"]], tasks[:, SLICES["ugv_start"]]  # known: the task's
     xa = np.concatenate([xa, tasks[:, None, SLICES["uav_goal"]]], axis=1)
     xg = np.concatenate([xg, tasks[:, None, SLICES["ugv_goal"]]], axis=1)
-    d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], cfg.nlp.handover_height))
     dt = np.clip(0.5 * (dt_uav + dt_ugv), cfg.nlp.dt_min, cfg.nlp.dt_max)
+    for robot, x in (("uav", xa), ("ugv", xg)):
+        lam = (fuse or {}).get(robot, 0.0)
+        if lam > 0:
+            pos, vel = KINEMATICS[robot]
+            x[..., pos] = fuse_positions(x[..., pos], x[..., vel], dt, lam)
+    d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], cfg.nlp.handover_height))
     return Prediction(tasks, xa, xg, dt, dt_uav, dt_ugv, d, np.argmin(d, axis=1), lam_x, lam_g)
 
 
@@ -105,7 +127,7 @@ class Surrogate:
             assign(m, weights[r], f"{path}: {r} network")
         return cls(models, norm_tau, norm_y, cfg, meta)
 
-    def predict(self, tasks, reflections=None, matmul: str | None = None) -> Prediction:
+    def predict(self, tasks, reflections=None, matmul: str | None = None, fuse=None) -> Prediction:
         """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
 
         ``reflections`` (default ``[inference] reflections``): the mirror images of each task that
@@ -114,9 +136,13 @@ class Surrogate:
         sequence of axis names applies to both networks; a mapping ``{"uav": ..., "ugv": ...}`` sets
         them per network (a network it leaves out keeps the configured images).
         ``matmul`` (default ``[inference] matmul``): ``"float32"`` or ``"bfloat16"``, the operand
-        type of the networks' matrix products.
+        type of the networks' matrix products. ``fuse`` (default ``[inference] fuse``): the weight of
+        the kinematic term when each network's positions are fused with its velocities and steps
+        (:mod:`~jaxho.surrogate.fuse`); one number for both, a mapping for one or both, 0 = the
+        network's positions as they are.
         """
         matmul = self.cfg.inference.matmul if matmul is None else matmul
+        fuse = self._fuse(fuse)
         tasks = np.asarray(tasks, dtype=np.float64)
         if tasks.ndim == 1:
             tasks = tasks[None]
@@ -147,7 +173,19 @@ class Surrogate:
                               for axes in group])
             Y[..., cols[:-1]] = ((o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]) * signs[:, None, None, :]).mean(0)
             dts[r] = (o[..., -1] * std[16] + mean[16]).mean(0)
-        return prediction_from_targets(tasks, Y[:n], dts["uav"][:n], dts["ugv"][:n], self.cfg)
+        return prediction_from_targets(tasks, Y[:n], dts["uav"][:n], dts["ugv"][:n], self.cfg, fuse=fuse)
+
+    def _fuse(self, fuse) -> dict[str, float]:
+        """``predict``'s ``fuse`` -> ``{robot: lam}`` (checked by the config's own rule)."""
+        conf = dict(self.cfg.inference.fuse)
+        if fuse is None:
+            return conf
+        if isinstance(fuse, Mapping):
+            unknown = set(fuse) - set(ROBOTS)
+            if unknown:
+                raise ValueError(f"fuse for unknown network(s) {sorted(unknown)}; known: {list(ROBOTS)}")
+            fuse = {**conf, **fuse}
+        return dict(per_robot_weights(fuse, "predict fuse"))
 
     def _reflections(self, reflections) -> dict[str, tuple[str, ...]]:
         """``predict``'s ``reflections`` -> ``{robot: axes}`` (checked by the config's own rule)."""
