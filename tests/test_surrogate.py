@@ -150,9 +150,9 @@ def test_a_finished_run_extends_to_more_epochs_one_network_at_a_time(small_store
     _, meta = load_model(run / "model")
     assert meta["epochs"] == {"uav": 4, "ugv": 2} and meta["config"]["training"]["epochs"] == 4
     # an unfinished run is finished first, not stretched mid-schedule
-    train(small_store, tmp_path / "part", cfg=tiny_cfg, progress=False, stop_after=1)
+    train(small_store, tmp_path / "part", cfg=tiny_cfg, progress=False, stop_after=1, robots=["uav"])
     with pytest.raises(CheckpointError, match="stopped at epoch 1 of its 2"):
-        train(small_store, tmp_path / "part", cfg=tiny_cfg, epochs=3, progress=False)
+        train(small_store, tmp_path / "part", cfg=tiny_cfg, epochs=3, progress=False, robots=["uav"])
 
 
 def test_export_takes_each_network_at_its_lowest_validation_position_error(small_store, tiny_cfg, tmp_path):
