@@ -3,7 +3,8 @@
     python benchmarks/error_anatomy.py --data data/expert [data/expert-1 ...] [--model DIR ...] [--train-sample 2000]
 
 For the first ``--model`` (default: the shipped one), on the test split of the stores and on a sample
-of their training split, with the configured ``[inference]``:
+of their training split, with the configured ``[inference]`` (and on the test split without the
+position fusion, ``fuse=0``):
 
 - the median position error per node, and per node the share of expert steps at ``dt_min``
   (where the mesh is dense the nodes sit close together, so those nodes repeat one place's error);
@@ -92,6 +93,7 @@ def main() -> None:
     parts = {"test": sp["test"], "train (sample)": np.sort(rng.permutation(sp["train"])[:args.train_sample])}
     dt_min = sur.cfg.nlp.dt_min
     res = {p: anatomy(sur.predict(ds.tasks[i]), ds, i, dt_min) for p, i in parts.items()}
+    res["test, unfused"] = anatomy(sur.predict(ds.tasks[parts["test"]], fuse=0), ds, parts["test"], dt_min)
 
     te = res["test"]
     seen = ds.fingerprint() == sur.meta.get("dataset_fingerprint")

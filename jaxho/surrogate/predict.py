@@ -11,24 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..config import (
-    Config,
-    config_from_stored,
-    per_robot_reflections,
-    per_robot_weights,
-)
+from ..config import Config, config_from_stored, per_robot_reflections, per_robot_weights
 from ..handover import distance_sq
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
-from .features import (
-    Normalizer,
-    anchor,
-    reflect,
-    reflection_group,
-    split_targets,
-    target_signs,
-    tasks_to_relative,
-)
+from .features import Normalizer, anchor, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
 from .fuse import KINEMATICS, fuse_positions
 from .model import use_matmul
 from .train import ROBOTS, build_models, first_token
