@@ -298,17 +298,24 @@ SURROGATE_ROBOTS = ("uav", "ugv")
 REFLECTION_AXES = ("x", "y")
 
 
+def _robot_table(v, what: str, one: str) -> dict:
+    """A mapping (or its pairs form) that names each of :data:`SURROGATE_ROBOTS` as a dict; else a
+    clear error (``what``: the setting, ``one``: what a single value for both robots is)."""
+    try:
+        table = dict(v.items() if isinstance(v, Mapping) else v)
+    except (TypeError, ValueError):
+        table = {}
+    if set(table) != set(SURROGATE_ROBOTS):
+        raise ValueError(f"{what} must name each of {list(SURROGATE_ROBOTS)} "
+                         f"(or be one {one} for both), got {sorted(map(str, table))}")
+    return table
+
+
 def per_robot_reflections(v, where: str = "config [inference]") -> tuple:
     """``[axes]`` (both robots), ``{robot: [axes]}`` (both named) or its pairs form -> ``((robot, axes), ...)``,
     each ``axes`` distinct names from :data:`REFLECTION_AXES`."""
     if isinstance(v, Mapping) or (isinstance(v, (list, tuple)) and v and all(isinstance(p, (list, tuple)) for p in v)):
-        try:
-            table = dict(v.items() if isinstance(v, Mapping) else v)
-        except (TypeError, ValueError):
-            table = {}
-        if set(table) != set(SURROGATE_ROBOTS):
-            raise ValueError(f"{where}: reflections must name each of {list(SURROGATE_ROBOTS)} "
-                             f"(or be one list for both), got {sorted(map(str, table))}")
+        table = _robot_table(v, f"{where}: reflections", "list")
     elif isinstance(v, (list, tuple)):
         table = dict.fromkeys(SURROGATE_ROBOTS, v)
     else:
@@ -330,14 +337,8 @@ def per_robot_reflections(v, where: str = "config [inference]") -> tuple:
 def per_robot_weights(v, where: str = "config [inference] fuse") -> tuple:
     """One number (both robots), ``{robot: number}`` (both named) or its pairs form ->
     ``((robot, float), ...)``, each finite and ``>= 0``."""
-    if isinstance(v, Mapping) or isinstance(v, (list, tuple)):
-        try:
-            table = dict(v.items() if isinstance(v, Mapping) else v)
-        except (TypeError, ValueError):
-            table = {}
-        if set(table) != set(SURROGATE_ROBOTS):
-            raise ValueError(f"{where}: must name each of {list(SURROGATE_ROBOTS)} (or be one number for both), "
-                             f"got {sorted(map(str, table))}")
+    if isinstance(v, (Mapping, list, tuple)):
+        table = _robot_table(v, f"{where}:", "number")
     else:
         table = dict.fromkeys(SURROGATE_ROBOTS, v)
     out = []

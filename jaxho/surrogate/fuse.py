@@ -31,7 +31,7 @@ def fuse_positions(p: np.ndarray, v: np.ndarray, dt: np.ndarray, lam: float) -> 
     Node 0 and node N keep ``p``'s values; ``lam`` (``>= 0``) weighs the kinematic term.
     """
     p, v, dt = (np.asarray(a, dtype=np.float64) for a in (p, v, dt))
-    if p.ndim != 3 or v.shape != p.shape or dt.shape != p.shape[:2][:1] + (p.shape[1] - 1,):
+    if p.ndim != 3 or v.shape != p.shape or dt.shape != (p.shape[0], p.shape[1] - 1):
         raise ValueError(f"fuse_positions: need p, v (n, N+1, d) and dt (n, N); got {p.shape}, {v.shape}, {dt.shape}")
     if not np.isfinite(lam) or lam < 0:
         raise ValueError(f"fuse_positions: lam = {lam!r} must be a finite number >= 0")

@@ -163,30 +163,29 @@ class Surrogate:
         return prediction_from_targets(tasks, Y[:n], dts["uav"][:n], dts["ugv"][:n], self.cfg, fuse=fuse)
 
     def _fuse(self, fuse) -> dict[str, float]:
-        """``predict``'s ``fuse`` -> ``{robot: lam}`` (checked by the config's own rule)."""
-        conf = dict(self.cfg.inference.fuse)
-        if fuse is None:
-            return conf
-        if isinstance(fuse, Mapping):
-            unknown = set(fuse) - set(ROBOTS)
-            if unknown:
-                raise ValueError(f"fuse for unknown network(s) {sorted(unknown)}; known: {list(ROBOTS)}")
-            fuse = {**conf, **fuse}
-        return dict(per_robot_weights(fuse, "predict fuse"))
+        """``predict``'s ``fuse`` -> ``{robot: lam}``."""
+        return self._per_network(fuse, self.cfg.inference.fuse, "fuse", lambda v: per_robot_weights(v, "predict fuse"))
 
     def _reflections(self, reflections) -> dict[str, tuple[str, ...]]:
-        """``predict``'s ``reflections`` -> ``{robot: axes}`` (checked by the config's own rule)."""
-        conf = dict(self.cfg.inference.reflections)
-        if reflections is None:
-            return conf
-        if isinstance(reflections, Mapping):
-            unknown = set(reflections) - set(ROBOTS)
-            if unknown:
-                raise ValueError(f"reflections for unknown network(s) {sorted(unknown)}; known: {list(ROBOTS)}")
-            reflections = {**conf, **reflections}
-        elif isinstance(reflections, str):
+        """``predict``'s ``reflections`` -> ``{robot: axes}``."""
+        if isinstance(reflections, str):
             raise ValueError(f"reflections must be a sequence of axis names, got the string {reflections!r}")
-        return dict(per_robot_reflections(reflections, "predict"))
+        return self._per_network(reflections, self.cfg.inference.reflections, "reflections",
+                                 lambda v: per_robot_reflections(v, "predict"))
+
+    @staticmethod
+    def _per_network(value, conf: tuple, what: str, parse) -> dict:
+        """A per-network argument of ``predict``: ``None`` = the configured pairs ``conf``, a mapping
+        changes the networks it names, anything else applies to both; checked by the config's own rule ``parse``."""
+        conf = dict(conf)
+        if value is None:
+            return conf
+        if isinstance(value, Mapping):
+            unknown = set(value) - set(ROBOTS)
+            if unknown:
+                raise ValueError(f"{what} for unknown network(s) {sorted(unknown)}; known: {list(ROBOTS)}")
+            value = {**conf, **value}
+        return dict(parse(value))
 
 
 def rms(a, b) -> np.ndarray:
