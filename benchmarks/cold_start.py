@@ -3,7 +3,7 @@
     python benchmarks/cold_start.py [--n 100] [--seed 0] [--callback-n 5]
 
 One thread. Each task is solved by jaxho's planner (JAX dynamics translated to SX) and by a
-hand-written CasADi SX version of the same NLP (tests/reference.py), interleaved, from the same cold
+hand-written CasADi SX version of the same NLP (jaxho/reference.py), interleaved, from the same cold
 start and with the same IPOPT options; then the first tasks again through the Callback path.
 IPOPT time per iteration is compared as the ratio of totals (time / iterations) measured side by side.
 """
@@ -11,20 +11,19 @@ IPOPT time per iteration is compared as the ratio of totals (time / iterations) 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
-from _common import ROOT, machine, markdown_table, single_thread, write
+from _common import machine, markdown_table, single_thread, write
 
 single_thread()
-sys.path.insert(0, str(ROOT / "tests"))
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import jaxho  # noqa: E402
+from jaxho import reference as ref  # noqa: E402
+from jaxho.benchmark import median_of_ratios, relative_change  # noqa: E402
 from jaxho.planner import HandoverPlanner  # noqa: E402
-import reference as ref  # noqa: E402
 
 
 def stats(rows):
@@ -71,7 +70,7 @@ def main() -> None:
     if args.callback_n > 0:
         cb = HandoverPlanner(cfg, backend="callback")
         cb_build = cb.build_time
-        for i, task in enumerate(tqdm(tasks[: args.callback_n], desc="cold: Callback path", unit="task")):
+        for task in tqdm(tasks[: args.callback_n], desc="cold: Callback path", unit="task"):
             sol = cb.solve(task)
             cb_rows.append({"success": sol.success, "status": sol.status, "iterations": sol.iterations,
                             "time": sol.solve_time, "cost": sol.cost["total"]})
@@ -81,12 +80,11 @@ def main() -> None:
 
     S, H = stats(ours), stats(theirs)
     both = [i for i in range(args.n) if ours[i]["success"] and theirs[i]["success"]]
-    rel = np.array([(ours[i]["cost"] - theirs[i]["cost"]) / abs(theirs[i]["cost"]) for i in both])
+    rel = relative_change([ours[i]["cost"] for i in both], [theirs[i]["cost"] for i in both])  # costs are > 0
     same = np.mean(np.abs(rel) < 1e-6) if len(rel) else float("nan")
     med_ours = float(np.median([ours[i]["cost"] for i in both]))
     med_theirs = float(np.median([theirs[i]["cost"] for i in both]))
-    per_task = np.array([(ours[i]["time"] / ours[i]["iterations"]) / (theirs[i]["time"] / theirs[i]["iterations"])
-                         for i in range(args.n)])
+    per_task = median_of_ratios([r["time"] / r["iterations"] for r in ours], [r["time"] / r["iterations"] for r in theirs])
     header = ["metric", "jaxho (JAX -> SX)", "hand-written SX"]
     rows = [
         ["success rate", f"{100 * S['success_rate']:.1f} %", f"{100 * H['success_rate']:.1f} %"],
@@ -100,7 +98,7 @@ def main() -> None:
     md = [f"# Cold-start benchmark\n\n{args.n} tasks, seed {args.seed}, one thread; {machine()}.\n",
           markdown_table(header, rows), "",
           f"- per-iteration time ratio jaxho / hand-written: {S['ms_per_iter'] / H['ms_per_iter']:.3f} "
-          f"(ratio of totals), median of per-task ratios {np.median(per_task):.3f}",
+          f"(ratio of totals), median of per-task ratios {per_task:.3f}",
           f"- median cost difference {100 * (med_ours - med_theirs) / med_theirs:+.3f} %; "
           f"same optimum (|rel| < 1e-6) on {100 * same:.0f} % of the {len(both)} tasks both solved; "
           f"median |rel| {np.median(np.abs(rel)):.2e}"]
@@ -116,7 +114,7 @@ def main() -> None:
     fails = [(i, r["status"]) for i, r in enumerate(ours) if not r["success"]]
     md += ["", f"- jaxho failures: {fails if fails else 'none'}"]
     write("cold_start", "\n".join(md), {"args": vars(args), "jaxho": S, "handwritten": H, "per_task_ratio_median":
-                                        float(np.median(per_task)), "ours": ours, "theirs": theirs,
+                                        per_task, "ours": ours, "theirs": theirs,
                                         "callback": cb_rows, "callback_translated": cb_ref,
                                         "build": {"jaxho": planner.build_time, "handwritten": hand_build,
                                                   "callback": cb_build}})

@@ -25,6 +25,7 @@ single_thread()
 import numpy as np  # noqa: E402
 
 from jaxho import HandoverPlanner  # noqa: E402
+from jaxho.benchmark import paired_difference  # noqa: E402
 from jaxho.config import load_config, per_robot_reflections  # noqa: E402
 from jaxho.surrogate import Surrogate  # noqa: E402
 from jaxho.tasks import sample_ood_tasks, sample_tasks  # noqa: E402
@@ -80,9 +81,8 @@ def main() -> None:
     base = np.array(first["iterations"])
     for text, r in results.items():
         its = np.array(r["iterations"])
-        d = its - base
-        se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
-        paired = [f"{d.mean():+.1f} ± {se:.1f}", int(np.sum(d < 0)), int(np.sum(d > 0))] if r is not first else ["—"] * 3
+        d = paired_difference(its, base)
+        paired = [f"{d['mean']:+.1f} ± {d['se']:.1f}", d["fewer"], d["more"]] if r is not first else ["—"] * 3
         rows.append([text, float(its.mean()), float(np.median(its)), f"{100 * np.mean(r['success']):.0f} %",
                      float(np.mean(r["solve_s"])), *paired])
     stream = "out-of-distribution" if args.ood else "Table 1"

@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np  # noqa: E402
 from _common import machine, markdown_table, write
 
-import numpy as np  # noqa: E402
-
 from jaxho.data import load  # noqa: E402
+from jaxho.states import COLUMNS  # noqa: E402
 from jaxho.surrogate import Surrogate  # noqa: E402
-from jaxho.surrogate.predict import rms  # noqa: E402
+from jaxho.surrogate.predict import position_rmse, rms  # noqa: E402
 
 #: nodes of the expert path between two of its nodes, for the time-free path error
 RESAMPLE = 10
@@ -50,15 +50,17 @@ def anatomy(pred, ds, idx, dt_min: float) -> dict:
     """The numbers of one prediction of missions ``idx`` of ``ds``."""
     out = {}
     at_min = np.isclose(ds.dt[idx], dt_min, rtol=0.0, atol=1e-4)
-    for robot, dims in (("uav", 3), ("ugv", 2)):
-        P = getattr(pred, f"x_{robot}")[..., :dims]
-        R = getattr(ds, f"x_{robot}")[idx][..., :dims]
+    for robot in ("uav", "ugv"):
+        pos = COLUMNS[robot]["position"]
+        P = getattr(pred, f"x_{robot}")[..., pos]
+        R = getattr(ds, f"x_{robot}")[idx][..., pos]
         k = ds.handover_index[idx]
         rows = np.arange(len(idx))
         out[robot] = {
             "node_rmse_m": float(np.median(rms(P, R))),
             "path_rmse_m": float(np.median(path_error(P, R))),
-            "per_axis_rmse_m": [float(np.median(np.sqrt(np.mean((P[..., a] - R[..., a]) ** 2, axis=-1)))) for a in range(dims)],
+            "per_axis_rmse_m": [float(np.median(np.sqrt(np.mean((P[..., a] - R[..., a]) ** 2, axis=-1))))
+                                for a in range(P.shape[-1])],
             "handover_place_m": float(np.median(np.linalg.norm(P[rows, k] - R[rows, k], axis=-1))),
             "per_node_m": np.median(np.linalg.norm(P - R, axis=-1), axis=0).tolist(),
         }
@@ -128,14 +130,16 @@ def main() -> None:
         te_idx = parts["test"]
         preds = [m.predict(ds.tasks[te_idx], reflections=("x", "y")) for m in models]
         rows = []
+        def medians(x_uav, x_ugv):  # the median position RMSE of each robot
+            return [float(np.median(position_rmse(x_uav, ds.x_uav[te_idx], "uav"))),
+                    float(np.median(position_rmse(x_ugv, ds.x_ugv[te_idx], "ugv")))]
+
         for name, p in zip(names, preds):
-            rows.append([name, float(np.median(rms(p.x_uav[..., :3], ds.x_uav[te_idx][..., :3]))),
-                         float(np.median(rms(p.x_ugv[..., :2], ds.x_ugv[te_idx][..., :2])))])
+            rows.append([name, *medians(p.x_uav, p.x_ugv)])
         mean_uav = np.mean([p.x_uav for p in preds], axis=0)
         mean_ugv = np.mean([p.x_ugv for p in preds], axis=0)
         rows.append([f"average of the {len(models)} (each with its 4 images: {4 * len(models)} network runs)",
-                     float(np.median(rms(mean_uav[..., :3], ds.x_uav[te_idx][..., :3]))),
-                     float(np.median(rms(mean_ugv[..., :2], ds.x_ugv[te_idx][..., :2])))])
+                     *medians(mean_uav, mean_ugv)])
         md += ["", "## Ensemble ceiling (test split, both networks with their mirror images)\n",
                markdown_table(["prediction", "UAV position RMSE [m]", "UGV position RMSE [m]"], rows)]
         data["ensemble"] = [{"prediction": r[0], "uav_position_rmse_m": r[1], "ugv_position_rmse_m": r[2]} for r in rows]

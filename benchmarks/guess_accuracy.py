@@ -5,7 +5,7 @@
 Each task is solved cold; then warm from trajectories between the cold optimum and the surrogate's
 prediction, ``(1 - a) * optimum + a * prediction`` for the states and steps of both robots, turned
 into a full NLP start the way every prediction is (inputs by inverse dynamics, the handover from the
-predicted distances; SPEC section 5). ``a = 0`` is the optimum's own trajectories, ``a = 1`` the
+predicted distances; docs/formulation.md §5). ``a = 0`` is the optimum's own trajectories, ``a = 1`` the
 surrogate. Every start is solved twice: primal only (``warm.preset``) and with the cold optimum's own
 multipliers attached (``warm.dual_preset``): the best a multiplier-predicting network could give.
 One process, one thread, no cold fallback; iterations are what is compared (deterministic), so the
@@ -25,7 +25,8 @@ single_thread()
 import numpy as np  # noqa: E402
 
 import jaxho  # noqa: E402
-from jaxho.surrogate.predict import rms  # noqa: E402
+from jaxho.benchmark import ratio_of_means  # noqa: E402
+from jaxho.surrogate.predict import position_rmse  # noqa: E402
 
 ALPHAS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0)
 
@@ -55,7 +56,7 @@ def main() -> None:
             xa = (1 - a) * c.x_uav + a * pred.x_uav[j]
             xg = (1 - a) * c.x_ugv + a * pred.x_ugv[j]
             dt = (1 - a) * c.dt + a * pred.dt[j]
-            err = float(rms(xa[:, :3], c.x_uav[:, :3]))
+            err = float(position_rmse(xa, c.x_uav, "uav"))
             for d in ("primal", "duals"):
                 extra = {"lam_x": c.lam_x, "lam_g": c.lam_g} if d == "duals" else {}
                 w = planner.solve(task, init=SimpleNamespace(x_uav=xa, x_ugv=xg, dt=dt, **extra))
@@ -65,12 +66,13 @@ def main() -> None:
     table, data = [], {"n": args.n, "seed": args.seed, "cold_iterations_mean": cold_mean, "rows": []}
     for d, label in (("primal", f"primal ({cfg.warm.preset})"), ("duals", f"+ the optimum's multipliers ({cfg.warm.dual_preset})")):
         it = float(np.mean(exact[d]))
-        table.append(["the optimum's full NLP point (the oracle)", "0", label, "100 %", it, cold_mean / it])
+        table.append(["the optimum's full NLP point (the oracle)", "0", label, "100 %", it, ratio_of_means(cold_it, exact[d])])
         data["rows"].append({"start": "oracle", "alpha": None, "multipliers": d == "duals", "iterations_mean": it})
         for a in ALPHAS:
             v = np.array(rows[(a, d)], dtype=float)
             it = float(v[:, 1].mean())
-            table.append([f"a = {a:g}", f"{np.median(v[:, 2]):.3f}", label, f"{100 * v[:, 0].mean():.0f} %", it, cold_mean / it])
+            table.append([f"a = {a:g}", f"{np.median(v[:, 2]):.3f}", label, f"{100 * v[:, 0].mean():.0f} %", it,
+                          ratio_of_means(cold_it, v[:, 1])])
             data["rows"].append({"start": "interpolated", "alpha": a, "multipliers": d == "duals",
                                  "uav_rmse_median_m": float(np.median(v[:, 2])), "success": float(v[:, 0].mean()),
                                  "iterations_mean": it})

@@ -28,16 +28,16 @@ import json
 import time
 from pathlib import Path
 
-from _common import machine, markdown_table, write
-
 import numpy as np  # noqa: E402
+from _common import machine, markdown_table, write
 
 import jaxho  # noqa: E402
 from jaxho.config import per_robot_reflections, per_robot_weights  # noqa: E402
 from jaxho.data import load  # noqa: E402
+from jaxho.states import COLUMNS  # noqa: E402
 from jaxho.surrogate import Surrogate, accuracy  # noqa: E402
-from jaxho.surrogate.fuse import KINEMATICS, fuse_positions  # noqa: E402
-from jaxho.surrogate.predict import rms  # noqa: E402
+from jaxho.surrogate.fuse import fuse_positions  # noqa: E402
+from jaxho.surrogate.predict import position_rmse, rms  # noqa: E402
 
 
 def timed(fn, repeats):
@@ -63,8 +63,8 @@ def optimum_spread(ds, idx, sur, nearest, cfg) -> dict[str, dict[str, float]]:
             sol = planner.solve(tasks[j], init=pred[j], fallback=False)
             if not sol.success:
                 continue
-            rows.append([rms(pred.x_uav[j, :, :3], ds.x_uav[i, :, :3]), rms(pred.x_ugv[j, :, :2], ds.x_ugv[i, :, :2]),
-                         rms(sol.x_uav[:, :3], ds.x_uav[i, :, :3]), rms(sol.x_ugv[:, :2], ds.x_ugv[i, :, :2]),
+            rows.append([position_rmse(pred.x_uav[j], ds.x_uav[i], "uav"), position_rmse(pred.x_ugv[j], ds.x_ugv[i], "ugv"),
+                         position_rmse(sol.x_uav, ds.x_uav[i], "uav"), position_rmse(sol.x_ugv, ds.x_ugv[i], "ugv"),
                          sol.cost["total"] / ds.cost[i].sum() - 1.0, sol.handover_index == ds.handover_index[i]])
         a = np.array(rows, dtype=float)
         out[label] = {"solved": len(rows), "tasks": len(idx),
@@ -101,8 +101,8 @@ def main() -> None:
                                        (conf[0], "float32", fused), (both, "float32", fused), (alone, "float32", fused)]):
         pred = sur.predict(ds.tasks[te], reflections=refl, matmul=mm, fuse=fu)
         variants[refl, mm, fu] = {"accuracy": accuracy(pred, ds.x_uav[te], ds.x_ugv[te], ds.dt[te], ds.handover_index[te]),
-                                  "predict_1_s": timed(lambda: sur.predict(one, reflections=refl, matmul=mm, fuse=fu), 50),
-                                  "predict_1024_s": timed(lambda: sur.predict(many, reflections=refl, matmul=mm, fuse=fu), 10)}
+                                  "predict_1_s": timed(lambda r=refl, m=mm, f=fu: sur.predict(one, reflections=r, matmul=m, fuse=f), 50),
+                                  "predict_1024_s": timed(lambda r=refl, m=mm, f=fu: sur.predict(many, reflections=r, matmul=m, fuse=f), 10)}
     head = variants[conf]
     acc, t1, t1024 = head["accuracy"], head["predict_1_s"], head["predict_1024_s"]
     final = sur.meta.get("final") or {}
@@ -143,10 +143,10 @@ def main() -> None:
         va = ds.split()["val"]
         grid = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0]
         raw = sur.predict(ds.tasks[va], fuse=0.0)
-        for robot, dims in (("uav", 3), ("ugv", 2)):
-            pos, vel = KINEMATICS[robot]
+        for robot in ("uav", "ugv"):
+            pos, vel = COLUMNS[robot]["position"], COLUMNS[robot]["velocity"]
             x = getattr(raw, f"x_{robot}")
-            ref = getattr(ds, f"x_{robot}")[va][..., :dims]
+            ref = getattr(ds, f"x_{robot}")[va][..., pos]
             scan[robot] = {lam: float(np.median(rms(fuse_positions(x[..., pos], x[..., vel], raw.dt, lam), ref)))
                            for lam in grid}
         md += ["", f"## Choosing `[inference] fuse`: median position RMSE [m] on the {len(va)} validation missions "
@@ -171,7 +171,8 @@ def main() -> None:
     data = {"accuracy": acc, "reflections": {r: list(axes) for r, axes in conf[0]}, "matmul": conf[1], "chunk": inf.chunk,
             "fuse": dict(fused), "fuse_scan_val": scan,
             "by_variant": {"/".join(f"{r}:{','.join(axes) or 'none'}" for r, axes in refl) + f"/{mm}/fuse:"
-                           + ",".join(f"{lam:g}" for _, lam in fu): v for (refl, mm, fu), v in variants.items()}, "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
+                           + ",".join(f"{lam:g}" for _, lam in fu): v for (refl, mm, fu), v in variants.items()},
+            "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
     write("surrogate", "\n".join(md), data)

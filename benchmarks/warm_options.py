@@ -19,9 +19,8 @@ from _common import ROOT, machine, markdown_table, single_thread, write
 
 single_thread()
 
-import numpy as np  # noqa: E402
-
 import jaxho  # noqa: E402
+from jaxho import benchmark as bm  # noqa: E402
 from jaxho.retrieval import NearestMission  # noqa: E402
 
 
@@ -49,25 +48,24 @@ def main() -> None:
     t0 = time.perf_counter()
     for i, task in enumerate(tasks):
         cold = planner.solve(task)
-        rows[("cold", "cold")].append((cold, cold))
+        c = bm.record(i, cold)
+        rows[("cold", "cold")].append((c, c))
         starts = {"lstm": (sur, primal), "nearest": (nearest_p, primal), "nearest + duals": (nearest, dual)}
         if cold.success:
             starts["oracle"] = (cold.as_guess(), primal)
             starts["oracle + duals"] = (cold.as_guess(with_duals=True), dual)
         for src, (init, names) in starts.items():
             for p in names:
-                rows.setdefault((src, p), []).append((planner.solve(task, init=init, preset=p), cold))
+                rows.setdefault((src, p), []).append((bm.record(i, planner.solve(task, init=init, preset=p)), c))
         print(f"task {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    cold_t = np.mean([c.total_time for c, _ in rows[("cold", "cold")]])
+    cold_t = [c.total_time for c, _ in rows[("cold", "cold")]]
     table, data = [], {}
     for (src, p), rs in rows.items():
-        ok = [w for w, _ in rs if w.success]
-        dc = [(w.cost["total"] - c.cost["total"]) / c.cost["total"] for w, c in rs if w.success and c.success]
-        t = float(np.mean([w.total_time for w, _ in rs]))
-        rec = {"runs": len(rs), "success": len(ok) / len(rs),
-               "iter_mean": float(np.mean([w.iterations for w in ok])) if ok else float("nan"),
-               "time_mean": t, "speedup": float(cold_t / t), "median_cost_change": float(np.median(dc)) if dc else float("nan"),
-               "same_handover": float(np.mean([w.handover_index == c.handover_index for w, c in rs if w.success and c.success]))}
+        warm, cold = [w for w, _ in rs], [c for _, c in rs]
+        W = bm.summary(warm)
+        rec = {"runs": len(rs), "success": W["success_rate"], "iter_mean": W["iter_mean"], "time_mean": W["time_mean"],
+               "speedup": bm.ratio_of_means(cold_t, [w.total_time for w in warm]),
+               "median_cost_change": bm.median_cost_change(cold, warm), "same_handover": bm.same_handover(cold, warm)}
         data[f"{src}: {p}"] = rec
         table.append([src, p, f"{100 * rec['success']:.0f} %", rec["iter_mean"], rec["time_mean"], rec["speedup"],
                       f"{100 * rec['median_cost_change']:+.2f} %", f"{100 * rec['same_handover']:.0f} %"])

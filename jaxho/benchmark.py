@@ -1,4 +1,4 @@
-"""The paper's Table 1: cold and warm-started planning side by side (SPEC section 7).
+"""The paper's Table 1: cold and warm-started planning side by side (docs/formulation.md §7).
 
 Each task is solved cold and warm (surrogate prediction -> guess -> IPOPT, same options) in the same
 process, one after the other, so both see the same machine state. The warm time includes inference
@@ -53,8 +53,9 @@ def violation(sol, cfg) -> float:
     return float(r.worst[0])
 
 
-def _run(i, sol, failed: bool = False, cfg=None) -> Run:
-    """One solve's record; ``failed`` marks a source that could not run (an oracle without an optimum)."""
+def record(i, sol, failed: bool = False, cfg=None) -> Run:
+    """Task ``i``'s solve ``sol`` as a :class:`Run`; ``failed`` marks a source that could not run (an oracle
+    without an optimum); with ``cfg``, its worst :func:`violation`."""
     if failed:
         return Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
     return Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
@@ -71,6 +72,65 @@ def mean_ci(x, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[
     boots = rng.choice(x, size=(n_boot, len(x)), replace=True).mean(1)
     lo, hi = np.percentile(boots, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
     return float(x.mean()), float(lo), float(hi)
+
+
+# ------------------------------------------------------------------ statistics (the benchmarks/ scripts use these too)
+
+def ratio_of_means(a, b) -> float:
+    """``mean(a) / mean(b)``: with cold and warm times (or iterations), the speedup of the mean."""
+    return float(np.mean(a) / np.mean(b))
+
+
+def median_of_ratios(a, b) -> float:
+    """``median(a_i / b_i)`` over paired entries: the typical per-task speedup."""
+    return float(np.median(np.asarray(a, dtype=float) / np.asarray(b, dtype=float)))
+
+
+def relative_change(new, base) -> np.ndarray:
+    """``(new - base) / base`` elementwise."""
+    new, base = np.asarray(new, dtype=float), np.asarray(base, dtype=float)
+    return (new - base) / base
+
+
+def paired_difference(x, base) -> dict[str, float]:
+    """The paired differences ``d = x - base`` (one entry per task): their mean with its standard error
+    ``std(d, ddof=1) / sqrt(n)`` (NaN for one task), and how many tasks have ``d < 0`` and ``d > 0``."""
+    d = np.asarray(x, dtype=float) - np.asarray(base, dtype=float)
+    se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+    return {"mean": float(d.mean()), "se": float(se), "fewer": int(np.sum(d < 0)), "more": int(np.sum(d > 0))}
+
+
+def both_solved(cold: list[Run], warm: list[Run]) -> list[int]:
+    """The positions of the pairs ``(cold[i], warm[i])`` that both succeeded."""
+    return [i for i in range(len(cold)) if cold[i].success and warm[i].success]
+
+
+def median_cost_change(cold: list[Run], warm: list[Run]) -> float:
+    """Median relative change of the total cost, warm vs cold, over the tasks both solved (NaN if none)."""
+    both = both_solved(cold, warm)
+    dc = relative_change([warm[i].cost_total for i in both], [cold[i].cost_total for i in both])
+    return float(np.median(dc)) if len(dc) else float("nan")
+
+
+def same_handover(cold: list[Run], warm: list[Run]) -> float:
+    """Share of the tasks both solved whose cold and warm optima hand over at the same node."""
+    both = both_solved(cold, warm)
+    return float(np.mean([cold[i].handover_index == warm[i].handover_index for i in both]))
+
+
+def summary(runs: list[Run]) -> dict[str, Any]:
+    """One column of Table 1: iterations (of the solved runs) with their range and the mean's 95 % CI,
+    mean costs of the solved runs, success rate, mean total time with its CI, worst violation."""
+    ok = [r for r in runs if r.success]
+    it = np.array([r.iterations for r in ok]) if ok else np.array([np.nan])
+    t = np.array([r.total_time for r in runs])
+    return {
+        "iter_mean": float(it.mean()), "iter_min": int(it.min()) if ok else None, "iter_max": int(it.max()) if ok else None,
+        "iter_ci": mean_ci(it)[1:], "cost_time": float(np.mean([r.cost_time for r in ok])),
+        "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
+        "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
+        "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
+    }
 
 
 def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any, str]]:
@@ -118,16 +178,16 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
         it = tqdm(it, desc=f"benchmark: cold and {len(srcs)} warm starts", unit="task")
     for i in it:
         c = planner.solve(tasks[i])
-        variants["cold"].append(_run(i, c, cfg=cfg))
+        variants["cold"].append(record(i, c, cfg=cfg))
         first = None
         for label, init, which in srcs:
             if isinstance(init, str):
                 init = c.as_guess(with_duals=init == "oracle+duals") if c.success else None
                 if init is None:  # no oracle without a cold optimum
-                    variants[label].append(_run(i, c, failed=True))
+                    variants[label].append(record(i, c, failed=True))
                     continue
             w = planner.solve(tasks[i], init=init, preset=presets[which])
-            variants[label].append(_run(i, w, cfg=cfg))
+            variants[label].append(record(i, w, cfg=cfg))
             first = w if first is None else first
         solutions.append((c, first))
         if progress:
@@ -141,27 +201,14 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
 
 
 def table(cold: list[Run], warm: list[Run]) -> dict[str, Any]:
-    def rows(runs):
-        ok = [r for r in runs if r.success]
-        it = np.array([r.iterations for r in ok]) if ok else np.array([np.nan])
-        t = np.array([r.total_time for r in runs])
-        return {
-            "iter_mean": float(it.mean()), "iter_min": int(it.min()) if ok else None, "iter_max": int(it.max()) if ok else None,
-            "iter_ci": mean_ci(it)[1:], "cost_time": float(np.mean([r.cost_time for r in ok])),
-            "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
-            "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
-            "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
-        }
-
-    C, W = rows(cold), rows(warm)
+    """Table 1 of paired runs (``cold[i]``, ``warm[i]`` on task ``i``): each column's :func:`summary` and the
+    comparisons (speedups of the total times, cost change, same handover, cold fallbacks, inference time)."""
     ct = np.array([r.total_time for r in cold])
     wt = np.array([r.total_time for r in warm])
-    both = [i for i in range(len(cold)) if cold[i].success and warm[i].success]
-    dc = np.array([(warm[i].cost_total - cold[i].cost_total) / cold[i].cost_total for i in both])
-    return {"cold": C, "warm": W, "speedup_ratio_of_means": float(ct.mean() / wt.mean()),
-            "speedup_median_of_ratios": float(np.median(ct / wt)),
-            "median_cost_change": float(np.median(dc)) if len(dc) else float("nan"),
-            "same_handover": float(np.mean([cold[i].handover_index == warm[i].handover_index for i in both])),
+    return {"cold": summary(cold), "warm": summary(warm), "speedup_ratio_of_means": ratio_of_means(ct, wt),
+            "speedup_median_of_ratios": median_of_ratios(ct, wt),
+            "median_cost_change": median_cost_change(cold, warm),
+            "same_handover": same_handover(cold, warm),
             "fallbacks": int(sum("+cold" in r.init_source for r in warm)),
             "mean_init_time": float(np.mean([r.init_time for r in warm]))}
 
@@ -233,72 +280,3 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
     data["runs"] = {label: [asdict(r) for r in runs] for label, runs in res.get("variants", {}).items()}
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     return out / f"{name}.md"
-
-
-def raincloud(res: dict[str, Any], path: str | Path) -> None:
-    """Iterations cold vs warm: violins, points, matched pairs joined, means with 95 % CIs (Fig. 3)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cold, warm = res["cold"], res["warm"]
-    fig, ax = plt.subplots(figsize=(6, 5))
-    rng = np.random.default_rng(0)
-    data = [[r.iterations for r in cold if r.success], [r.iterations for r in warm if r.success]]
-    parts = ax.violinplot(data, positions=[0, 1], showextrema=False, widths=0.7)
-    for body, c in zip(parts["bodies"], ("tab:blue", "tab:orange")):
-        body.set_facecolor(c)
-        body.set_alpha(0.3)
-    jit = rng.uniform(-0.08, 0.08, size=(len(cold), 2))
-    for i, (c, w) in enumerate(zip(cold, warm)):
-        if c.success and w.success:
-            ax.plot([0 + jit[i, 0], 1 + jit[i, 1]], [c.iterations, w.iterations], "--", color="gray", lw=0.5, alpha=0.5)
-    for pos, runs, col in ((0, cold, "tab:blue"), (1, warm, "tab:orange")):
-        xs = [pos + jit[i, pos] for i, r in enumerate(runs) if r.success]
-        ax.scatter(xs, [r.iterations for r in runs if r.success], s=10, color=col, zorder=3)
-        m, lo, hi = mean_ci([r.iterations for r in runs if r.success])
-        ax.errorbar([pos], [m], yerr=[[m - lo], [hi - m]], color="red", capsize=6, lw=2, zorder=4)
-        ax.scatter([pos], [m], s=60, color="white", edgecolor="k", zorder=5)
-    ax.set_xticks([0, 1], [f"cold ({len(data[0])} solved)", f"warm ({len(data[1])} solved)"])
-    ax.set_ylabel("IPOPT iterations")
-    ax.set_yscale("log")
-    ax.set_title("Iterations to convergence, matched runs joined")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def sources_figure(res: dict[str, Any], path: str | Path) -> None:
-    """Warm-start sources side by side: iterations per task (box plots) and speedup over cold."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    labels = ["cold", *res["sources"]]
-    its = [[r.iterations for r in res["variants"][k] if r.success] for k in labels]
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.8))
-    import inspect
-
-    horizontal = ({"orientation": "horizontal"} if "orientation" in inspect.signature(ax[0].boxplot).parameters
-                  else {"vert": False})  # matplotlib >= 3.10 renamed the argument
-    ax[0].boxplot(its, positions=range(len(labels)), showfliers=True, **horizontal)
-    ax[0].set_yticks(range(len(labels)), labels)
-    ax[0].set_xscale("log")
-    ax[0].set_xlabel("IPOPT iterations (solved runs)")
-    ax[0].invert_yaxis()
-    sp = [1.0] + [res["sources"][k]["speedup_ratio_of_means"] for k in labels[1:]]
-    ok = [100 * res["table"]["cold"]["success_rate"]] + [100 * res["sources"][k]["warm"]["success_rate"] for k in labels[1:]]
-    bars = ax[1].barh(range(len(labels)), sp, color=["gray"] + ["tab:orange"] * (len(labels) - 1))
-    for b, v, o in zip(bars, sp, ok):
-        ax[1].text(b.get_width(), b.get_y() + b.get_height() / 2, f" {v:.2f}x ({o:.0f} % solved)", va="center")
-    ax[1].set_yticks(range(len(labels)), labels)
-    ax[1].invert_yaxis()
-    ax[1].set_xlabel("speedup over cold (ratio of mean times, inference included)")
-    ax[1].set_xlim(0, max(sp) * 1.35)
-    kind = "out-of-distribution" if res.get("ood") else "in-distribution"
-    fig.suptitle(f"Warm-start sources, {res['n']} {kind} tasks (seed {res['seed']})")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -133,8 +133,8 @@ def batch_defects(step: Callable) -> Callable[[Array, Array, Array], Array]:
 
 def mixer(p: UAVParams) -> Array:
     """``[sum f, tau_x, tau_y, tau_z] = M f`` for the X layout."""
-    l, c = p.arm, p.c_tau
-    return jnp.array([[1.0, 1.0, 1.0, 1.0], [-l, l, l, -l], [-l, l, -l, l], [c, c, -c, -c]])
+    a, c = p.arm, p.c_tau
+    return jnp.array([[1.0, 1.0, 1.0, 1.0], [-a, a, a, -a], [-a, a, -a, a], [c, c, -c, -c]])
 
 
 def uav_inputs_from_states(xs: Array, dts: Array, p: UAVParams) -> Array:

@@ -1,4 +1,4 @@
-"""Batch feasibility checks of predicted (or any) trajectories, SPEC section 6: one jitted, vmapped call.
+"""Batch feasibility checks of predicted (or any) trajectories, docs/formulation.md §6: one jitted, vmapped call.
 
 For each trajectory: the worst RK2 defect of every step (with given inputs, or the inputs derived by
 finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step), the worst violation of the state, input and ``dt`` boxes, the
@@ -23,6 +23,9 @@ from .dynamics import (
     ugv_step,
 )
 from .handover import distance_sq
+from .layout import NU_UAV, NU_UGV
+from .states import TASK_DIM, UAV_DIM, UGV_DIM
+from .tasks import SLICES
 
 
 @dataclass
@@ -88,8 +91,8 @@ def _checker(cfg: Config, derive: bool):
         dg = xg[1:] - jax.vmap(step_g)(xg[:-1], ug, dt)
         d = distance_sq(xa[:-1], xg[:-1], n.handover_height)
         k = jnp.where(k < 0, jnp.argmin(d), k)
-        start = jnp.concatenate([xg[0] - task[0:4], xa[0] - task[4:16]])
-        goal = jnp.concatenate([xg[-1] - task[16:20], xa[-1] - task[20:32]])
+        start = jnp.concatenate([xg[0] - task[SLICES["ugv_start"]], xa[0] - task[SLICES["uav_start"]]])
+        goal = jnp.concatenate([xg[-1] - task[SLICES["ugv_goal"]], xa[-1] - task[SLICES["uav_goal"]]])
         return (jnp.max(jnp.abs(da)), jnp.max(jnp.abs(dg)),
                 jnp.maximum(_box_violation(xa, lo_a, hi_a), _box_violation(xg, lo_g, hi_g)),
                 jnp.maximum(_box_violation(ua, u.thrust_min, u.thrust_max), _box_violation(ug, lo_ug, hi_ug)),
@@ -111,13 +114,14 @@ def check(tasks, x_uav, x_ugv, dt, u_uav=None, u_ugv=None, handover_index=None, 
     tasks = np.asarray(tasks, dtype=np.float64)
     xa, xg, dt = (np.asarray(v, dtype=np.float64) for v in (x_uav, x_ugv, dt))
     B = len(tasks)
-    expect = {"tasks": (tasks, (B, 32)), "x_uav": (xa, (B, N + 1, 12)), "x_ugv": (xg, (B, N + 1, 4)), "dt": (dt, (B, N))}
+    expect = {"tasks": (tasks, (B, TASK_DIM)), "x_uav": (xa, (B, N + 1, UAV_DIM)), "x_ugv": (xg, (B, N + 1, UGV_DIM)),
+              "dt": (dt, (B, N))}
     if (u_uav is None) != (u_ugv is None):
         raise ValueError("give both u_uav and u_ugv, or neither (then they are derived from the states)")
     derive = u_uav is None
-    ua = np.zeros((B, N, 4)) if derive else np.asarray(u_uav, dtype=np.float64)
-    ug = np.zeros((B, N, 2)) if derive else np.asarray(u_ugv, dtype=np.float64)
-    expect.update({"u_uav": (ua, (B, N, 4)), "u_ugv": (ug, (B, N, 2))})
+    ua = np.zeros((B, N, NU_UAV)) if derive else np.asarray(u_uav, dtype=np.float64)
+    ug = np.zeros((B, N, NU_UGV)) if derive else np.asarray(u_ugv, dtype=np.float64)
+    expect.update({"u_uav": (ua, (B, N, NU_UAV)), "u_ugv": (ug, (B, N, NU_UGV))})
     for name, (arr, shape) in expect.items():
         if arr.shape != shape:
             raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")

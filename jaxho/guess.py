@@ -1,7 +1,7 @@
 """Initial guesses: everything IPOPT starts from, as a full point of the NLP.
 
 A :class:`Guess` is a flat primal start ``w0`` in the layout of :mod:`jaxho.layout`, optionally with
-multipliers, and the time it took to make. The cold start of SPEC section 2 lives here; learned
+multipliers, and the time it took to make. The cold start of docs/formulation.md §2 lives here; learned
 and retrieved guesses build on the same type.
 """
 
@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 from .config import Config
-from .layout import NU_UGV, Layout
+from .layout import NU_UAV, NU_UGV, NX_UAV, NX_UGV, Layout
 from .tasks import SLICES, validate_task
 
 
@@ -62,7 +62,7 @@ class Guess:
 
 
 def cold_start(task: np.ndarray, cfg: Config, layout: Layout) -> Guess:
-    """SPEC section 2's fixed baseline start.
+    """docs/formulation.md §2's fixed baseline start.
 
     States linearly interpolated from start to goal over ``k = 0..N``; rotors at hover thrust,
     ``f_ugv = zeta = 0``; ``dt_k = T0 / N`` with ``T0 = clip(max(|dp_uav|, |dp_ugv|) / v0,
@@ -83,7 +83,7 @@ def cold_start(task: np.ndarray, cfg: Config, layout: Layout) -> Guess:
         "x_uav": a0 + s * (aN - a0),
         "x_ugv": g0 + s * (gN - g0),
         "kappa": kappa,
-        "u_uav": np.full((N, 4), cfg.uav.hover_thrust),
+        "u_uav": np.full((N, NU_UAV), cfg.uav.hover_thrust),
         "u_ugv": np.zeros((N, NU_UGV)),
         "eps": eps,
         "nu": np.zeros(N),
@@ -94,7 +94,7 @@ def cold_start(task: np.ndarray, cfg: Config, layout: Layout) -> Guess:
 
 def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config,
                       layout: Layout, source: str = "trajectory", init_time: float = 0.0) -> Guess:
-    """A full NLP start from predicted (or retrieved) states and steps, SPEC section 5.
+    """A full NLP start from predicted (or retrieved) states and steps, docs/formulation.md §5.
 
     The task's own start and goal states at ``k = 0`` and ``k = N``; states and ``dt`` clipped to their
     boxes; inputs by finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step,
@@ -108,8 +108,9 @@ def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt
     N, nlp, u, g = layout.N, cfg.nlp, cfg.uav, cfg.ugv
     xa = np.array(x_uav, dtype=np.float64, copy=True)
     xg = np.array(x_ugv, dtype=np.float64, copy=True)
-    if xa.shape != (N + 1, 12) or xg.shape != (N + 1, 4) or np.shape(dt) != (N,):
-        raise ValueError(f"trajectories need shapes ({N + 1}, 12), ({N + 1}, 4), ({N},); got {xa.shape}, {xg.shape}, {np.shape(dt)}")
+    if xa.shape != (N + 1, NX_UAV) or xg.shape != (N + 1, NX_UGV) or np.shape(dt) != (N,):
+        raise ValueError(f"trajectories need shapes ({N + 1}, {NX_UAV}), ({N + 1}, {NX_UGV}), ({N},); "
+                         f"got {xa.shape}, {xg.shape}, {np.shape(dt)}")
     xa[0], xa[N] = task[SLICES["uav_start"]], task[SLICES["uav_goal"]]
     xg[0], xg[N] = task[SLICES["ugv_start"]], task[SLICES["ugv_goal"]]
     xa = np.clip(xa, u.state_min, u.state_max)

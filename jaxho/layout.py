@@ -17,7 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NX_UAV, NU_UAV, NX_UGV, NU_UGV = 12, 4, 4, 2
+from .states import TASK_DIM, UAV_DIM, UGV_DIM
+
+NX_UAV, NX_UGV = UAV_DIM, UGV_DIM
+NU_UAV, NU_UGV = 4, 2  # rotor thrusts; force magnitude and heading
 STATE_BLOCK = NX_UAV + NX_UGV + 1  # x_uav, x_ugv, kappa
 CONTROL_BLOCK = NU_UAV + NU_UGV + 3  # u_uav, u_ugv, eps, nu, dt
 STAGE = STATE_BLOCK + CONTROL_BLOCK
@@ -53,7 +56,7 @@ class Layout:
     """Index maps of the decision and constraint vectors for horizon ``N``."""
 
     N: int
-    equalities: bool = False  # start/goal as 32 equality rows after the stage constraints
+    equalities: bool = False  # start/goal as TASK_DIM (32) equality rows after the stage constraints
 
     @property
     def n_w(self) -> int:
@@ -61,7 +64,7 @@ class Layout:
 
     @property
     def n_g(self) -> int:
-        return self.N * CONSTRAINTS_PER_STAGE + (32 if self.equalities else 0)
+        return self.N * CONSTRAINTS_PER_STAGE + (TASK_DIM if self.equalities else 0)
 
     def shape(self, name: str) -> tuple[int, ...]:
         width, extra = FIELDS[name]

@@ -1,46 +1,66 @@
-"""Figures: a mission in 3-D (both robots' paths and the handover point)."""
+"""Every figure jaxho draws: a mission in 3-D, the benchmark's iterations and warm-start sources, the
+training curves, an expert store's summary.
+
+Figures are :class:`matplotlib.figure.Figure` objects, drawn without ``pyplot``: importing this
+module never chooses or switches matplotlib's backend for the user's process, and nothing is left
+open in a global figure registry. Each function returns its figure (a notebook displays it) and
+saves it first when given a ``path`` (``Figure.savefig`` needs no backend).
+"""
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
+
+from .states import COLUMNS
 
 STYLES = {"cold": "-", "warm": "-", "prediction": "--"}
 
 
+def _finish(fig: Figure, path: str | Path | None, dpi: int) -> Figure:
+    """Save ``fig`` to ``path`` (its folder made if missing), if given; the figure."""
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=dpi)
+    return fig
+
+
 def plot_mission(solutions: Sequence | object, path: str | Path | None = None, labels: Sequence[str] | None = None,
-                 title: str | None = None, height: float = 0.5):
+                 title: str | None = None, height: float = 0.5) -> Figure:
     """Draw one or more solutions of the same task in 3-D; returns the figure, saves it if ``path``.
 
     Each item needs ``x_uav (N+1, 12)``, ``x_ugv (N+1, 4)`` and ``handover_index``.
     """
     sols = list(solutions) if isinstance(solutions, (list, tuple)) else [solutions]
     labels = list(labels) if labels else [getattr(s, "init_source", f"plan {i}") for i, s in enumerate(sols)]
-    fig = plt.figure(figsize=(7, 6))
+    fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+
+    def positions(s):  # (N+1, 3) UAV and (N+1, 2) UGV positions
+        return np.asarray(s.x_uav)[:, COLUMNS["uav"]["position"]], np.asarray(s.x_ugv)[:, COLUMNS["ugv"]["position"]]
+
     for i, (s, label) in enumerate(zip(sols, labels)):
         c = colors[i % len(colors)]
         ls = STYLES.get(label, "-")
-        xa, xg = np.asarray(s.x_uav), np.asarray(s.x_ugv)
-        ax.plot(xa[:, 0], xa[:, 1], xa[:, 2], ls, color=c, marker=".", ms=3, label=f"UAV ({label})")
-        ax.plot(xg[:, 0], xg[:, 1], np.zeros(len(xg)), ls, color=c, alpha=0.6, lw=2, label=f"UGV ({label})")
+        pa, pg = positions(s)
+        ax.plot(pa[:, 0], pa[:, 1], pa[:, 2], ls, color=c, marker=".", ms=3, label=f"UAV ({label})")
+        ax.plot(pg[:, 0], pg[:, 1], np.zeros(len(pg)), ls, color=c, alpha=0.6, lw=2, label=f"UGV ({label})")
         g = int(s.handover_index)
-        ax.scatter([xa[g, 0]], [xa[g, 1]], [xa[g, 2]], color=c, marker="*", s=160, edgecolor="k",
+        ax.scatter([pa[g, 0]], [pa[g, 1]], [pa[g, 2]], color=c, marker="*", s=160, edgecolor="k",
                    label=f"handover k={g} ({label})")
-        ax.plot([xg[g, 0]] * 2, [xg[g, 1]] * 2, [0, height], ":", color=c)
-    s0 = sols[0]
-    xa, xg = np.asarray(s0.x_uav), np.asarray(s0.x_ugv)
-    ax.scatter(*xa[0, :3], color="k", marker="o", label="UAV start")
-    ax.scatter(*xa[-1, :3], color="k", marker="X", label="UAV goal")
-    ax.scatter(xg[0, 0], xg[0, 1], 0, color="gray", marker="o", label="UGV start")
-    ax.scatter(xg[-1, 0], xg[-1, 1], 0, color="gray", marker="X", label="UGV goal")
+        ax.plot([pg[g, 0]] * 2, [pg[g, 1]] * 2, [0, height], ":", color=c)
+    pa, pg = positions(sols[0])
+    ax.scatter(*pa[0], color="k", marker="o", label="UAV start")
+    ax.scatter(*pa[-1], color="k", marker="X", label="UAV goal")
+    ax.scatter(pg[0, 0], pg[0, 1], 0, color="gray", marker="o", label="UGV start")
+    ax.scatter(pg[-1, 0], pg[-1, 1], 0, color="gray", marker="X", label="UGV goal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
@@ -48,8 +68,107 @@ def plot_mission(solutions: Sequence | object, path: str | Path | None = None, l
         ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-    return fig
+    return _finish(fig, path, 120)
+
+
+def raincloud(res: dict[str, Any], path: str | Path | None = None) -> Figure:
+    """Iterations cold vs warm of a :func:`~jaxho.benchmark.run_benchmark` result: violins, points,
+    matched pairs joined, means with 95 % CIs (Fig. 3)."""
+    from .benchmark import mean_ci
+
+    cold, warm = res["cold"], res["warm"]
+    fig = Figure(figsize=(6, 5))
+    ax = fig.subplots()
+    rng = np.random.default_rng(0)
+    data = [[r.iterations for r in cold if r.success], [r.iterations for r in warm if r.success]]
+    parts = ax.violinplot(data, positions=[0, 1], showextrema=False, widths=0.7)
+    for body, c in zip(parts["bodies"], ("tab:blue", "tab:orange")):
+        body.set_facecolor(c)
+        body.set_alpha(0.3)
+    jit = rng.uniform(-0.08, 0.08, size=(len(cold), 2))
+    for i, (c, w) in enumerate(zip(cold, warm)):
+        if c.success and w.success:
+            ax.plot([0 + jit[i, 0], 1 + jit[i, 1]], [c.iterations, w.iterations], "--", color="gray", lw=0.5, alpha=0.5)
+    for pos, runs, col in ((0, cold, "tab:blue"), (1, warm, "tab:orange")):
+        xs = [pos + jit[i, pos] for i, r in enumerate(runs) if r.success]
+        ax.scatter(xs, [r.iterations for r in runs if r.success], s=10, color=col, zorder=3)
+        m, lo, hi = mean_ci([r.iterations for r in runs if r.success])
+        ax.errorbar([pos], [m], yerr=[[m - lo], [hi - m]], color="red", capsize=6, lw=2, zorder=4)
+        ax.scatter([pos], [m], s=60, color="white", edgecolor="k", zorder=5)
+    ax.set_xticks([0, 1], [f"cold ({len(data[0])} solved)", f"warm ({len(data[1])} solved)"])
+    ax.set_ylabel("IPOPT iterations")
+    ax.set_yscale("log")
+    ax.set_title("Iterations to convergence, matched runs joined")
+    fig.tight_layout()
+    return _finish(fig, path, 120)
+
+
+def sources_figure(res: dict[str, Any], path: str | Path | None = None) -> Figure:
+    """Warm-start sources of a :func:`~jaxho.benchmark.run_benchmark` result side by side: iterations per
+    task (box plots) and speedup over cold."""
+    labels = ["cold", *res["sources"]]
+    its = [[r.iterations for r in res["variants"][k] if r.success] for k in labels]
+    fig = Figure(figsize=(12, 4.8))
+    ax = fig.subplots(1, 2)
+    horizontal = ({"orientation": "horizontal"} if "orientation" in inspect.signature(ax[0].boxplot).parameters
+                  else {"vert": False})  # matplotlib >= 3.10 renamed the argument
+    ax[0].boxplot(its, positions=range(len(labels)), showfliers=True, **horizontal)
+    ax[0].set_yticks(range(len(labels)), labels)
+    ax[0].set_xscale("log")
+    ax[0].set_xlabel("IPOPT iterations (solved runs)")
+    ax[0].invert_yaxis()
+    sp = [1.0] + [res["sources"][k]["speedup_ratio_of_means"] for k in labels[1:]]
+    ok = [100 * res["table"]["cold"]["success_rate"]] + [100 * res["sources"][k]["warm"]["success_rate"] for k in labels[1:]]
+    bars = ax[1].barh(range(len(labels)), sp, color=["gray"] + ["tab:orange"] * (len(labels) - 1))
+    for b, v, o in zip(bars, sp, ok):
+        ax[1].text(b.get_width(), b.get_y() + b.get_height() / 2, f" {v:.2f}x ({o:.0f} % solved)", va="center")
+    ax[1].set_yticks(range(len(labels)), labels)
+    ax[1].invert_yaxis()
+    ax[1].set_xlabel("speedup over cold (ratio of mean times, inference included)")
+    ax[1].set_xlim(0, max(sp) * 1.35)
+    kind = "out-of-distribution" if res.get("ood") else "in-distribution"
+    fig.suptitle(f"Warm-start sources, {res['n']} {kind} tasks (seed {res['seed']})")
+    fig.tight_layout()
+    return _finish(fig, path, 120)
+
+
+def plot_history(history: dict[str, list[dict]], path: str | Path | None = None) -> Figure:
+    """Training curves of every robot: losses, the validation position error (the export rule's
+    number, where recorded), learning-rate scale and P_tf per epoch."""
+    fig = Figure(figsize=(14, 3.5))
+    ax = fig.subplots(1, 3)
+    for r, hist in history.items():
+        ep = [h["epoch"] for h in hist]
+        ax[0].semilogy(ep, [h["train"] for h in hist], label=f"train {r}")
+        ax[0].semilogy(ep, [h["val"] for h in hist], "--", label=f"val {r} (autoregressive)")
+        pos = [(h["epoch"], h["val_position_m"]) for h in hist if "val_position_m" in h]
+        if pos:
+            ax[1].plot(*zip(*pos), ".-", label=f"{r}")
+        ax[2].semilogy(ep, [h["lr_scale"] for h in hist], label=f"lr scale {r}")
+    hist = next(iter(history.values()))
+    ax[2].plot([h["epoch"] for h in hist], [h["p_tf"] for h in hist], "k:", label="P_tf")
+    ax[1].set_ylabel("median validation position RMSE [m]")
+    for a in ax:
+        a.set_xlabel("epoch")
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
+    fig.tight_layout()
+    return _finish(fig, path, 110)
+
+
+def plot_store_summary(ds, path: str | Path | None = None) -> Figure:
+    """An expert store's (a :func:`jaxho.data.load` dataset's) successful attempts: histograms of their
+    IPOPT iterations and solve times, and how often each node ``k = 0 .. N-1`` is the handover index."""
+    ok = ds.success.astype(bool)
+    N = ds.config.nlp.horizon
+    fig = Figure(figsize=(12, 3.2))
+    ax = fig.subplots(1, 3)
+    ax[0].hist(ds.iterations[ok], bins=40)
+    ax[0].set_xlabel("iterations")
+    ax[1].hist(ds.solve_time[ok], bins=40)
+    ax[1].set_xlabel("solve time [s]")
+    ax[2].bar(np.arange(N), np.bincount(ds.handover_index[ok], minlength=N))
+    ax[2].set_xlabel("handover index")
+    fig.suptitle(f"{int(ok.sum())} successes of {len(ds)} attempts")
+    fig.tight_layout()
+    return _finish(fig, path, 110)

@@ -1,7 +1,7 @@
 """Nearest-neighbour warm starts: the stored mission whose task is closest, moved to the new task.
 
 The baseline a learned warm start has to beat. Tasks are compared in the surrogate's UAV-anchored
-relative frame (SPEC section 4), where every entry is a position in metres or a zero velocity, so the
+relative frame (docs/formulation.md §4), where every entry is a position in metres or a zero velocity, so the
 Euclidean distance needs no scaling; the neighbour's trajectories are shifted from its anchor to the
 new task's. Its multipliers come along as a dual guess, so the same object serves primal and
 primal-dual warm starts through ``planner.solve(task, init=nearest)``.
@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Config
+from .states import DT_COL, UAV_DIM, UGV_DIM
 from .surrogate.features import anchor, make_targets, tasks_to_relative
 from .surrogate.predict import Prediction, prediction_from_targets
 from .tasks import validate_tasks
@@ -34,7 +35,7 @@ class NearestMission:
         n, N = len(self.tasks), cfg.nlp.horizon
         if n == 0:
             raise ValueError("a nearest-mission bank needs at least one mission")
-        shapes = {"x_uav": (n, N + 1, 12), "x_ugv": (n, N + 1, 4), "dt": (n, N)}
+        shapes = {"x_uav": (n, N + 1, UAV_DIM), "x_ugv": (n, N + 1, UGV_DIM), "dt": (n, N)}
         for name, arr in (("x_uav", x_uav), ("x_ugv", x_ugv), ("dt", dt)):
             if np.shape(arr) != shapes[name]:
                 raise ValueError(f"{name} has shape {np.shape(arr)}, expected {shapes[name]}")
@@ -47,7 +48,8 @@ class NearestMission:
 
     @classmethod
     def from_store(cls, path: str | Path | list, split: str = "train") -> NearestMission:
-        """The missions of one split (``"train"``, ``"val"``, ``"test"`` or ``"all"``) of a store (or of several, as :func:`jaxho.data.load` reads them)."""
+        """The missions of one split (``"train"``, ``"val"``, ``"test"`` or ``"all"``) of a store (or of
+        several, as :func:`jaxho.data.load` reads them)."""
         from .data import load
 
         return cls.from_dataset(load(path), split)
@@ -65,7 +67,7 @@ class NearestMission:
         return cls(ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.lam_x[idx], ds.lam_g[idx],
                    ds.config, indices=idx)
 
-    def primal_only(self) -> "NearestMission":
+    def primal_only(self) -> NearestMission:
         """The same bank without multipliers: primal warm starts only."""
         import copy
 
@@ -85,16 +87,15 @@ class NearestMission:
 
     def _nearest(self, tasks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = tasks_to_relative(tasks)
-        # |q - k|^2 = |q|^2 - 2 q.k + |k|^2, in blocks so that 10^4 x 10^4 queries stay small
+        # |q - k|^2 = |q|^2 - 2 q.k + |k|^2 finds the nearest, in blocks so that 10^4 x 10^4 queries stay
+        # small; its distance is then computed directly (the expansion cancels: ~1e-7 for an exact match)
         kk = self._keys_sq
         best = np.empty(len(q), dtype=np.int64)
-        dist = np.empty(len(q))
         for s in range(0, len(q), 1024):
             qb = q[s:s + 1024]
             d2 = np.sum(qb ** 2, axis=1)[:, None] - 2.0 * qb @ self.keys.T + kk[None]
             best[s:s + 1024] = np.argmin(d2, axis=1)
-            dist[s:s + 1024] = np.sqrt(np.maximum(d2[np.arange(len(qb)), best[s:s + 1024]], 0.0))
-        return best, dist
+        return best, np.linalg.norm(q - self.keys[best], axis=1)
 
     def predict(self, tasks) -> Prediction:
         """The nearest missions' trajectories moved to ``tasks``, with their multipliers."""
@@ -103,7 +104,7 @@ class NearestMission:
         Y = self.Y[best]
         lam_x = None if self.lam_x is None else self.lam_x[best]
         lam_g = None if self.lam_g is None else self.lam_g[best]
-        return prediction_from_targets(tasks, Y, Y[..., 16], Y[..., 16], self.cfg, lam_x, lam_g)
+        return prediction_from_targets(tasks, Y, Y[..., DT_COL], Y[..., DT_COL], self.cfg, lam_x, lam_g)
 
 
 class WithMultipliers:

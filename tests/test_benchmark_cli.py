@@ -1,11 +1,11 @@
 import json
 
 import numpy as np
+import pytest
+from test_surrogate import _export_tiny
 
 from jaxho import benchmark as bm
 from jaxho.cli import main
-
-from test_surrogate import _export_tiny
 
 
 def test_mean_ci_brackets_the_mean():
@@ -14,6 +14,21 @@ def test_mean_ci_brackets_the_mean():
     assert lo < m < hi and m == x.mean() and hi - lo < 1.0
 
 
+def test_the_shared_statistics():
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(1, 2, 9), rng.uniform(1, 2, 9)
+    assert bm.ratio_of_means(a, b) == a.mean() / b.mean() and bm.median_of_ratios(a, b) == np.median(a / b)
+    np.testing.assert_array_equal(bm.relative_change(a, b), (a - b) / b)
+    d = bm.paired_difference(a, b)
+    assert d["mean"] == (a - b).mean() and d["se"] == (a - b).std(ddof=1) / 3.0
+    assert d["fewer"] + d["more"] == 9 and d["fewer"] == int(np.sum(a < b))
+    runs = [[bm.Run(i, i != k, "", 10, 1.0, 0.0, 1.0, 1.0, 1.0, c, h, "") for i, (c, h) in enumerate(zip(costs, hs))]
+            for k, costs, hs in ((0, [2.0, 4.0, 5.0], [1, 2, 3]), (2, [1.0, 5.0, 9.0], [1, 0, 3]))]
+    assert bm.both_solved(*runs) == [1]
+    assert bm.median_cost_change(*runs) == 0.25 and bm.same_handover(*runs) == 0.0
+
+
+@pytest.mark.slow
 def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, capsys):
     _export_tiny(tmp_path / "m", tiny_cfg)
     out = tmp_path / "res"

@@ -10,11 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxho import reference as ref
 from jaxho.config import DEFAULT_CONFIG, config_from_dict
 from jaxho.data import Store, StoreError, generate, load, solve_attempt
 from jaxho.tasks import sample_task
-
-import reference as ref
 
 SEED, N = 3, 12
 

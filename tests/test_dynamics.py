@@ -3,8 +3,7 @@ import numpy as np
 import pytest
 
 from jaxho import dynamics as d
-
-import reference as ref
+from jaxho import reference as ref
 
 
 def _state(**kw):

@@ -2,12 +2,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from jaxho import reference as ref
 from jaxho.guess import cold_start
 from jaxho.layout import FIELDS, Layout
 from jaxho.ocp import build_nlp, variable_bounds
 from jaxho.tasks import sample_tasks
-
-import reference as ref
 
 
 def test_layout_sizes_round_trip_and_cover_every_entry():

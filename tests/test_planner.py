@@ -4,18 +4,17 @@ import numpy as np
 import pytest
 
 from jaxho import dynamics as d
+from jaxho import reference as ref
 from jaxho.guess import Guess
 from jaxho.handover import distance_sq
 from jaxho.planner import HandoverPlanner
 from jaxho.tasks import sample_tasks
 
-import reference as ref
-
 TOL = 1e-6
 
 
 def test_fixed_tasks_solve(solved):
-    for task, sol in solved:
+    for _task, sol in solved:
         assert sol.success, sol.status
         assert sol.status == "Solve_Succeeded" and 0 < sol.iterations < 3000
         assert sol.solve_time > 0 and sol.init_time == 0.0
@@ -26,7 +25,7 @@ def test_fixed_tasks_solve(solved):
 
 
 def test_solution_satisfies_the_jax_and_independent_dynamics(cfg, solved):
-    for task, sol in solved:
+    for _task, sol in solved:
         ua, ug = d.uav_step(cfg.uav), d.ugv_step(cfg.ugv)
         assert np.abs(d.defects(ua, sol.x_uav, sol.u_uav, sol.dt)).max() < TOL
         assert np.abs(d.defects(ug, sol.x_ugv, sol.u_ugv, sol.dt)).max() < TOL
@@ -61,7 +60,7 @@ def test_solution_respects_boxes_start_goal_and_progress(cfg, solved):
 
 def test_handover_distance_at_handover_index(cfg, solved):
     n = cfg.nlp
-    for task, sol in solved:
+    for _task, sol in solved:
         k = sol.handover_index
         assert sol.eps[k] == sol.eps.max() and sol.eps[k] > 0.2
         dist = np.sqrt(np.sum((sol.x_uav[k, :3] - np.r_[sol.x_ugv[k, :2], n.handover_height]) ** 2))
@@ -71,7 +70,7 @@ def test_handover_distance_at_handover_index(cfg, solved):
 
 
 def test_reported_cost_equals_an_independent_recomputation(cfg, solved):
-    for task, sol in solved:
+    for _task, sol in solved:
         r = ref.cost_np(sol.x_uav, sol.kappa, sol.dt, cfg)
         for key in ("time", "kappa", "state"):
             assert sol.cost[key] == pytest.approx(r[key], rel=1e-12, abs=1e-12)

@@ -9,15 +9,14 @@ from flax import nnx
 
 from jaxho.data import load
 from jaxho.surrogate import CheckpointError, Surrogate, loss_weights, p_tf, train
-from jaxho.surrogate.features import (Normalizer, anchor, make_targets, split_targets, tasks_from_relative,
-                                      tasks_to_relative)
-from jaxho.surrogate.model import SubNet
-from jaxho.surrogate.train import ROBOTS, build_models, export, fit_normalizers, make_tx, prepare, train_step
+from jaxho.surrogate.features import Normalizer, anchor, make_targets, split_targets, tasks_from_relative, tasks_to_relative
+from jaxho.surrogate.model import ROBOTS, SubNet, build_models
+from jaxho.surrogate.train import export, fit_normalizers, make_tx, prepare, train_step
 from jaxho.tasks import sample_tasks
 
 
 def test_p_tf_schedule(cfg):
-    paper = cfg.replace(training={"p_tf_decay": 0.75, "epochs": 200}).training  # SPEC section 4's schedule
+    paper = cfg.replace(training={"p_tf_decay": 0.75, "epochs": 200}).training  # the schedule of docs/formulation.md §4
     assert [p_tf(K, paper) for K in (0, 75, 150, 200)] == pytest.approx([1.0, 0.5, 0.1, 0.1])
     assert p_tf(30, paper) == pytest.approx(0.8)
     t = cfg.replace(training={"epochs": 200}).training  # the shipped decay: the floor at 0.25 K_max
@@ -78,6 +77,7 @@ def _toy(d_out=5, B=3, N=6, seed=0):
     return model, tau, in0, teacher
 
 
+@pytest.mark.slow
 def test_teacher_forcing_and_free_running_match_a_hand_unrolled_decoder():
     model, tau, in0, teacher = _toy()
     key = jax.random.key(3)
@@ -220,6 +220,7 @@ def test_save_then_load_predicts_identically(tiny_cfg, tmp_path):
         loaded.predict(bad)
 
 
+@pytest.mark.slow
 def test_mismatched_missing_or_damaged_checkpoints_are_refused(tiny_cfg, tmp_path):
     _export_tiny(tmp_path / "m", tiny_cfg)
     meta = json.loads((tmp_path / "m" / "meta.json").read_text())
@@ -258,7 +259,7 @@ def test_mirror_y_is_an_involution_about_the_anchor(small_store, cfg):
 def test_reflections_are_exact_symmetries_of_the_dynamics(cfg, axis):
     """With its rotors permuted, the reflected quadrotor obeys the reflected ODE (yaw torque included),
     and the UGV with its heading reflected; so the mirror images the surrogate averages over are real."""
-    from jaxho.dynamics import ugv_ode, uav_ode
+    from jaxho.dynamics import uav_ode, ugv_ode
     from jaxho.surrogate.features import MIRRORS
 
     _, s_uav, s_ugv, perm = MIRRORS[axis]
@@ -322,7 +323,6 @@ def test_symmetrised_prediction_is_the_average_of_the_reflected_predictions(tiny
 def test_reflections_set_per_network_use_each_networks_own_images(tiny_cfg, tmp_path):
     from jaxho.config import REFLECTION_AXES, SURROGATE_ROBOTS
     from jaxho.surrogate.features import MIRRORS
-    from jaxho.surrogate.train import ROBOTS
 
     assert REFLECTION_AXES == tuple(sorted(MIRRORS)) and SURROGATE_ROBOTS == tuple(ROBOTS)
     models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
@@ -354,7 +354,8 @@ def test_reflections_set_per_network_use_each_networks_own_images(tiny_cfg, tmp_
 
 def test_predict_fuses_each_networks_positions_with_its_velocities(tiny_cfg, tmp_path):
     from jaxho.handover import distance_sq
-    from jaxho.surrogate.fuse import KINEMATICS, fuse_positions
+    from jaxho.states import COLUMNS
+    from jaxho.surrogate.fuse import fuse_positions
 
     models, nt, ny = _export_tiny(tmp_path / "m", tiny_cfg)
     cfg = tiny_cfg.replace(inference={"fuse": {"uav": 20.0, "ugv": 100.0}})
@@ -364,7 +365,7 @@ def test_predict_fuses_each_networks_positions_with_its_velocities(tiny_cfg, tmp
     raw, fused, one = sur.predict(t, fuse=0), sur.predict(t), sur.predict(t, fuse={"ugv": 0})
     np.testing.assert_array_equal(fused.dt, raw.dt)
     for robot, lam in (("uav", 20.0), ("ugv", 100.0)):
-        pos, vel = KINEMATICS[robot]
+        pos, vel = COLUMNS[robot]["position"], COLUMNS[robot]["velocity"]
         x_raw, x_fused = getattr(raw, f"x_{robot}"), getattr(fused, f"x_{robot}")
         np.testing.assert_allclose(x_fused[..., pos], fuse_positions(x_raw[..., pos], x_raw[..., vel], raw.dt, lam), atol=1e-12)
         np.testing.assert_array_equal(np.delete(x_fused, pos, axis=-1), np.delete(x_raw, pos, axis=-1))  # only positions move
@@ -404,3 +405,27 @@ def test_bfloat16_products_and_chunked_batches_agree_with_float32_in_one_call(ti
         tiny_cfg.replace(inference={"matmul": "int8"})
     with pytest.raises(ValueError, match=r"\[inference\].*power of two"):
         tiny_cfg.replace(inference={"chunk": 1000})
+
+
+@pytest.mark.slow
+def test_loading_and_predicting_never_import_training():
+    import subprocess
+    import sys
+
+    code = ("import sys, jaxho\n"
+            "pred = jaxho.Surrogate.load().predict(jaxho.sample_tasks(1, seed=0))\n"
+            "assert pred.x_uav.shape[0] == 1\n"
+            "assert 'jaxho.surrogate.train' not in sys.modules, 'predicting imported jaxho.surrogate.train'\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+
+
+def test_the_training_names_load_on_first_access():
+    import jaxho.surrogate as pkg
+    from jaxho.surrogate import train as train_fn
+    from jaxho.surrogate.train import train as the_function
+
+    assert train_fn is the_function and pkg.train is the_function  # the function, not its module
+    assert pkg.loss_weights is loss_weights and pkg.p_tf is p_tf
+    with pytest.raises(AttributeError):
+        pkg.no_such_name  # noqa: B018

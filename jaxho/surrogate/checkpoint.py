@@ -18,11 +18,13 @@ import jax
 import numpy as np
 from flax import nnx
 
+from ..errors import JaxhoError
+
 FORMAT = "jaxho-surrogate/1"
 
 
-class CheckpointError(ValueError):
-    """A missing, damaged or mismatched checkpoint."""
+class CheckpointError(JaxhoError, ValueError):
+    """A missing, damaged or mismatched checkpoint (or model directory)."""
 
 
 def _ocp():

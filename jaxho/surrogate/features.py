@@ -1,4 +1,4 @@
-"""Data processing for the surrogate (SPEC section 4): the UAV-anchored relative frame and z-scores.
+"""Data processing for the surrogate (docs/formulation.md §4): the UAV-anchored relative frame and z-scores.
 
 Anchor ``a = [x_uav(0), y_uav(0)]``; the x and y of both robots in every state are shifted by
 ``-a``, altitudes stay absolute. Inputs are the relative tasks ``tau_rel (32)``; targets
@@ -11,18 +11,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..states import DT_COL, HORIZONTAL, Y_STATES, Y_XY
 from ..tasks import SLICES, TASK_XY
 
-# positions of the x, y coordinates in a target vector (TASK_XY: in a task)
-Y_XY = np.array([0, 1, 12, 13])
-UAV_Y = np.r_[0:12, 16]  # the UAV subnetwork's outputs: its state and dt
-UGV_Y = np.r_[12:16, 16]  # the UGV subnetwork's outputs
-D_Y = 17
+_UAV0 = SLICES["uav_start"].start
+#: the columns of the UAV's start x, y in a task
+ANCHOR = slice(_UAV0 + HORIZONTAL.start, _UAV0 + HORIZONTAL.stop)
 
 
 def anchor(tasks: np.ndarray) -> np.ndarray:
     """``(..., 32) -> (..., 2)``: the UAV's start x, y."""
-    return np.asarray(tasks)[..., 4:6]
+    return np.asarray(tasks)[..., ANCHOR]
 
 
 def _shift(arr: np.ndarray, cols: np.ndarray, a: np.ndarray, sign: float) -> np.ndarray:
@@ -53,7 +52,7 @@ def make_targets(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, a: np.nda
 def split_targets(Y: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Absolute ``x_uav (n, N, 12)``, ``x_ugv (n, N, 4)`` and ``dt (n, N)`` from relative targets."""
     Yabs = _shift(Y, Y_XY, a, +1.0)
-    return Yabs[..., :12], Yabs[..., 12:16], Yabs[..., 16]
+    return Yabs[..., Y_STATES["uav"]], Yabs[..., Y_STATES["ugv"]], Yabs[..., DT_COL]
 
 
 @dataclass(frozen=True)
@@ -83,6 +82,13 @@ class Normalizer:
         if mean.shape != std.shape or mean.ndim != 1 or np.any(std <= 0) or not np.all(np.isfinite(mean)):
             raise ValueError("normalisation statistics are malformed")
         return cls(mean, std)
+
+
+def first_token(tasks: np.ndarray, norm_y: Normalizer) -> np.ndarray:
+    """``in_0 (n, 17)``: the relative start states ``[x_uav(0) rel, x_ugv(0) rel, dt = 0]``, standardised like the targets."""
+    rel = tasks_to_relative(tasks)
+    raw = np.concatenate([rel[:, SLICES["uav_start"]], rel[:, SLICES["ugv_start"]], np.zeros((len(rel), 1))], axis=1)
+    return norm_y(raw)
 
 
 #: sign of each state entry under the reflection y -> -y: UAV [p, (roll, pitch, yaw), v, w_B], UGV [x, y, vx, vy]

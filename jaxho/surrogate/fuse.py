@@ -16,9 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 
-#: per robot, the state columns of the positions and of their velocities (``p' = v``)
-KINEMATICS = {"uav": (slice(0, 3), slice(6, 9)), "ugv": (slice(0, 2), slice(2, 4))}
-
 
 def increments(v: np.ndarray, dt: np.ndarray) -> np.ndarray:
     """``v (n, N+1, d)``, ``dt (n, N)`` -> the trapezoid position increments ``(n, N, d)``."""

@@ -1,4 +1,4 @@
-"""The surrogate's networks (SPEC section 4), in ``flax.nnx``. Modules only: no data, no training.
+"""The surrogate's networks (docs/formulation.md §4), in ``flax.nnx``, and their builder. No data, no training.
 
 One :class:`SubNet` per robot: an encoder of two MLPs maps the standardised task ``tau (32)`` to the
 decoder's initial hidden and cell states ``h0, c0 (L, d_hid)``; an ``L``-layer stacked LSTM decoder
@@ -12,11 +12,15 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
-from ..config import MATMUL_TYPES
+from ..config import Config
+from ..runtime import resolve_matmul
+from ..states import TASK_DIM, UAV_Y, UGV_Y
 
-TASK_DIM = 32
+#: per robot, the target columns its network predicts (:data:`~jaxho.states.UAV_Y`, :data:`~jaxho.states.UGV_Y`)
+ROBOTS: dict[str, np.ndarray] = {"uav": UAV_Y, "ugv": UGV_Y}
 
 
 def bfloat16_dot(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None, **kwargs):
@@ -26,13 +30,12 @@ def bfloat16_dot(lhs, rhs, dimension_numbers, precision=None, preferred_element_
 
 
 def use_matmul(model: nnx.Module, matmul: str) -> nnx.Module:
-    """Make every linear layer of ``model`` read its operands as ``matmul`` (``"float32"``: lax's own).
+    """Make every linear layer of ``model`` read its operands as ``matmul`` (``"float32"``: lax's own;
+    ``"auto"``: :func:`jaxho.runtime.resolve_matmul`, bfloat16 where the hardware has native units).
 
     Meant for a model merged inside a traced inference function; the parameters stay float32.
     """
-    if matmul not in MATMUL_TYPES:
-        raise ValueError(f"matmul = {matmul!r}; choose from {list(MATMUL_TYPES)}")
-    if matmul == "bfloat16":
+    if resolve_matmul(matmul) == "bfloat16":
         for _, m in nnx.iter_modules(model):
             if isinstance(m, nnx.Linear):
                 m.dot_general = bfloat16_dot
@@ -93,3 +96,11 @@ class SubNet(nnx.Module):
 
         _, ys = jax.lax.scan(body, (self.encode(tau), in0), (jnp.swapaxes(teacher, 0, 1), keys))
         return jnp.swapaxes(ys, 0, 1)
+
+
+def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
+    """Freshly initialised networks of ``robots`` with ``[surrogate]``'s sizes; robot ``i`` of
+    :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""
+    s = cfg.surrogate
+    return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i))
+            for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}

@@ -13,14 +13,17 @@ from flax import nnx
 
 from ..config import Config, config_from_stored, per_robot_reflections, per_robot_weights
 from ..handover import distance_sq
+from ..resources import model_path, shipped_models
+from ..runtime import enable_compilation_cache, resolve_matmul
+from ..states import COLUMNS, D_Y, DT_COL, TASK_DIM
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
-from .features import Normalizer, anchor, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
-from .fuse import KINEMATICS, fuse_positions
-from .model import use_matmul
-from .train import ROBOTS, build_models, first_token
+from .features import Normalizer, anchor, first_token, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
+from .fuse import fuse_positions
+from .model import ROBOTS, build_models, use_matmul
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "default"
+#: the shipped model's directory (``models/default``; package data in an installed wheel)
+DEFAULT_MODEL = model_path("default")
 
 
 @dataclass
@@ -70,7 +73,7 @@ def prediction_from_targets(tasks: np.ndarray, Y: np.ndarray, dt_uav: np.ndarray
     for robot, x in (("uav", xa), ("ugv", xg)):
         lam = (fuse or {}).get(robot, 0.0)
         if lam > 0:
-            pos, vel = KINEMATICS[robot]
+            pos, vel = COLUMNS[robot]["position"], COLUMNS[robot]["velocity"]
             x[..., pos] = fuse_positions(x[..., pos], x[..., vel], dt, lam)
     d = np.asarray(distance_sq(xa[:, :N], xg[:, :N], cfg.nlp.handover_height))
     return Prediction(tasks, xa, xg, dt, dt_uav, dt_ugv, d, np.argmin(d, axis=1), lam_x, lam_g)
@@ -79,8 +82,9 @@ def prediction_from_targets(tasks: np.ndarray, Y: np.ndarray, dt_uav: np.ndarray
 class Surrogate:
     """Both trained subnetworks with their normalisation statistics and config."""
 
-    def __init__(self, models: dict, norm_tau: Normalizer, norm_y: Normalizer, cfg: Config, meta: dict):
-        self.cfg, self.meta = cfg, meta
+    def __init__(self, models: dict, norm_tau: Normalizer, norm_y: Normalizer, cfg: Config, meta: dict,
+                 path: Path | None = None):
+        self.cfg, self.meta, self.path = cfg, meta, path
         self.norm_tau, self.norm_y = norm_tau, norm_y
         graphs, states = {}, {}
         for r, m in models.items():
@@ -96,23 +100,32 @@ class Surrogate:
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> Surrogate:
-        """Load a model directory; ``None`` is the shipped model ``models/default``."""
-        path = Path(path) if path is not None else DEFAULT_MODEL
+        """Load a model: ``None`` is the shipped ``"default"``, a bare name another shipped model
+        (:func:`jaxho.resources.shipped_models`), anything else a model directory.
+
+        Turns on JAX's persistent compilation cache (:func:`jaxho.runtime.enable_compilation_cache`),
+        so a process after the first does not compile the networks again.
+        """
+        path = model_path(path)
+        if not path.is_dir() and len(path.parts) == 1:
+            raise CheckpointError(f"no model {str(path)!r}: not a directory, nor a shipped model "
+                                  f"(shipped: {shipped_models()})")
         weights, meta = load_model(path)
+        enable_compilation_cache()
         try:
             cfg = config_from_stored(meta["config"], source=f"{path}/meta.json")
             norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
-        if norm_tau.mean.shape != (32,) or norm_y.mean.shape != (17,):
+        if norm_tau.mean.shape != (TASK_DIM,) or norm_y.mean.shape != (D_Y,):
             raise CheckpointError(f"{path}: normalisation statistics have shapes {norm_tau.mean.shape}, "
-                                  f"{norm_y.mean.shape}; expected (32,), (17,)")
+                                  f"{norm_y.mean.shape}; expected {(TASK_DIM,)}, {(D_Y,)}")
         models = build_models(cfg, 0)
         for r, m in models.items():
             if r not in weights:
                 raise CheckpointError(f"{path}: weights of the {r} network are missing")
             assign(m, weights[r], f"{path}: {r} network")
-        return cls(models, norm_tau, norm_y, cfg, meta)
+        return cls(models, norm_tau, norm_y, cfg, meta, path.resolve())
 
     def predict(self, tasks, reflections=None, matmul: str | None = None, fuse=None) -> Prediction:
         """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
@@ -123,12 +136,13 @@ class Surrogate:
         sequence of axis names applies to both networks; a mapping ``{"uav": ..., "ugv": ...}`` sets
         them per network (a network it leaves out keeps the configured images).
         ``matmul`` (default ``[inference] matmul``): ``"float32"`` or ``"bfloat16"``, the operand
-        type of the networks' matrix products. ``fuse`` (default ``[inference] fuse``): the weight of
+        type of the networks' matrix products, or ``"auto"``: bfloat16 where the hardware has native
+        bfloat16 units (:func:`jaxho.runtime.resolve_matmul`). ``fuse`` (default ``[inference] fuse``): the weight of
         the kinematic term when each network's positions are fused with its velocities and steps
         (:mod:`~jaxho.surrogate.fuse`); one number for both, a mapping for one or both, 0 = the
         network's positions as they are.
         """
-        matmul = self.cfg.inference.matmul if matmul is None else matmul
+        matmul = resolve_matmul(self.cfg.inference.matmul if matmul is None else matmul)
         fuse = self._fuse(fuse)
         tasks = np.asarray(tasks, dtype=np.float64)
         if tasks.ndim == 1:
@@ -141,7 +155,7 @@ class Surrogate:
         pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
         images = {(): pad}  # the mirror images share the anchor, so the relative frame is common
         std, mean = self.norm_y.std, self.norm_y.mean
-        Y = np.zeros((size, N, 17))
+        Y = np.zeros((size, N, D_Y))
         dts = {}
         for r, cols in ROBOTS.items():
             group = groups[r]
@@ -159,7 +173,7 @@ class Surrogate:
             signs = np.array([np.prod([target_signs(a)[cols[:-1]] for a in axes] or [np.ones(len(cols) - 1)], axis=0)
                               for axes in group])
             Y[..., cols[:-1]] = ((o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]) * signs[:, None, None, :]).mean(0)
-            dts[r] = (o[..., -1] * std[16] + mean[16]).mean(0)
+            dts[r] = (o[..., -1] * std[DT_COL] + mean[DT_COL]).mean(0)
         return prediction_from_targets(tasks, Y[:n], dts["uav"][:n], dts["ugv"][:n], self.cfg, fuse=fuse)
 
     def _fuse(self, fuse) -> dict[str, float]:
@@ -193,18 +207,26 @@ def rms(a, b) -> np.ndarray:
     return np.sqrt(np.mean(np.sum((np.asarray(a) - np.asarray(b)) ** 2, axis=-1), axis=-1))
 
 
+def position_rmse(x, x_ref, robot: str) -> np.ndarray:
+    """Per trajectory, the :func:`rms` of ``robot``'s position error: 3-D for the UAV (``x (..., N+1, 12)``),
+    2-D for the UGV (``(..., N+1, 4)``)."""
+    pos = COLUMNS[robot]["position"]
+    return rms(np.asarray(x)[..., pos], np.asarray(x_ref)[..., pos])
+
+
 def accuracy(pred: Prediction, x_uav, x_ugv, dt, handover_index) -> dict[str, dict[str, float]]:
     """Per-trajectory errors of a prediction against solutions, summarised by median and mean.
 
     Position RMSE over the nodes (3-D for the UAV, 2-D for the UGV), velocity RMSE, UAV attitude RMSE,
     relative mission-time error and absolute handover-index error.
     """
+    ua, ug = COLUMNS["uav"], COLUMNS["ugv"]
     per = {
-        "uav_position_rmse_m": rms(pred.x_uav[:, :, 0:3], x_uav[:, :, 0:3]),
-        "ugv_position_rmse_m": rms(pred.x_ugv[:, :, 0:2], x_ugv[:, :, 0:2]),
-        "uav_velocity_rmse_mps": rms(pred.x_uav[:, :, 6:9], x_uav[:, :, 6:9]),
-        "ugv_velocity_rmse_mps": rms(pred.x_ugv[:, :, 2:4], x_ugv[:, :, 2:4]),
-        "uav_angle_rmse_rad": rms(pred.x_uav[:, :, 3:6], x_uav[:, :, 3:6]),
+        "uav_position_rmse_m": position_rmse(pred.x_uav, x_uav, "uav"),
+        "ugv_position_rmse_m": position_rmse(pred.x_ugv, x_ugv, "ugv"),
+        "uav_velocity_rmse_mps": rms(pred.x_uav[..., ua["velocity"]], x_uav[..., ua["velocity"]]),
+        "ugv_velocity_rmse_mps": rms(pred.x_ugv[..., ug["velocity"]], x_ugv[..., ug["velocity"]]),
+        "uav_angle_rmse_rad": rms(pred.x_uav[..., ua["attitude"]], x_uav[..., ua["attitude"]]),
         "mission_time_rel_error": np.abs(pred.dt.sum(1) - dt.sum(1)) / dt.sum(1),
         "handover_index_error": np.abs(pred.handover_index - handover_index).astype(float),
     }

@@ -1,17 +1,18 @@
-"""Training of the two subnetworks (SPEC section 4, the paper's Algorithm 1).
+"""Training of the two subnetworks (docs/formulation.md §4, the paper's Algorithm 1).
 
 Small composable parts: the teacher-forcing schedule :func:`p_tf`, the loss weights
 :func:`loss_weights`, a learning-rate scale fed to Adam as an extra argument
 (:func:`scale_by_lr_scale`) and set once per epoch by ``optax.contrib.reduce_on_plateau`` from the
-autoregressive validation loss, and one jitted :func:`train_step` per robot. :func:`train` runs the
-epochs with a progress bar, saves an Orbax checkpoint after every epoch and resumes from the last one.
+autoregressive validation loss, and one jitted :func:`train_step` per robot. :func:`train` prepares the
+data and runs one :class:`RobotRun` per robot: its epochs with a progress bar, an Orbax checkpoint after
+every epoch, resumed from the last one.
 """
 
 from __future__ import annotations
 
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +23,10 @@ import optax
 from flax import nnx
 
 from ..config import Config, TrainingConfig, config_from_stored
+from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import UAV_Y, UGV_Y, Normalizer, anchor, make_targets, mirror_y, tasks_to_relative
-from .model import SubNet
-
-ROBOTS: dict[str, np.ndarray] = {"uav": UAV_Y, "ugv": UGV_Y}
-
+from .features import Normalizer, anchor, first_token, make_targets, mirror_y, tasks_to_relative
+from .model import ROBOTS, SubNet, build_models
 
 # ------------------------------------------------------------------ small parts
 
@@ -86,15 +85,12 @@ def train_step(model, optimizer, tau, in0, y, w, p, key, lr_scale):
     return loss
 
 
-#: how many of each network's leading outputs are its position (the UAV's x, y, z; the UGV's x, y)
-POSITION_DIMS = {"uav": 3, "ugv": 2}
-
-
 @nnx.jit
 def evaluate(model, tau, in0, y, w, pos_std):
     """Autoregressive (``p_tf = 0``) weighted MSE and each mission's position RMSE in metres.
 
-    ``pos_std``: the z-score standard deviations of the leading position outputs; the RMSE runs over
+    ``pos_std``: the z-score standard deviations of the leading position outputs (each network's
+    outputs start with its robot's state, whose ``COLUMNS[robot]["position"]`` lead); the RMSE runs over
     the decoded steps of the Euclidean position error (the anchor shift cancels in a difference).
     """
     y_hat = model(tau, in0, y, 0.0, jax.random.key(0))
@@ -123,13 +119,6 @@ def fit_normalizers(tasks, x_uav, x_ugv, dt, floor: float) -> tuple[Normalizer, 
     return Normalizer.fit(tasks_to_relative(tasks), floor), Normalizer.fit(make_targets(x_uav, x_ugv, dt, a), floor)
 
 
-def first_token(tasks: np.ndarray, norm_y: Normalizer) -> np.ndarray:
-    """``in_0``: the relative start states with ``dt = 0``, standardised like the targets."""
-    rel = tasks_to_relative(tasks)
-    raw = np.concatenate([rel[:, 4:16], rel[:, 0:4], np.zeros((len(rel), 1))], axis=1)
-    return norm_y(raw)
-
-
 def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer) -> Prepared:
     a = anchor(tasks)
     return Prepared(
@@ -141,12 +130,6 @@ def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer
 
 
 # ------------------------------------------------------------------ the loop
-
-def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
-    s = cfg.surrogate
-    return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i))
-            for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}
-
 
 #: [training] keys that choose what is exported, not how the networks are trained (a run may change them)
 _EXPORT_ONLY = ("restore_best",)
@@ -213,8 +196,8 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     models = build_models(cfg, t.seed, robots)
     histories, t_run = {}, time.perf_counter()
     for r in robots:
-        pos_std = norm_y.std[ROBOTS[r][:POSITION_DIMS[r]]].astype(np.float32)
-        histories[r] = _train_robot(r, models[r], train_d, val_d, pos_std, cfg, out, meta_base, progress, stop_after)
+        pos_std = norm_y.std[ROBOTS[r][COLUMNS[r]["position"]]].astype(np.float32)
+        histories[r] = RobotRun(r, out, cfg, meta_base).train(models[r], train_d, val_d, pos_std, progress, stop_after)
     result = {"history": histories, "out": str(out), "train_time_this_run": time.perf_counter() - t_run,
               "dataset_fingerprint": fingerprint, "finished": False}
     # export once every network has finished (possibly trained by another process)
@@ -232,6 +215,8 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
                     for r, (m, h) in final.items()}
         export(model_dir, {r: m for r, (m, _) in final.items()}, cfg, norm_tau, norm_y, fingerprint,
                {r: h for r, (_, h) in final.items()}, exported=exported)
+        from ..plots import plot_history
+
         plot_history({r: h for r, (_, h) in final.items()}, out / "training_curves.png")
         result.update(finished=True, model=str(model_dir), exported_epoch=exported)
     return result
@@ -241,7 +226,7 @@ def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> int:
     """Refuse a checkpoint of another dataset or other settings; its run's ``K_max``.
 
     ``cfg``'s ``epochs`` may exceed the run's (an extension, once the run has finished: see
-    :func:`_train_robot`), not fall short of it."""
+    :meth:`RobotRun.resume`), not fall short of it."""
     if meta.get("dataset_fingerprint") != fingerprint:
         raise CheckpointError(f"{where} holds a run on another dataset ({meta.get('dataset_fingerprint')}, "
                               f"this one is {fingerprint}); use a new --out")
@@ -294,106 +279,180 @@ def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
         ckpts.close()
 
 
-def _train_robot(r: str, model: SubNet, train_d: Prepared, val_d: Prepared, pos_std: np.ndarray, cfg: Config,
-                 out: Path, meta_base: dict, progress: bool, stop_after: int | None) -> list[dict]:
-    """Train robot ``r``'s network up to ``training.epochs``, resuming from ``out/ckpt-<r>``.
+@dataclass
+class RobotRun:
+    """Robot ``robot``'s training run in ``out``, resumable.
 
     Each epoch records the autoregressive validation loss (``val``, which drives the plateau
     schedule) and the validation missions' median position RMSE in metres (``val_position_m``).
-    Every epoch's full state goes to ``out/ckpt-<r>`` (the last two kept); whenever
-    ``val_position_m`` is the lowest so far, the weights also go to ``out/best-<r>`` (saved first,
+    Every epoch's full state goes to ``out/ckpt-<robot>`` (the last two kept); whenever
+    ``val_position_m`` is the lowest so far, the weights also go to ``out/best-<robot>`` (saved first,
     so a kill between the two saves only repeats an epoch that reproduces the same numbers).
+    ``meta_base`` is the metadata every checkpoint carries (config, dataset, fingerprint, statistics).
     """
-    t = cfg.training
-    directory = out / f"ckpt-{r}"
-    cols = ROBOTS[r]
-    N = train_d.y.shape[1]
-    w_val = loss_weights(val_d.g, N, t).astype(np.float32)
-    opt = nnx.Optimizer(model, make_tx(t), wrt=nnx.Param)
-    plateau = make_plateau(t)
-    pstate = plateau.init(jnp.zeros(()))
-    ckpts = TrainingCheckpoints(directory)
-    best = TrainingCheckpoints(_best_dir(out, r), keep=1)
-    best_pos = np.inf
-    history: list[dict] = []
-    tau_v, in0_v, y_v = val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols]
 
-    def validate(m) -> tuple[float, float]:
-        loss, pos = evaluate(m, tau_v, in0_v, y_v, w_val, pos_std)
+    robot: str
+    out: Path
+    cfg: Config
+    meta_base: dict
+    # set by :meth:`train`: the network, its optimizer and plateau schedule, the run so far, where it is kept
+    model: SubNet = field(init=False, repr=False)
+    opt: nnx.Optimizer = field(init=False, repr=False)
+    plateau: Any = field(init=False, repr=False)
+    pstate: Any = field(init=False, repr=False)  # the plateau schedule's state
+    history: list[dict] = field(init=False, repr=False)
+    best_pos: float = field(init=False, repr=False)  # the lowest val_position_m so far
+    ckpts: TrainingCheckpoints = field(init=False, repr=False)
+    best: TrainingCheckpoints = field(init=False, repr=False)
+    N: int = field(init=False, repr=False)  # decoded steps
+    key: Any = field(init=False, repr=False)  # the robot's PRNG key
+    val_data: tuple = field(init=False, repr=False)  # evaluate's arguments after the model
+
+    @property
+    def directory(self) -> Path:
+        return self.out / f"ckpt-{self.robot}"
+
+    @property
+    def best_dir(self) -> Path:
+        return _best_dir(self.out, self.robot)
+
+    @property
+    def fingerprint(self) -> str:
+        return self.meta_base["dataset_fingerprint"]
+
+    def train(self, model: SubNet, train_d: Prepared, val_d: Prepared, pos_std: np.ndarray, progress: bool = True,
+              stop_after: int | None = None) -> list[dict]:
+        """Train ``model`` up to ``training.epochs`` (at most ``stop_after`` epochs in this call), resuming from
+        ``out/ckpt-<robot>``; the run's history, one record per epoch.
+
+        ``pos_std``: the z-score standard deviations of the network's position outputs (see :func:`evaluate`).
+        """
+        t = self.cfg.training
+        cols = ROBOTS[self.robot]
+        self.N = train_d.y.shape[1]
+        self.key = jax.random.fold_in(jax.random.key(t.seed), list(ROBOTS).index(self.robot))
+        self.val_data = (val_d.tau, val_d.in0[:, cols], val_d.y[:, :, cols],
+                         loss_weights(val_d.g, self.N, t).astype(np.float32), pos_std)
+        self.model = model
+        self.opt = nnx.Optimizer(model, make_tx(t), wrt=nnx.Param)
+        self.plateau = make_plateau(t)
+        self.pstate = self.plateau.init(jnp.zeros(()))
+        self.ckpts = TrainingCheckpoints(self.directory)
+        self.best = TrainingCheckpoints(self.best_dir, keep=1)
+        self.best_pos = np.inf
+        self.history = []
+        try:
+            start = self.resume()
+            self._epochs(train_d, start, progress, stop_after)
+        finally:
+            self.ckpts.close()
+            self.best.close()
+        return self.history
+
+    def validate(self, model: SubNet) -> tuple[float, float]:
+        """``model``'s autoregressive validation loss and median position RMSE [m]."""
+        loss, pos = evaluate(model, *self.val_data)
         return float(loss), float(np.median(np.asarray(pos)))
 
-    start = 1
-    last = ckpts.latest()
-    if last is not None:
-        state, meta = ckpts.restore(last)
-        k_run = _check_meta(meta, cfg, meta_base["dataset_fingerprint"], directory)
-        if last < k_run < t.epochs:
-            raise CheckpointError(f"{directory}: the run stopped at epoch {last} of its {k_run}; finish it "
-                                  f"(--epochs {k_run}) before extending it to {t.epochs}")
-        assign(model, state["model"], f"{r} weights")
-        assign(opt, state["optimizer"], f"{r} optimizer")
-        pstate = jax.tree.map(jnp.asarray, type(pstate)(**state["plateau"]))
-        history = list(meta["history"])
-        start = last + 1
-        bmeta = best.restore(best.latest())[1] if best.latest() is not None else {}
-        if "val_position_m" in bmeta:
-            _check_meta(bmeta, cfg, meta_base["dataset_fingerprint"], _best_dir(out, r))
-            best_pos = float(bmeta["val_position_m"])
-        else:  # a run begun before these best weights were kept: the best of its kept epochs seeds them
-            best.close()
-            shutil.rmtree(_best_dir(out, r), ignore_errors=True)  # weights kept by another rule, if any
-            best = TrainingCheckpoints(_best_dir(out, r), keep=1)
-            scratch = build_models(cfg, t.seed, (r,))[r]
-            for k in ckpts.epochs():
-                weights = state["model"] if k == last else ckpts.restore(k)[0]["model"]
-                assign(scratch, weights, f"{r} weights of epoch {k}")
-                pos = validate(scratch)[1]
-                if pos < best_pos:
-                    best.save(k, {"model": weights}, {**meta_base, "robot": r, "epoch": k, "val_position_m": pos})
-                    best_pos = pos
-    robot_key = jax.random.fold_in(jax.random.key(t.seed), list(ROBOTS).index(r))
-    bar = None
-    if progress and start <= t.epochs:
-        from tqdm import tqdm
+    def resume(self) -> int:
+        """Restore the last saved epoch's full state, if any; the first epoch still to run.
 
-        bar = tqdm(total=t.epochs, initial=start - 1, desc=f"training {r}", unit="epoch", dynamic_ncols=True)
-    done_here = 0
-    try:
-        for K in range(start, t.epochs + 1):
-            if stop_after is not None and done_here >= stop_after:
-                break
-            t_epoch = time.perf_counter()
-            p = p_tf(K, t)
-            perm = np.random.default_rng([t.seed, K]).permutation(len(train_d))
-            total = 0.0
-            for b, s in enumerate(range(0, len(perm), t.batch_size)):
-                idx = perm[s:s + t.batch_size]
-                w = loss_weights(train_d.g[idx], N, t).astype(np.float32)
-                key = jax.random.fold_in(jax.random.fold_in(robot_key, K), b)
-                loss = train_step(model, opt, train_d.tau[idx], train_d.in0[idx][:, cols], train_d.y[idx][:, :, cols],
-                                  w, p, key, pstate.scale)
-                total += float(loss) * len(idx)
-            val, pos = validate(model)
-            _, pstate = plateau.update(jnp.zeros(()), pstate, value=val)  # once per epoch
-            rec = {"epoch": K, "p_tf": p, "train": total / len(train_d), "val": val, "val_position_m": pos,
-                   "lr_scale": float(pstate.scale), "time": time.perf_counter() - t_epoch}
-            history.append(rec)
-            if pos < best_pos:
-                best.save(K, {"model": pure(model)}, {**meta_base, "robot": r, "epoch": K, "val_position_m": pos})
-                best_pos = pos
-            state = {"model": pure(model), "optimizer": pure(opt), "plateau": pstate._asdict()}
-            ckpts.save(K, state, {**meta_base, "robot": r, "history": history})
-            done_here += 1
+        A finished run may be extended to more epochs (``cfg``'s ``epochs`` above its own), an unfinished
+        one is refused: it must be finished first."""
+        t, r = self.cfg.training, self.robot
+        last = self.ckpts.latest()
+        if last is None:
+            return 1
+        state, meta = self.ckpts.restore(last)
+        k_run = _check_meta(meta, self.cfg, self.fingerprint, self.directory)
+        if last < k_run < t.epochs:
+            raise CheckpointError(f"{self.directory}: the run stopped at epoch {last} of its {k_run}; finish it "
+                                  f"(--epochs {k_run}) before extending it to {t.epochs}")
+        assign(self.model, state["model"], f"{r} weights")
+        assign(self.opt, state["optimizer"], f"{r} optimizer")
+        self.pstate = jax.tree.map(jnp.asarray, type(self.pstate)(**state["plateau"]))
+        self.history = list(meta["history"])
+        bmeta = self.best.restore(self.best.latest())[1] if self.best.latest() is not None else {}
+        if "val_position_m" in bmeta:
+            _check_meta(bmeta, self.cfg, self.fingerprint, self.best_dir)
+            self.best_pos = float(bmeta["val_position_m"])
+        else:  # a run begun before these best weights were kept: the best of its kept epochs seeds them
+            self.seed_best(last, state["model"])
+        return last + 1
+
+    def seed_best(self, last: int, last_weights: dict) -> None:
+        """Keep the best of the epochs ``out/ckpt-<robot>`` holds (``last``'s weights already restored) as the
+        best weights, replacing whatever ``out/best-<robot>`` holds (weights kept by another rule, if any)."""
+        r = self.robot
+        self.best.close()
+        shutil.rmtree(self.best_dir, ignore_errors=True)
+        self.best = TrainingCheckpoints(self.best_dir, keep=1)
+        scratch = build_models(self.cfg, self.cfg.training.seed, (r,))[r]
+        for k in self.ckpts.epochs():
+            weights = last_weights if k == last else self.ckpts.restore(k)[0]["model"]
+            assign(scratch, weights, f"{r} weights of epoch {k}")
+            pos = self.validate(scratch)[1]
+            if pos < self.best_pos:
+                self.best.save(k, {"model": weights}, self._meta(epoch=k, val_position_m=pos))
+                self.best_pos = pos
+
+    def epoch(self, K: int, train_d: Prepared) -> dict:
+        """Train epoch ``K`` (1-based) on ``train_d`` in a seeded order, validate, step the plateau schedule;
+        the epoch's record, appended to the history."""
+        t, cols, N = self.cfg.training, ROBOTS[self.robot], self.N
+        t_epoch = time.perf_counter()
+        p = p_tf(K, t)
+        perm = np.random.default_rng([t.seed, K]).permutation(len(train_d))
+        total = 0.0
+        for b, s in enumerate(range(0, len(perm), t.batch_size)):
+            idx = perm[s:s + t.batch_size]
+            w = loss_weights(train_d.g[idx], N, t).astype(np.float32)
+            key = jax.random.fold_in(jax.random.fold_in(self.key, K), b)
+            loss = train_step(self.model, self.opt, train_d.tau[idx], train_d.in0[idx][:, cols],
+                              train_d.y[idx][:, :, cols], w, p, key, self.pstate.scale)
+            total += float(loss) * len(idx)
+        val, pos = self.validate(self.model)
+        _, self.pstate = self.plateau.update(jnp.zeros(()), self.pstate, value=val)  # once per epoch
+        rec = {"epoch": K, "p_tf": p, "train": total / len(train_d), "val": val, "val_position_m": pos,
+               "lr_scale": float(self.pstate.scale), "time": time.perf_counter() - t_epoch}
+        self.history.append(rec)
+        return rec
+
+    def save(self, K: int) -> None:
+        """Save epoch ``K``: its weights as the best ones if its ``val_position_m`` is the lowest so far,
+        then its full state (weights, optimizer, plateau, history)."""
+        pos = self.history[-1]["val_position_m"]
+        if pos < self.best_pos:
+            self.best.save(K, {"model": pure(self.model)}, self._meta(epoch=K, val_position_m=pos))
+            self.best_pos = pos
+        state = {"model": pure(self.model), "optimizer": pure(self.opt), "plateau": self.pstate._asdict()}
+        self.ckpts.save(K, state, self._meta(history=self.history))
+
+    def _meta(self, **extra) -> dict:
+        return {**self.meta_base, "robot": self.robot, **extra}
+
+    def _epochs(self, train_d: Prepared, start: int, progress: bool, stop_after: int | None) -> None:
+        """Epochs ``start .. training.epochs`` (at most ``stop_after`` of them), each saved, with a progress bar."""
+        t = self.cfg.training
+        bar = None
+        if progress and start <= t.epochs:
+            from tqdm import tqdm
+
+            bar = tqdm(total=t.epochs, initial=start - 1, desc=f"training {self.robot}", unit="epoch",
+                       dynamic_ncols=True)
+        try:
+            for done_here, K in enumerate(range(start, t.epochs + 1)):
+                if stop_after is not None and done_here >= stop_after:
+                    break
+                rec = self.epoch(K, train_d)
+                self.save(K)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str(f"P_tf {rec['p_tf']:.2f} | train {rec['train']:.4f} | val {rec['val']:.4f} "
+                                        f"| val pos {rec['val_position_m']:.3f} m | lr x{rec['lr_scale']:.2g}")
+        finally:
             if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(f"P_tf {p:.2f} | train {rec['train']:.4f} | val {val:.4f} | val pos {pos:.3f} m "
-                                    f"| lr x{rec['lr_scale']:.2g}")
-    finally:
-        if bar is not None:
-            bar.close()
-        ckpts.close()
-        best.close()
-    return history
+                bar.close()
 
 
 def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normalizer, fingerprint: str,
@@ -413,32 +472,3 @@ def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normal
     if metrics is not None:
         meta["metrics"] = metrics
     return save_model(path, weights, meta)
-
-
-def plot_history(history: dict[str, list[dict]], path) -> None:
-    """Training curves of every robot: losses, the validation position error (the export rule's
-    number, where recorded), learning-rate scale and P_tf per epoch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 3, figsize=(14, 3.5))
-    for r, hist in history.items():
-        ep = [h["epoch"] for h in hist]
-        ax[0].semilogy(ep, [h["train"] for h in hist], label=f"train {r}")
-        ax[0].semilogy(ep, [h["val"] for h in hist], "--", label=f"val {r} (autoregressive)")
-        pos = [(h["epoch"], h["val_position_m"]) for h in hist if "val_position_m" in h]
-        if pos:
-            ax[1].plot(*zip(*pos), ".-", label=f"{r}")
-        ax[2].semilogy(ep, [h["lr_scale"] for h in hist], label=f"lr scale {r}")
-    hist = next(iter(history.values()))
-    ax[2].plot([h["epoch"] for h in hist], [h["p_tf"] for h in hist], "k:", label="P_tf")
-    ax[1].set_ylabel("median validation position RMSE [m]")
-    for a in ax:
-        a.set_xlabel("epoch")
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -1,19 +1,19 @@
-"""Independent implementations of SPEC sections 1-2, written by hand without jaxho's JAX code.
+"""An independent formulation of the same NLP, typed out directly in CasADi SX in a different style on purpose, for cross-checks.
 
-Used by the tests (agreement with an independent computation) and by ``benchmarks/cold_start.py``
-(IPOPT time per iteration against a hand-written CasADi SX version of the same NLP).
-The formulas are typed out from SPEC.md, in a different style from jaxho on purpose.
+docs/formulation.md §1 (the models) and §2 (the NLP) written out by hand, stage by stage, without
+jaxho's JAX code or its index tables (the literals here are on purpose: a shared table would let one
+mistake pass both). The tests check jaxho's dynamics, NLP and optima against it, and
+``benchmarks/cold_start.py`` compares IPOPT's time per iteration on the translated NLP with this one.
 """
 
 from __future__ import annotations
-
 
 import casadi as ca
 import numpy as np
 
 
 def _uav_rhs(x, u, P, lib):
-    """SPEC section 1 UAV ODE; ``lib`` is ``numpy`` or ``casadi`` (elementwise sin/cos/tan)."""
+    """The UAV ODE of docs/formulation.md §1; ``lib`` is ``numpy`` or ``casadi`` (elementwise sin/cos/tan)."""
     px, py, pz, phi, th, psi, vx, vy, vz, wx, wy, wz = [x[i] for i in range(12)]
     f1, f2, f3, f4 = [u[i] for i in range(4)]
     m, g, l, ct = P["mass"], P["g"], P["arm"], P["c_tau"]
@@ -74,7 +74,7 @@ def cost_np(x_uav, kappa, dt, cfg):
 
 
 class HandwrittenNLP:
-    """SPEC section 2 typed out directly in CasADi SX, stage by stage, same variable order."""
+    """docs/formulation.md §2 typed out directly in CasADi SX, stage by stage, same variable order."""
 
     def __init__(self, cfg):
         self.cfg = cfg

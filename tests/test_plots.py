@@ -1,0 +1,62 @@
+"""The figures: drawn without pyplot, so jaxho never switches the user's matplotlib backend."""
+
+import os
+import subprocess
+import sys
+
+DRAW_A_MISSION = """
+import sys
+from types import SimpleNamespace
+import matplotlib
+import jaxho
+
+cfg = jaxho.load_config()
+task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
+layout = jaxho.Layout(cfg.nlp.horizon)
+w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+guess = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], handover_index=cfg.nlp.horizon // 2)
+fig = jaxho.plot_mission(guess, sys.argv[1], labels=["cold"], title="cold start")
+assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
+assert "matplotlib.pyplot" not in sys.modules
+assert type(fig).__name__ == "Figure"
+"""
+
+
+def test_drawing_keeps_the_users_backend(tmp_path):
+    png = tmp_path / "figs" / "mission.png"
+    env = {**os.environ, "MPLBACKEND": "svg"}
+    run = subprocess.run([sys.executable, "-c", DRAW_A_MISSION, str(png)], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert png.is_file() and png.stat().st_size > 10_000
+
+
+def test_every_figure_returns_its_figure_and_saves_it(tmp_path, cfg):
+    from types import SimpleNamespace
+
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from jaxho import benchmark as bm
+    from jaxho import plots
+
+    runs = [[bm.Run(i, True, "Solve_Succeeded", 40 + 9 * i - d, 1.0 + i, 0.1, 1.0, 2.0, 3.0, 6.0, 10, "lstm", 1e-9)
+             for i in range(6)] for d in (0, 5)]
+    res = {"cold": runs[0], "warm": runs[1], "n": 6, "seed": 0, "variants": {"cold": runs[0], "lstm": runs[1]},
+           "table": bm.table(*runs)}
+    res["sources"] = {"lstm": res["table"]}
+    history = {r: [{"epoch": k, "train": 1 / k, "val": 2 / k, "val_position_m": 0.3 / k, "lr_scale": 1.0, "p_tf": 0.5}
+                   for k in (1, 2, 3)] for r in ("uav", "ugv")}
+
+    class Store(SimpleNamespace):
+        def __len__(self):
+            return len(self.success)
+
+    store = Store(success=np.array([1, 1, 0, 1]), iterations=np.array([10, 20, 30, 40]),
+                  solve_time=np.array([1.0, 2.0, 3.0, 4.0]), handover_index=np.array([3, 5, 5, 7]), config=cfg)
+    for name, draw in (("rain", lambda p: plots.raincloud(res, p)), ("sources", lambda p: plots.sources_figure(res, p)),
+                       ("history", lambda p: plots.plot_history(history, p)),
+                       ("store", lambda p: plots.plot_store_summary(store, p))):
+        assert isinstance(draw(None), Figure), name
+        path = tmp_path / f"{name}.png"
+        assert isinstance(draw(path), Figure) and path.stat().st_size > 10_000, name
