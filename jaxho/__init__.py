@@ -2,86 +2,68 @@
 
 The public API on one screen::
 
-    cfg = jaxho.load_config()                 # configs/default.toml
-    tasks = jaxho.sample_tasks(n, seed)       # (n, 32) tasks, SPEC section 3
+    cfg = jaxho.load_config()                 # configs/default.toml (a file of yours may hold only what it changes)
+    tasks = jaxho.sample_tasks(n, seed)       # (n, 32) tasks, docs/formulation.md §3
     planner = jaxho.HandoverPlanner(cfg)      # the NLP, built once
     sol = planner.solve(tasks[0])             # cold start -> Solution
-    sur = jaxho.Surrogate.load()              # the shipped LSTMs (models/default)
+    sur = jaxho.Surrogate.load()              # the shipped LSTMs (models/default; a name or a path)
     sol = planner.solve(tasks[0], init=sur)   # warm start from the prediction ([warm] preset)
     near = jaxho.NearestMission.from_store(p) # the nearest stored mission, with its multipliers ([warm] preset)
     report = jaxho.feasibility.check(...)     # batched feasibility of any trajectories
     ds = jaxho.data.load("data/expert")       # an expert store, with .split()
     jaxho.plot_mission(sol, "mission.png")
+    except jaxho.JaxhoError                   # every error jaxho raises for bad input
 
-jaxho runs JAX in float64 (enabled on import): the dynamics must match IPOPT's to 1e-12.
+Names are imported on first use (``import jaxho`` alone loads neither JAX nor CasADi), so the
+command line answers at once. jaxho runs JAX in float64: the dynamics must match IPOPT's to 1e-12.
 """
 
-import jax as _jax
+import importlib as _importlib
+import os as _os
+import sys as _sys
 
-_jax.config.update("jax_enable_x64", True)
+__version__ = "0.2.0"
 
-from . import data, dynamics, feasibility, surrogate
-from .casadi_bridge import JaxCallback, UnsupportedPrimitiveError, to_casadi
-from .config import Config, load_config
-from .cost import cost_dict, cost_terms
-from .dynamics import (
-    batch_defects,
-    batch_rollout,
-    rk2,
-    rollout,
-    uav_ode,
-    uav_step,
-    ugv_ode,
-    ugv_step,
-)
-from .guess import Guess, cold_start
-from .handover import complementarity, distance_sq
-from .layout import Layout
-from .ocp import build_nlp, variable_bounds
-from .planner import HandoverPlanner, Solution
-from .plots import plot_mission
-from .retrieval import NearestMission
-from .surrogate import Prediction, Surrogate
-from .tasks import make_task, sample_task, sample_tasks, split_task, validate_task
+# float64 JAX, whether JAX is imported before jaxho or (read from the environment) after it
+if "jax" in _sys.modules:
+    _sys.modules["jax"].config.update("jax_enable_x64", True)
+else:
+    _os.environ["JAX_ENABLE_X64"] = "1"
 
-__version__ = "0.1.0"
+#: public name -> the module that defines it
+_API = {
+    "Config": "config", "load_config": "config",
+    "JaxhoError": "errors", "ConfigError": "errors", "TaskError": "errors",
+    "JaxCallback": "casadi_bridge", "UnsupportedPrimitiveError": "casadi_bridge", "to_casadi": "casadi_bridge",
+    "cost_dict": "cost", "cost_terms": "cost",
+    "batch_defects": "dynamics", "batch_rollout": "dynamics", "rk2": "dynamics", "rollout": "dynamics",
+    "uav_ode": "dynamics", "uav_step": "dynamics", "ugv_ode": "dynamics", "ugv_step": "dynamics",
+    "Guess": "guess", "cold_start": "guess",
+    "complementarity": "handover", "distance_sq": "handover",
+    "Layout": "layout",
+    "build_nlp": "ocp", "variable_bounds": "ocp",
+    "HandoverPlanner": "planner", "Solution": "planner",
+    "plot_mission": "plots",
+    "NearestMission": "retrieval",
+    "Prediction": "surrogate", "Surrogate": "surrogate",
+    "make_task": "tasks", "sample_task": "tasks", "sample_tasks": "tasks", "split_task": "tasks",
+    "validate_task": "tasks",
+}
+#: subpackages and modules reached as attributes (``jaxho.feasibility.check``)
+_MODULES = ("benchmark", "data", "dynamics", "feasibility", "plots", "runtime", "states", "surrogate")
 
-__all__ = [
-    "Config",
-    "Guess",
-    "HandoverPlanner",
-    "JaxCallback",
-    "Layout",
-    "NearestMission",
-    "Prediction",
-    "Solution",
-    "Surrogate",
-    "UnsupportedPrimitiveError",
-    "batch_defects",
-    "batch_rollout",
-    "build_nlp",
-    "cold_start",
-    "complementarity",
-    "cost_dict",
-    "cost_terms",
-    "data",
-    "distance_sq",
-    "dynamics",
-    "feasibility",
-    "load_config",
-    "make_task",
-    "plot_mission",
-    "rk2",
-    "rollout",
-    "sample_task",
-    "sample_tasks",
-    "split_task",
-    "surrogate",
-    "to_casadi",
-    "uav_ode",
-    "uav_step",
-    "ugv_ode",
-    "ugv_step",
-    "validate_task",
-    "variable_bounds",
-]
+__all__ = sorted([*_API, *_MODULES])
+
+
+def __getattr__(name: str):
+    if name in _MODULES:
+        return _importlib.import_module(f".{name}", __name__)
+    if name in _API:
+        value = getattr(_importlib.import_module(f".{_API[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'jaxho' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

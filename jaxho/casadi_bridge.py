@@ -29,10 +29,12 @@ import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import JaxhoError
+
 __all__ = ["JaxCallback", "UnsupportedPrimitiveError", "to_casadi"]
 
 
-class UnsupportedPrimitiveError(NotImplementedError):
+class UnsupportedPrimitiveError(JaxhoError, NotImplementedError):
     """A jaxpr primitive the SX translator has no rule for."""
 
     def __init__(self, name: str):

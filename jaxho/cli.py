@@ -1,4 +1,10 @@
-"""The ``jaxho`` command line."""
+"""The ``jaxho`` command line.
+
+Exit status: 0 done, 1 a solve that failed (a result, printed like any other), 2 bad input (one
+line on stderr, no traceback: argument errors, and every :class:`~jaxho.errors.JaxhoError`).
+Heavy modules (JAX, CasADi, Flax, Orbax) are imported by the subcommand that needs them, so
+``jaxho --help`` and argument errors answer at once.
+"""
 
 from __future__ import annotations
 
@@ -7,37 +13,61 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
+from .errors import JaxhoError, TaskError
+
+#: where ``jaxho benchmark`` writes unless told (the tracked tables live in benchmarks/results/)
+BENCHMARK_OUT = "jaxho-results"
 
 
-def _load_task_file(path: str) -> np.ndarray:
+def _say(msg: str) -> None:
+    """A progress line, shown at once."""
+    print(msg, flush=True)
+
+
+def _load_task_file(path: str):
+    """The ``(32,)`` task in a JSON file: a list of 32 numbers, or ``{"task": [...]}``."""
+    import numpy as np
+
     p = Path(path)
     if not p.is_file():
-        raise SystemExit(f"jaxho: task file not found: {path}")
+        raise TaskError(f"task file not found: {path}")
     try:
         data = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise SystemExit(f"jaxho: {path} is not valid JSON: {e}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise TaskError(f"task file {path} is not valid JSON: {e}") from None
     if isinstance(data, dict):
         if "task" not in data:
-            raise SystemExit(f"jaxho: {path} needs a 'task' entry (32 numbers)")
+            raise TaskError(f"task file {path} needs a 'task' entry (32 numbers)")
         data = data["task"]
+    if not isinstance(data, list):
+        raise TaskError(f"task file {path} must hold a list of 32 numbers, got {type(data).__name__}")
+    for i, v in enumerate(data):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise TaskError(f"task file {path}: entry {i} is {v!r}, not a number")
     return np.asarray(data, dtype=np.float64)
 
 
+def _task(args, cfg):
+    """The task ``solve`` plans: from ``--task``, else drawn from ``--seed``/``--index``; validated."""
+    from .tasks import sample_task, validate_task
+
+    task = _load_task_file(args.task) if args.task else sample_task(args.seed, args.index, cfg)
+    try:
+        return validate_task(task, cfg)
+    except TaskError as e:  # validate_task's own message names the entry
+        raise TaskError(f"bad task{f' in {args.task}' if args.task else ''}: {e}") from None
+
+
 def cmd_solve(args) -> int:
+    import numpy as np
+
     from .config import load_config
     from .planner import HandoverPlanner
-    from .tasks import sample_task
 
     cfg = load_config(args.config)
-    task = _load_task_file(args.task) if args.task else sample_task(args.seed, args.index, cfg)
+    task = _task(args, cfg)
     planner = HandoverPlanner(cfg)
-    try:
-        sol = planner.solve(task)
-    except ValueError as e:
-        print(f"jaxho: bad task: {e}", file=sys.stderr)
-        return 2
+    sol = planner.solve(task)
     print(f"task: {np.array2string(task, precision=3, max_line_width=200)}")
     print(f"status:      {sol.status} ({'success' if sol.success else 'FAILED'})")
     print(f"iterations:  {sol.iterations}")
@@ -64,14 +94,10 @@ def cmd_solve(args) -> int:
 
 def cmd_generate(args) -> int:
     from .config import load_config
-    from .data import StoreError, generate
+    from .data import generate
 
     cfg = load_config(args.config)
-    try:
-        store = generate(args.out, cfg, n=args.n, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
-    except StoreError as e:
-        print(f"jaxho: {e}", file=sys.stderr)
-        return 2
+    store = generate(args.out, cfg, n=args.n, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
     print(f"{store.path}: {store.successes} successes in {store.committed} attempts "
           f"({100 * store.successes / max(store.committed, 1):.1f} % success)")
     return 0
@@ -79,6 +105,8 @@ def cmd_generate(args) -> int:
 
 def summarize(ds) -> str:
     """The text of ``jaxho data-summary``."""
+    import numpy as np
+
     from .data.store import STATUSES
 
     n = len(ds)
@@ -109,48 +137,28 @@ def summarize(ds) -> str:
 
 
 def cmd_data_summary(args) -> int:
-    from .data import StoreError, load
+    from .data import load
 
-    try:
-        ds = load(args.path)
-    except StoreError as e:
-        print(f"jaxho: {e}", file=sys.stderr)
-        return 2
+    ds = load(args.path)
     print(summarize(ds))
     if args.plot:
-        import matplotlib
+        from .plots import plot_store_summary
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        ok = ds.success.astype(bool)
-        fig, ax = plt.subplots(1, 3, figsize=(12, 3.2))
-        ax[0].hist(ds.iterations[ok], bins=40)
-        ax[0].set_xlabel("iterations")
-        ax[1].hist(ds.solve_time[ok], bins=40)
-        ax[1].set_xlabel("solve time [s]")
-        ax[2].bar(np.arange(ds.config.nlp.horizon), np.bincount(ds.handover_index[ok], minlength=ds.config.nlp.horizon))
-        ax[2].set_xlabel("handover index")
-        fig.suptitle(f"{int(ok.sum())} successes of {len(ds)} attempts")
-        fig.tight_layout()
-        fig.savefig(args.plot, dpi=110)
+        plot_store_summary(ds, args.plot)
         print(f"figure:       {args.plot}")
     return 0
 
 
 def cmd_train(args) -> int:
     from .config import load_config
-    from .data import StoreError
-    from .surrogate import CheckpointError
     from .surrogate.train import train
 
     cfg = load_config(args.config) if args.config else None
     try:
         res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after,
                     robots=[args.robot] if args.robot else None)
-    except (StoreError, CheckpointError, ValueError) as e:
-        print(f"jaxho: {e}", file=sys.stderr)
-        return 2
+    except ValueError as e:  # a store without training or validation missions
+        raise JaxhoError(str(e)) from None
     for r, hist in res["history"].items():
         if hist:
             print(f"{r}: epoch {hist[-1]['epoch']}, train {hist[-1]['train']:.5f}, val {hist[-1]['val']:.5f}")
@@ -178,37 +186,28 @@ def _prediction_view(pred, i: int = 0):
 
 
 def _load_surrogate(path):
-    """The surrogate at ``path`` (``None``: the shipped one), or ``None`` after printing why not."""
-    from .surrogate import CheckpointError, Surrogate
+    """The surrogate at ``path`` (``None``: the shipped one)."""
+    from .surrogate import Surrogate
 
-    try:
-        return Surrogate.load(path)
-    except CheckpointError as e:
-        print(f"jaxho: {e}", file=sys.stderr)
-        return None
+    return Surrogate.load(path)
 
 
 def cmd_benchmark(args) -> int:
     _one_thread()
+    import numpy as np
+
     from . import benchmark as bm
     from .config import load_config
-    from .plots import plot_mission
+    from .plots import plot_mission, raincloud, sources_figure
 
     cfg = load_config(args.config)
     sur = _load_surrogate(args.model)
-    if sur is None:
-        return 2
     n = args.n if args.n is not None else cfg.benchmark.n
     nearest = None
     if args.data:
-        from .data import StoreError
         from .retrieval import NearestMission
 
-        try:
-            nearest = NearestMission.from_store(args.data, split="train")
-        except StoreError as e:
-            print(f"jaxho: {e}", file=sys.stderr)
-            return 2
+        nearest = NearestMission.from_store(args.data, split="train")
     if args.ood:
         from .tasks import sample_ood_tasks
 
@@ -221,9 +220,9 @@ def cmd_benchmark(args) -> int:
     res["ood"] = bool(args.ood)
     out = Path(args.out)
     md = bm.save(res, out, name=args.name)
-    bm.raincloud(res, out / f"{args.name}_iterations.png")
+    raincloud(res, out / f"{args.name}_iterations.png")
     if len(res["sources"]) > 1:
-        bm.sources_figure(res, out / f"{args.name}_sources.png")
+        sources_figure(res, out / f"{args.name}_sources.png")
     i = int(np.argmin([abs(c.iterations - np.median([r.iterations for r in res["cold"]])) for c in res["cold"]]))
     task = res["tasks"][i]
     cold, warm = res["solutions"][i]  # the benchmark's own solves, not new ones
@@ -243,16 +242,19 @@ def cmd_demo(args) -> int:
     from .tasks import sample_task
 
     cfg = load_config(args.config)
-    sur = _load_surrogate(args.model)
-    if sur is None:
-        return 2
     seed = args.seed if args.seed is not None else cfg.benchmark.demo_seed
     task = sample_task(seed, args.index, cfg)
-    planner = HandoverPlanner(cfg)
-    planner.guess(task, sur)  # compile the surrogate once, outside the timing
     print(f"mission {args.index} of seed {seed}: UGV {task[0:2].round(2)} -> {task[16:18].round(2)}, "
           f"UAV {task[4:7].round(2)} -> {task[20:23].round(2)}")
+    _say("loading the surrogate ...")
+    sur = _load_surrogate(args.model)
+    _say("building the NLP (JAX dynamics -> CasADi -> IPOPT) ...")
+    planner = HandoverPlanner(cfg)
+    _say(f"  built in {planner.build_time:.1f} s; first prediction (compiles the networks once) ...")
+    planner.guess(task, sur)  # compile the surrogate once, outside the timing
+    _say("solving from the cold start ...")
     cold = planner.solve(task)
+    _say("solving warm-started from the surrogate's prediction ...")
     warm = planner.solve(task, init=sur)
     for name, s in (("cold", cold), (f"warm (IPOPT preset {warm.info.get('preset')})", warm)):
         print(f"{name}: {s.status}, {s.iterations} iterations, {s.total_time:.3f} s "
@@ -261,33 +263,66 @@ def cmd_demo(args) -> int:
               f"handover k={s.handover_index}")
     print(f"speedup: {cold.total_time / warm.total_time:.2f}x, iterations {cold.iterations} -> {warm.iterations}")
     pred = sur.predict(task[None])
+    _say("drawing ...")
     plot_mission([_prediction_view(pred), warm, cold], args.out, labels=["prediction", "warm", "cold"],
                  title=f"demo: seed {seed}, mission {args.index}", height=cfg.nlp.handover_height)
     print(f"figure: {args.out}")
     return 0 if warm.success else 1
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with an error as one line on stderr (exit status 2) instead of usage and error."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _integer(lowest: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if v < lowest:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {v}")
+        return v
+
+    parse.__name__ = what
+    return parse
+
+
+_count = _integer(1, "a positive integer")
+_natural = _integer(0, "an integer >= 0")
+
+
+def _version() -> str:
+    from . import __version__
+
+    return f"jaxho {__version__}"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="jaxho", description="Cooperative UAV-UGV handover planning")
+    ap = _Parser(prog="jaxho", description="Cooperative UAV-UGV handover planning")
+    ap.add_argument("--version", action="version", version=_version())
     sub = ap.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("solve", help="plan one mission from the cold start")
     src = s.add_mutually_exclusive_group()
-    src.add_argument("--seed", type=int, default=0, help="draw the task from this seed (default 0)")
+    src.add_argument("--seed", type=_natural, default=0, help="draw the task from this seed (default 0)")
     src.add_argument("--task", help="JSON file with a 32-entry task (a list, or {'task': [...]})")
-    s.add_argument("--index", type=int, default=0, help="task index within the seed's stream")
-    s.add_argument("--config", help="config TOML (default configs/default.toml)")
+    s.add_argument("--index", type=_natural, default=0, help="task index within the seed's stream")
+    s.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
     s.add_argument("--plot", help="write a 3-D figure of the mission to this PNG")
     s.add_argument("--json", help="write the solution to this JSON file")
     s.set_defaults(func=cmd_solve)
 
     g = sub.add_parser("generate", help="solve tasks cold until N successes are stored (resumable)")
-    g.add_argument("--n", type=int, default=None, help="successes to store (default: config data.n_success)")
-    g.add_argument("--seed", type=int, default=None, help="task stream (default: config data.seed)")
-    g.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    g.add_argument("--n", type=_count, default=None, help="successes to store (default: config data.n_success)")
+    g.add_argument("--seed", type=_natural, default=None, help="task stream (default: config data.seed)")
+    g.add_argument("--workers", type=_count, default=1, help="local worker processes (default 1)")
     g.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
     g.add_argument("--out", required=True, help="store directory (Zarr)")
-    g.add_argument("--config", help="config TOML (default configs/default.toml)")
+    g.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
     g.set_defaults(func=cmd_generate)
 
     d = sub.add_parser("data-summary", help="counts, success rate, iterations, times, handover indices")
@@ -298,37 +333,42 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train the two LSTM subnetworks on an expert store (resumable)")
     t.add_argument("--data", required=True, nargs="+", help="expert store directory (several: stores of one problem from different seeds)")
     t.add_argument("--out", required=True, help="run directory: checkpoints, curves, model/")
-    t.add_argument("--epochs", type=int, default=None, help="K_max (default: config training.epochs); above a finished run's, it extends that run")
-    t.add_argument("--stop-after", type=int, default=None, help="end this call after so many epochs")
+    t.add_argument("--epochs", type=_count, default=None, help="K_max (default: config training.epochs); above a finished run's, it extends that run")
+    t.add_argument("--stop-after", type=_count, default=None, help="end this call after so many epochs")
     t.add_argument("--robot", choices=["uav", "ugv"], help="train only this network (run both at once: two processes)")
     t.add_argument("--config", help="config TOML (default: the store's problem with the [surrogate] and [training] of configs/default.toml)")
     t.set_defaults(func=cmd_train)
 
     b = sub.add_parser("benchmark", help="the paper's Table 1: cold vs warm on tasks unseen in training")
-    b.add_argument("--n", type=int, default=None, help="tasks (default: config benchmark.n)")
-    b.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.seed, or ood_seed)")
+    b.add_argument("--n", type=_count, default=None, help="tasks (default: config benchmark.n)")
+    b.add_argument("--seed", type=_natural, default=None, help="task stream (default: config benchmark.seed, or ood_seed)")
     b.add_argument("--data", default=None, nargs="+", help="expert store(s): adds nearest-mission retrieval (the training split)")
     b.add_argument("--oracle", action="store_true", help="add the oracle rows (warm from the cold solution itself)")
     b.add_argument("--ood", action="store_true", help="out-of-distribution tasks ([benchmark] ood_xy, ood_uav_z)")
     b.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
-    b.add_argument("--out", default="benchmarks/results", help="where the table and figures go")
+    b.add_argument("--out", default=BENCHMARK_OUT, help=f"where the table and figures go (default ./{BENCHMARK_OUT}/; "
+                   "the tracked tables: --out benchmarks/results)")
     b.add_argument("--name", default="table1", help="file name stem of the outputs")
-    b.add_argument("--config", help="config TOML (default configs/default.toml)")
+    b.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
     b.set_defaults(func=cmd_benchmark)
 
     m = sub.add_parser("demo", help="plan one random mission cold and warm with the shipped model")
-    m.add_argument("--seed", type=int, default=None, help="task stream (default: config benchmark.demo_seed)")
-    m.add_argument("--index", type=int, default=0, help="mission index in the stream")
+    m.add_argument("--seed", type=_natural, default=None, help="task stream (default: config benchmark.demo_seed)")
+    m.add_argument("--index", type=_natural, default=0, help="mission index in the stream")
     m.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
     m.add_argument("--out", default="demo.png", help="the 3-D figure")
-    m.add_argument("--config", help="config TOML (default configs/default.toml)")
+    m.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
     m.set_defaults(func=cmd_demo)
     return ap
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except JaxhoError as e:
+        print(f"jaxho {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
 """Configuration: frozen dataclasses loaded from ``configs/*.toml``.
 
 Every number of the models, the NLP and the task distribution lives in the TOML file; the code reads
-it from here. Unknown or missing keys are errors that name the key, so a typo cannot silently fall
-back to a default.
+it from here. A config file may give only part of the values (a file holding ``[nlp]`` alone): the
+rest come from ``configs/default.toml``. Unknown keys and bad values are errors (:class:`ConfigError`) that
+name the key, so a typo cannot silently fall back to a default. Each section's dataclass checks its
+own values (``__post_init__``), whoever builds it.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import numbers
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -18,16 +21,34 @@ from typing import Any
 
 import numpy as np
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
+from .errors import ConfigError
+from .resources import default_config
+from .runtime import MATMUL_CHOICES
+from .states import UAV_DIM, UGV_DIM
+
+#: the default config file (``configs/default.toml``, shipped with the package)
+DEFAULT_CONFIG = default_config()
 
 
 def _tuple(x) -> tuple:
     return tuple(v if isinstance(v, str) else float(v) for v in x)
 
 
+def _need(ok: bool, section: str, message: str) -> None:
+    """A section's check: ``ConfigError("config [section]: message")`` unless ``ok``."""
+    if not ok:
+        raise ConfigError(f"config [{section}]: {message}")
+
+
+def _ordered(section: str, *boxes) -> None:
+    """Each ``(lo, hi, what)`` box has no lower bound above its upper bound."""
+    for lo, hi, what in boxes:
+        _need(not np.any(np.asarray(lo) > np.asarray(hi)), section, f"{what} has a lower bound above its upper bound")
+
+
 @dataclass(frozen=True)
 class UAVParams:
-    """Quadrotor parameters (SPEC section 1). Boxes are over ``[p, xi, v, w_B]``."""
+    """Quadrotor parameters (docs/formulation.md §1). Boxes are over ``[p, xi, v, w_B]``."""
 
     g: float
     mass: float
@@ -38,6 +59,12 @@ class UAVParams:
     thrust_max: float
     state_min: tuple[float, ...]
     state_max: tuple[float, ...]
+
+    def __post_init__(self):
+        _need(len(self.state_min) == UAV_DIM and len(self.state_max) == UAV_DIM and len(self.inertia) == 3,
+              "uav", f"state_min/state_max need {UAV_DIM} entries and inertia 3")
+        _ordered("uav", (self.state_min, self.state_max, "state box"), (self.thrust_min, self.thrust_max, "thrust box"))
+        _need(self.mass > 0 and min(self.inertia) > 0, "uav", "mass and inertia must be positive")
 
     @property
     def hover_thrust(self) -> float:
@@ -57,10 +84,16 @@ class UGVParams:
     state_min: tuple[float, ...]
     state_max: tuple[float, ...]
 
+    def __post_init__(self):
+        _need(len(self.state_min) == UGV_DIM and len(self.state_max) == UGV_DIM, "ugv", f"state_min/state_max need {UGV_DIM} entries")
+        _ordered("ugv", (self.state_min, self.state_max, "state box"), (self.force_min, self.force_max, "force box"),
+                 (self.zeta_min, self.zeta_max, "zeta box"))
+        _need(self.mass > 0, "ugv", "mass must be positive")
+
 
 @dataclass(frozen=True)
 class NLPConfig:
-    """The handover NLP (SPEC section 2)."""
+    """The handover NLP (docs/formulation.md §2)."""
 
     horizon: int
     dt_min: float
@@ -74,6 +107,15 @@ class NLPConfig:
     state_weight: tuple[float, ...]
     boundary: str
     cold_speed: float
+
+    def __post_init__(self):
+        _need(self.horizon >= 2, "nlp", f"horizon = {self.horizon} must be >= 2")
+        _need(len(self.state_weight) == UAV_DIM, "nlp", f"state_weight needs {UAV_DIM} entries")
+        _need(self.boundary in ("bounds", "equalities"), "nlp",
+              f"boundary must be 'bounds' or 'equalities', got {self.boundary!r}")
+        _need(0 < self.dt_min < self.dt_max, "nlp", "need 0 < dt_min < dt_max")
+        _need(self.delta_c >= 0 and self.nu_max > 0, "nlp", "need delta_c >= 0 and nu_max > 0")
+        _need(self.cold_speed > 0, "nlp", "cold_speed must be positive")
 
 
 @dataclass(frozen=True)
@@ -93,7 +135,7 @@ class IpoptConfig:
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """The task distribution (SPEC section 3)."""
+    """The task distribution (docs/formulation.md §3)."""
 
     xy: tuple[float, float]
     uav_z: tuple[float, float]
@@ -101,7 +143,7 @@ class TaskConfig:
 
 @dataclass(frozen=True)
 class DataConfig:
-    """Expert data generation and splitting (SPEC section 3)."""
+    """Expert data generation and splitting (docs/formulation.md §3)."""
 
     n_success: int
     seed: int
@@ -111,10 +153,16 @@ class DataConfig:
     split: tuple[float, float, float]
     split_seed: int
 
+    def __post_init__(self):
+        _need(len(self.split) == 3 and abs(sum(self.split) - 1.0) <= 1e-9 and min(self.split) >= 0, "data",
+              "split needs three non-negative fractions summing to 1")
+        _need(self.chunk >= 1 and self.commit_every >= 1 and self.n_success >= 1, "data",
+              "chunk, commit_every and n_success must be >= 1")
+
 
 @dataclass(frozen=True)
 class SurrogateConfig:
-    """The encoder-decoder LSTM (SPEC section 4)."""
+    """The encoder-decoder LSTM (docs/formulation.md §4)."""
 
     hidden: int
     layers: int
@@ -124,7 +172,7 @@ class SurrogateConfig:
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    """Training of the two subnetworks (SPEC section 4)."""
+    """Training of the two subnetworks (docs/formulation.md §4)."""
 
     batch_size: int
     learning_rate: float
@@ -143,10 +191,15 @@ class TrainingConfig:
     mirror_y: bool  # augment the training split with its mirror images y -> -y (relative frame)
     restore_best: bool  # export the weights of the epoch with the lowest median validation position RMSE (else the last epoch's)
 
+    def __post_init__(self):
+        _need(self.batch_size >= 1 and self.epochs >= 1, "training", "batch_size and epochs must be >= 1")
+        _need(0 <= self.p_tf_min <= 1 and self.p_tf_decay > 0, "training", "need 0 <= p_tf_min <= 1 and p_tf_decay > 0")
+        _need(0 < self.plateau_factor < 1, "training", "plateau_factor must lie in (0, 1)")
+
 
 @dataclass(frozen=True)
 class WarmConfig:
-    """Warm-started solves (SPEC section 5) and the IPOPT option presets they use.
+    """Warm-started solves (docs/formulation.md §5) and the IPOPT option presets they use.
 
     ``presets`` maps a name to IPOPT options laid over ``[ipopt]`` (stored as sorted pairs so the
     config stays hashable); ``"cold"`` is the empty preset, the paper's comparison with the cold
@@ -158,6 +211,13 @@ class WarmConfig:
     preset: str
     dual_preset: str
     presets: tuple
+
+    def __post_init__(self):
+        names = dict(self.presets)
+        for which in ("preset", "dual_preset"):
+            _need(getattr(self, which) in names, "warm",
+                  f"{which} = {getattr(self, which)!r} is not a preset; known: {sorted(names)}")
+        _need(names.get("cold", ()) == (), "warm", "the 'cold' preset must stay empty (the cold start's options)")
 
     def options(self, name: str) -> dict[str, Any]:
         table = dict(self.presets)
@@ -175,7 +235,8 @@ class InferenceConfig:
     reflection about the anchor) whose predictions by that robot's network are reflected back and
     averaged with the task's own, over the group they generate (``["x", "y"]``: 4 predictions per
     task); ``[]`` = the network alone. ``matmul``: the type the
-    networks' matrix products read their operands in (``"float32"`` or ``"bfloat16"``; products
+    networks' matrix products read their operands in (``"float32"``, ``"bfloat16"``, or ``"auto"``: bfloat16
+    where the hardware multiplies it natively, :func:`jaxho.runtime.resolve_matmul`; products
     accumulate and every other operation stays in float32). ``chunk``: rows (images included) per
     network call; larger batches run in chunks of this many (a power of two). ``fuse``: per robot
     (pairs like ``reflections``; the TOML gives ``{uav = ..., ugv = ...}`` or one number for both)
@@ -188,6 +249,10 @@ class InferenceConfig:
     chunk: int
     fuse: tuple
 
+    def __post_init__(self):
+        _need(self.matmul in MATMUL_CHOICES, "inference", f"matmul = {self.matmul!r}; choose from {list(MATMUL_CHOICES)}")
+        _need(self.chunk >= 1 and not self.chunk & (self.chunk - 1), "inference", f"chunk = {self.chunk} must be a power of two")
+
     def reflections_of(self, robot: str) -> tuple[str, ...]:
         """The mirror images (axis names) averaged into ``robot``'s prediction."""
         return dict(self.reflections)[robot]
@@ -199,7 +264,7 @@ class InferenceConfig:
 
 @dataclass(frozen=True)
 class BenchmarkConfig:
-    """The Table 1 benchmark and the demo (SPEC section 7)."""
+    """The Table 1 benchmark and the demo (docs/formulation.md §7)."""
 
     n: int
     seed: int
@@ -207,6 +272,9 @@ class BenchmarkConfig:
     ood_seed: int
     ood_xy: tuple[float, float]
     ood_uav_z: tuple[float, float]
+
+    def __post_init__(self):
+        _need(self.n >= 1, "benchmark", f"n = {self.n} must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -242,7 +310,7 @@ class Config:
         new = {}
         for name, changes in sections.items():
             if name not in _SECTIONS:
-                raise KeyError(f"unknown config section {name!r}; known: {sorted(_SECTIONS)}")
+                raise ConfigError(f"unknown config section {name!r}; known: {sorted(_SECTIONS)}")
             new[name] = _build(_SECTIONS[name], {**dataclasses.asdict(getattr(self, name)), **changes}, name)
         return dataclasses.replace(self, **new)
 
@@ -256,13 +324,16 @@ def _build(cls, raw: Mapping[str, Any], section: str):
     names = {f.name: f for f in fields(cls)}
     unknown = set(raw) - set(names)
     if unknown:
-        raise KeyError(f"config [{section}]: unknown key(s) {sorted(unknown)}")
+        raise ConfigError(f"config [{section}]: unknown key(s) {sorted(unknown)}")
     missing = set(names) - set(raw)
     if missing:
-        raise KeyError(f"config [{section}]: missing key(s) {sorted(missing)}")
+        raise ConfigError(f"config [{section}]: missing key(s) {sorted(missing)}")
     vals = {}
     for name, f in names.items():
         v = raw[name]
+        kinds = _SCALARS.get(f.type)
+        if kinds is not None and (not isinstance(v, kinds) or (f.type != "bool" and isinstance(v, bool))):
+            raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
         if cls is WarmConfig and name == "presets":
             vals[name] = _presets(v)
             continue
@@ -274,12 +345,18 @@ def _build(cls, raw: Mapping[str, Any], section: str):
             continue
         if isinstance(v, (list, tuple)):
             v = _tuple(v)
-        elif f.type in ("float",) and isinstance(v, int):
+        elif f.type == "float":
             v = float(v)
+        elif f.type == "int":
+            v = int(v)
+        elif f.type == "bool":
+            v = bool(v)
         vals[name] = v
-    obj = cls(**vals)
-    _check(obj, section)
-    return obj
+    return cls(**vals)
+
+
+#: the Python types a TOML value of a scalar field may have (an int is a float too)
+_SCALARS = {"float": (numbers.Real,), "int": (numbers.Integral,), "bool": (bool, np.bool_), "str": (str,)}
 
 
 def _presets(v) -> tuple:
@@ -306,7 +383,7 @@ def _robot_table(v, what: str, one: str) -> dict:
     except (TypeError, ValueError):
         table = {}
     if set(table) != set(SURROGATE_ROBOTS):
-        raise ValueError(f"{what} must name each of {list(SURROGATE_ROBOTS)} "
+        raise ConfigError(f"{what} must name each of {list(SURROGATE_ROBOTS)} "
                          f"(or be one {one} for both), got {sorted(map(str, table))}")
     return table
 
@@ -319,16 +396,16 @@ def per_robot_reflections(v, where: str = "config [inference]") -> tuple:
     elif isinstance(v, (list, tuple)):
         table = dict.fromkeys(SURROGATE_ROBOTS, v)
     else:
-        raise ValueError(f"{where}: reflections must be a list of axis names or a table "
+        raise ConfigError(f"{where}: reflections must be a list of axis names or a table "
                          f"{{uav = [...], ugv = [...]}}, got {v!r}")
     out = []
     for robot in SURROGATE_ROBOTS:
         axes = table[robot]
         if isinstance(axes, str) or not isinstance(axes, (list, tuple)):
-            raise ValueError(f"{where}: reflections of the {robot} must be a list, got {axes!r}")
+            raise ConfigError(f"{where}: reflections of the {robot} must be a list, got {axes!r}")
         bad = [a for a in axes if a not in REFLECTION_AXES]
         if bad or len(set(axes)) != len(axes):
-            raise ValueError(f"{where}: reflections of the {robot} must be distinct names from "
+            raise ConfigError(f"{where}: reflections of the {robot} must be distinct names from "
                              f"{list(REFLECTION_AXES)}, got {list(axes)}")
         out.append((robot, tuple(axes)))
     return tuple(out)
@@ -345,76 +422,24 @@ def per_robot_weights(v, where: str = "config [inference] fuse") -> tuple:
     for robot in SURROGATE_ROBOTS:
         w = table[robot]
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or w < 0:
-            raise ValueError(f"{where}: the {robot}'s weight must be a finite number >= 0, got {w!r}")
+            raise ConfigError(f"{where}: the {robot}'s weight must be a finite number >= 0, got {w!r}")
         out.append((robot, float(w)))
     return tuple(out)
-
-
-def _check(obj, section: str) -> None:
-    if isinstance(obj, UAVParams):
-        if len(obj.state_min) != 12 or len(obj.state_max) != 12 or len(obj.inertia) != 3:
-            raise ValueError("config [uav]: state_min/state_max need 12 entries and inertia 3")
-    if isinstance(obj, UGVParams):
-        if len(obj.state_min) != 4 or len(obj.state_max) != 4:
-            raise ValueError("config [ugv]: state_min/state_max need 4 entries")
-    if isinstance(obj, NLPConfig):
-        if len(obj.state_weight) != 12:
-            raise ValueError("config [nlp]: state_weight needs 12 entries")
-        if obj.boundary not in ("bounds", "equalities"):
-            raise ValueError(f"config [nlp]: boundary must be 'bounds' or 'equalities', got {obj.boundary!r}")
-        if not 0 < obj.dt_min < obj.dt_max:
-            raise ValueError("config [nlp]: need 0 < dt_min < dt_max")
-        if obj.delta_c < 0 or obj.nu_max <= 0:
-            raise ValueError("config [nlp]: need delta_c >= 0 and nu_max > 0")
-    if isinstance(obj, DataConfig):
-        if len(obj.split) != 3 or abs(sum(obj.split) - 1.0) > 1e-9 or min(obj.split) < 0:
-            raise ValueError("config [data]: split needs three non-negative fractions summing to 1")
-        if obj.chunk < 1 or obj.commit_every < 1 or obj.n_success < 1:
-            raise ValueError("config [data]: chunk, commit_every and n_success must be >= 1")
-    if isinstance(obj, WarmConfig):
-        names = dict(obj.presets)
-        for which in ("preset", "dual_preset"):
-            if getattr(obj, which) not in names:
-                raise ValueError(f"config [warm]: {which} = {getattr(obj, which)!r} is not a preset; "
-                                 f"known: {sorted(names)}")
-        if names.get("cold", ()) != ():
-            raise ValueError("config [warm]: the 'cold' preset must stay empty (the cold start's options)")
-    if isinstance(obj, InferenceConfig):
-        if obj.matmul not in MATMUL_TYPES:
-            raise ValueError(f"config [inference]: matmul = {obj.matmul!r}; choose from {list(MATMUL_TYPES)}")
-        if obj.chunk < 1 or obj.chunk & (obj.chunk - 1):
-            raise ValueError(f"config [inference]: chunk = {obj.chunk} must be a power of two")
-    for lo, hi, what in _boxes(obj):
-        if np.any(np.asarray(lo) > np.asarray(hi)):
-            raise ValueError(f"config [{section}]: {what} has a lower bound above its upper bound")
-
-
-def _boxes(obj):
-    if isinstance(obj, UAVParams):
-        yield obj.state_min, obj.state_max, "state box"
-        yield obj.thrust_min, obj.thrust_max, "thrust box"
-    if isinstance(obj, UGVParams):
-        yield obj.state_min, obj.state_max, "state box"
-        yield obj.force_min, obj.force_max, "force box"
-        yield obj.zeta_min, obj.zeta_max, "zeta box"
 
 
 def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
     """Build a :class:`Config` from a nested mapping (the TOML's structure)."""
     unknown = set(raw) - set(_SECTIONS)
     if unknown:
-        raise KeyError(f"config: unknown section(s) {sorted(unknown)}")
+        raise ConfigError(f"config: unknown section(s) {sorted(unknown)}")
     missing = set(_SECTIONS) - set(raw)
     if missing:
-        raise KeyError(f"config: missing section(s) {sorted(missing)}")
+        raise ConfigError(f"config: missing section(s) {sorted(missing)}")
     return Config(**{name: _build(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
 
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour
 _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False}}
-
-#: the operand types of the surrogate's matrix products (``[inference] matmul``)
-MATMUL_TYPES = ("float32", "bfloat16")
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
 RUNTIME_SECTIONS = ("warm", "inference", "benchmark")
@@ -430,11 +455,42 @@ def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> C
     return config_from_dict(raw, source=source)
 
 
-def load_config(path: str | Path | None = None) -> Config:
-    """Load a config; ``None`` gives ``configs/default.toml``."""
-    path = Path(path) if path is not None else DEFAULT_CONFIG
+def _read_toml(path: Path) -> dict[str, Any]:
     if not path.is_file():
-        raise FileNotFoundError(f"config file not found: {path}")
-    with open(path, "rb") as fh:
-        raw = tomllib.load(fh)
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
+
+
+def overlay(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """The config mapping ``base`` with the sections and keys that ``over`` gives replaced.
+
+    A key whose value is a table in both (``[warm.presets]``, ``[inference] reflections`` and
+    ``fuse``) is merged one level deep: ``over``'s entries replace ``base``'s of the same name
+    (a preset named in ``over`` replaces that whole preset). Unknown sections are errors here,
+    unknown keys when the config is built.
+    """
+    out = {k: dict(v) for k, v in base.items()}
+    for section, values in over.items():
+        if section not in _SECTIONS:
+            raise ConfigError(f"config: unknown section [{section}]; known: {sorted(_SECTIONS)}")
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"config: [{section}] must be a table, got {values!r}")
+        merged = out.setdefault(section, {})
+        for k, v in values.items():
+            old = merged.get(k)
+            merged[k] = {**old, **v} if isinstance(v, Mapping) and isinstance(old, Mapping) else v
+    return out
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a config; ``None`` gives ``configs/default.toml``. Any other file is laid over the
+    defaults (:func:`overlay`), so it needs to hold only what it changes."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    raw = _read_toml(path)
+    if path.resolve() != DEFAULT_CONFIG.resolve():
+        raw = overlay(_read_toml(DEFAULT_CONFIG), raw)
     return config_from_dict(raw, source=str(path))

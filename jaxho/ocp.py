@@ -1,4 +1,4 @@
-"""The handover NLP (SPEC section 2), built once as CasADi expressions of ``(w, p)``.
+"""The handover NLP (docs/formulation.md §2), built once as CasADi expressions of ``(w, p)``.
 
 The dynamics, the handover coupling and the cost are the ``jax.numpy`` functions of
 :mod:`jaxho.dynamics`, :mod:`jaxho.handover` and :mod:`jaxho.cost`, reaching CasADi through
@@ -77,7 +77,7 @@ def _dynamics_callback(cfg: Config) -> JaxCallback:
 
 
 def build_nlp(cfg: Config, backend: str = "translate") -> NLP:
-    """Variables, constraints and cost of SPEC section 2, in the layout of :mod:`jaxho.layout`."""
+    """Variables, constraints and cost of docs/formulation.md §2, in the layout of :mod:`jaxho.layout`."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     N = cfg.nlp.horizon
@@ -123,7 +123,7 @@ def build_nlp(cfg: Config, backend: str = "translate") -> NLP:
 
 
 def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
-    """``lbw, ubw`` for a task: the boxes of SPEC section 1, ``kappa_0 = 1``, ``kappa_N = 0`` and,
+    """``lbw, ubw`` for a task: the boxes of docs/formulation.md §1, ``kappa_0 = 1``, ``kappa_N = 0`` and,
     with ``boundary = "bounds"``, the task's start and goal states as fixed variables."""
     task = validate_task(task, cfg)
     N, u, g, nlp = layout.N, cfg.uav, cfg.ugv, cfg.nlp

@@ -168,7 +168,7 @@ class HandoverPlanner:
         return Guess(g.w0, source=source, lam_x0=lam_x, lam_g0=lam_g, init_time=time.perf_counter() - t0)
 
     def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None) -> Solution:
-        """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is SPEC's cold start).
+        """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).
 
         A warm start uses the IPOPT options of its preset (:meth:`preset_for`; ``"cold"`` = the
         cold start's own options, the paper's comparison), recorded in ``info["preset"]``; ``preset``

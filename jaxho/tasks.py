@@ -1,6 +1,6 @@
 """Tasks: ``tau = [x_ugv(0) (4), x_uav(0) (12), x_ugv(N) (4), x_uav(N) (12)]`` (32, the paper's order).
 
-Sampling from SPEC section 3's distribution and validation against the state boxes. Task ``i`` of
+Sampling from the distribution of docs/formulation.md §3 and validation against the state boxes. Task ``i`` of
 seed ``S`` is drawn from its own stream ``(S, i)``, so a set of tasks never depends on how many were
 drawn together, in which order, or by how many workers.
 """
@@ -10,33 +10,36 @@ from __future__ import annotations
 import numpy as np
 
 from .config import Config, load_config
+from .errors import TaskError
+from .states import HORIZONTAL, STATE_DIMS, STATE_NAMES, TASK_DIM, TASK_PARTS, UAV_DIM, UAV_Z, UGV_DIM
 
-UAV_NAMES = ("x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "wx", "wy", "wz")
-UGV_NAMES = ("x", "y", "vx", "vy")
-TASK_DIM = 32
-SLICES = {
-    "ugv_start": slice(0, 4),
-    "uav_start": slice(4, 16),
-    "ugv_goal": slice(16, 20),
-    "uav_goal": slice(20, 32),
-}
+_DIMS = [STATE_DIMS[robot] for _, robot in TASK_PARTS]
+_OFFSETS = np.cumsum([0, *_DIMS]).tolist()
+#: the task's four states by name, in the order of :data:`~jaxho.states.TASK_PARTS`
+SLICES = {name: slice(a, a + n) for (name, _), a, n in zip(TASK_PARTS, _OFFSETS, _DIMS)}
 #: columns of the x, y of both robots' start and goal, and of the UAV's start and goal altitude
-TASK_XY = np.array([SLICES[k].start + i for k in SLICES for i in (0, 1)])
-TASK_Z = np.array([SLICES["uav_start"].start + 2, SLICES["uav_goal"].start + 2])
-ENTRY_NAMES: tuple[str, ...] = (
-    tuple(f"x_ugv(0).{n}" for n in UGV_NAMES)
-    + tuple(f"x_uav(0).{n}" for n in UAV_NAMES)
-    + tuple(f"x_ugv(N).{n}" for n in UGV_NAMES)
-    + tuple(f"x_uav(N).{n}" for n in UAV_NAMES)
-)
+TASK_XY = np.array([SLICES[k].start + i for k in SLICES for i in range(HORIZONTAL.start, HORIZONTAL.stop)])
+TASK_Z = np.array([SLICES["uav_start"].start + UAV_Z, SLICES["uav_goal"].start + UAV_Z])
+
+
+def _symbol(part: str) -> str:
+    """A task part's state as the docs write it: ``"uav_goal" -> "x_uav(N)"``."""
+    robot, end = part.split("_")
+    return f"x_{robot}({'0' if end == 'start' else 'N'})"
+
+
+ENTRY_NAMES: tuple[str, ...] = tuple(f"{_symbol(name)}.{n}" for name, robot in TASK_PARTS for n in STATE_NAMES[robot])
+#: ``[x_ugv(0) (4), x_uav(0) (12), x_ugv(N) (4), x_uav(N) (12)]``, for error messages
+_LAYOUT = "[" + ", ".join(f"{_symbol(name)} ({STATE_DIMS[robot]})" for name, robot in TASK_PARTS) + "]"
 
 
 def make_task(ugv_start, uav_start, ugv_goal, uav_goal) -> np.ndarray:
     """Assemble a ``(32,)`` task from the four states."""
     parts = [np.asarray(v, dtype=np.float64).reshape(-1) for v in (ugv_start, uav_start, ugv_goal, uav_goal)]
-    for part, n, what in zip(parts, (4, 12, 4, 12), SLICES):
+    for part, (what, s) in zip(parts, SLICES.items()):
+        n = s.stop - s.start
         if part.size != n:
-            raise ValueError(f"{what} needs {n} entries, got {part.size}")
+            raise TaskError(f"{what} needs {n} entries, got {part.size}")
     return np.concatenate(parts)
 
 
@@ -54,17 +57,17 @@ def sample_task(seed: int, index: int, cfg: Config | None = None) -> np.ndarray:
     zlo, zhi = cfg.tasks.uav_z
     xy = rng.uniform(lo, hi, size=(4, 2))  # ugv start, uav start, ugv goal, uav goal
     z = rng.uniform(zlo, zhi, size=2)  # uav start, uav goal
-    ugv0, ugvN = np.zeros(4), np.zeros(4)
-    uav0, uavN = np.zeros(12), np.zeros(12)
-    ugv0[:2], uav0[:2], ugvN[:2], uavN[:2] = xy
-    uav0[2], uavN[2] = z
+    ugv0, ugvN = np.zeros(UGV_DIM), np.zeros(UGV_DIM)
+    uav0, uavN = np.zeros(UAV_DIM), np.zeros(UAV_DIM)
+    ugv0[HORIZONTAL], uav0[HORIZONTAL], ugvN[HORIZONTAL], uavN[HORIZONTAL] = xy
+    uav0[UAV_Z], uavN[UAV_Z] = z
     return make_task(ugv0, uav0, ugvN, uavN)
 
 
 def sample_tasks(n: int, seed: int, cfg: Config | None = None, start: int = 0) -> np.ndarray:
-    """``(n, 32)`` tasks ``start .. start+n-1`` of stream ``seed`` (SPEC section 3)."""
+    """``(n, 32)`` tasks ``start .. start+n-1`` of stream ``seed`` (docs/formulation.md §3)."""
     if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
+        raise TaskError(f"n must be >= 0, got {n}")
     cfg = cfg or load_config()
     if n == 0:
         return np.zeros((0, TASK_DIM))
@@ -102,21 +105,21 @@ def task_box(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 def validate_task(task, cfg: Config) -> np.ndarray:
-    """A checked float64 ``(32,)`` copy of ``task``; a ``ValueError`` names any bad entry."""
+    """A checked float64 ``(32,)`` copy of ``task``; a :class:`~jaxho.errors.TaskError` (a ``ValueError``) names any bad entry."""
     arr = np.asarray(task, dtype=np.float64)
     if arr.shape != (TASK_DIM,):
-        raise ValueError(
-            f"a task has shape ({TASK_DIM},) = [x_ugv(0) (4), x_uav(0) (12), x_ugv(N) (4), x_uav(N) (12)], got {arr.shape}"
+        raise TaskError(
+            f"a task has shape ({TASK_DIM},) = {_LAYOUT}, got {arr.shape}"
         )
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
         i = int(bad[0])
-        raise ValueError(f"task[{i}] ({ENTRY_NAMES[i]}) is {arr[i]}; every entry must be finite")
+        raise TaskError(f"task[{i}] ({ENTRY_NAMES[i]}) is {arr[i]}; every entry must be finite")
     lo, hi = task_box(cfg)
     out = np.flatnonzero((arr < lo) | (arr > hi))
     if out.size:
         i = int(out[0])
-        raise ValueError(
+        raise TaskError(
             f"task[{i}] ({ENTRY_NAMES[i]}) = {arr[i]:g} is outside its state box [{lo[i]:g}, {hi[i]:g}]"
         )
     return arr.copy()
@@ -126,13 +129,13 @@ def validate_tasks(tasks, cfg: Config) -> np.ndarray:
     """Checked ``(n, 32)`` tasks; the error names the task and the entry."""
     arr = np.asarray(tasks, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != TASK_DIM:
-        raise ValueError(f"tasks have shape (n, {TASK_DIM}), got {arr.shape}")
+        raise TaskError(f"tasks have shape (n, {TASK_DIM}), got {arr.shape}")
     lo, hi = task_box(cfg)
     bad = np.flatnonzero(~(np.isfinite(arr) & (arr >= lo) & (arr <= hi)).all(axis=1))
     if bad.size:  # the first bad task, with its message
         k = int(bad[0])
         try:
             validate_task(arr[k], cfg)
-        except ValueError as e:
-            raise ValueError(f"tasks[{k}]: {e}") from None
+        except TaskError as e:
+            raise TaskError(f"tasks[{k}]: {e}") from None
     return arr.copy()

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, config_from_stored
+from ..errors import JaxhoError
 from ..layout import Layout
 
 FORMAT = "jaxho-expert-store/1"
@@ -66,7 +67,7 @@ def fields(cfg: Config) -> dict[str, tuple[tuple[int, ...], str]]:
     }
 
 
-class StoreError(RuntimeError):
+class StoreError(JaxhoError, RuntimeError):
     """A store that is missing, damaged, or made with another config or seed."""
 
 

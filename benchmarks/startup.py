@@ -1,0 +1,114 @@
+"""Start-up and first-call latency: what a user waits for before jaxho answers.
+
+Each number comes from fresh processes (a process is what a user starts), timed from outside:
+
+* ``jaxho --help`` and ``jaxho --version`` (no JAX, no CasADi);
+* ``import jaxho`` and ``jaxho.Surrogate.load()``;
+* the surrogate's first ``predict`` for a batch size the process has not seen, with JAX's
+  persistent compilation cache empty (the first process on a machine) and filled (every later
+  one), and the steady-state latency of the same call (median of repeats);
+* the steady-state latency with float32 and bfloat16 matrix products, and what ``"auto"`` chose.
+
+    python benchmarks/startup.py [--reps 5] [--sizes 1 3 64 1024]
+
+Writes ``benchmarks/results/startup.{md,json}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
+
+JAXHO = Path(sys.executable).with_name("jaxho")
+
+PROBE = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import jaxho
+sur = jaxho.Surrogate.load()
+t1 = time.perf_counter()
+from jaxho.runtime import resolve_matmul
+tasks = jaxho.sample_tasks(max(SIZES), seed=0)
+out = {"load_s": t1 - t0, "auto": resolve_matmul("auto"), "first_s": {}, "steady_ms": {}}
+for n in SIZES:
+    for matmul in MATMULS:
+        t = time.perf_counter(); sur.predict(tasks[:n], matmul=matmul); first = time.perf_counter() - t
+        times = []
+        for _ in range(REPS):
+            t = time.perf_counter(); sur.predict(tasks[:n], matmul=matmul); times.append(time.perf_counter() - t)
+        out["first_s"][f"{n}/{matmul}"] = first
+        out["steady_ms"][f"{n}/{matmul}"] = 1e3 * sorted(times)[len(times) // 2]
+print("RESULT " + json.dumps(out))
+"""
+
+
+def _wall(cmd: list[str], env: dict) -> float:
+    t = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    return time.perf_counter() - t
+
+
+def _probe(sizes, matmuls, reps, env) -> dict:
+    code = PROBE.replace("SIZES", repr(list(sizes))).replace("MATMULS", repr(list(matmuls))).replace("REPS", str(reps))
+    r = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True)
+    return json.loads(next(line for line in r.stdout.splitlines() if line.startswith("RESULT "))[7:])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 3, 64, 1024])
+    args = ap.parse_args()
+    single_thread()
+    cache = Path(tempfile.mkdtemp(prefix="jaxho-cache-"))
+    env = {**os.environ, "JAXHO_CACHE_DIR": str(cache)}
+    try:
+        cli = {what: statistics.median(_wall([str(JAXHO), flag], env) for _ in range(args.reps))
+               for what, flag in (("jaxho --help", "--help"), ("jaxho --version", "--version"))}
+        imp = statistics.median(_wall([sys.executable, "-c", "import jaxho"], env) for _ in range(args.reps))
+        heavy = statistics.median(_wall([sys.executable, "-c", "import jaxho, jaxho.planner, jaxho.surrogate"], env)
+                                  for _ in range(args.reps))
+        matmuls = ["float32", "bfloat16"]
+        empty = _probe(args.sizes, matmuls, args.reps, env)  # fills the cache
+        filled = _probe(args.sizes, matmuls, args.reps, env)
+        off = _probe(args.sizes, matmuls, args.reps, {**env, "JAXHO_CACHE_DIR": "off"})
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+    rows = [[what, f"{1e3 * s:.0f} ms"] for what, s in cli.items()]
+    rows += [["import jaxho", f"{1e3 * imp:.0f} ms"],
+             ["import jaxho + planner + surrogate (JAX, CasADi, Flax)", f"{1e3 * heavy:.0f} ms"],
+             ["jaxho.Surrogate.load() in a fresh process (imports included)", f"{filled['load_s']:.2f} s"]]
+    lat_rows = []
+    for n in args.sizes:
+        for m in matmuls:
+            k = f"{n}/{m}"
+            lat_rows.append([n, m, f"{off['first_s'][k]:.2f}", f"{empty['first_s'][k]:.2f}", f"{filled['first_s'][k]:.2f}",
+                             f"{filled['steady_ms'][k]:.1f}"])
+    md = "\n".join([
+        f"# Start-up and first-call latency\n\nMachine: {machine()}; one thread. `[inference] matmul = \"auto\"` "
+        f"chose **{filled['auto']}** here.\n",
+        markdown_table(["what", "wall time (median)"], rows), "",
+        "Surrogate `predict` for a batch size the process has not seen (first call, s) and again (steady, ms). "
+        "`cache off`: no persistent cache; `empty`: the first process with the cache on (it fills it); "
+        "`filled`: a later process.\n",
+        markdown_table(["tasks", "matmul", "first, cache off [s]", "first, cache empty [s]", "first, cache filled [s]",
+                        "steady [ms]"], lat_rows),
+    ])
+    write("startup", md, {"machine": machine(), "args": vars(args), "cli_s": cli, "import_s": imp, "import_heavy_s": heavy,
+                          "cache_off": off, "cache_empty": empty, "cache_filled": filled})
+
+
+if __name__ == "__main__":
+    main()

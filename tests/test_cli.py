@@ -1,0 +1,97 @@
+"""The command line's contract: bad input is one line on stderr and exit status 2, never a traceback;
+help and argument errors answer without loading JAX or CasADi."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from jaxho.cli import main
+
+
+def _one_line_exit_2(argv, capsys):
+    """Run ``jaxho argv`` in-process; the stderr it printed (one line) after exit status 2."""
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse's own exit
+        rc = e.code
+    err = capsys.readouterr().err
+    assert rc == 2, (argv, rc, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["generate", "--n", "0", "--out", "x"], "--n: must be a positive integer, got 0"),
+    (["generate", "--n", "-1", "--out", "x"], "--n: must be a positive integer, got -1"),
+    (["generate", "--workers", "0", "--out", "x"], "--workers: must be a positive integer, got 0"),
+    (["benchmark", "--n", "0"], "--n: must be a positive integer, got 0"),
+    (["benchmark", "--n", "-1"], "--n: must be a positive integer, got -1"),
+    (["solve", "--seed", "-1"], "--seed: must be an integer >= 0, got -1"),
+    (["solve", "--index", "-1"], "--index: must be an integer >= 0, got -1"),
+    (["solve", "--index", "two"], "--index: must be an integer >= 0, got 'two'"),
+    (["nonesuch"], "invalid choice"),
+])
+def test_bad_arguments_are_one_line_and_exit_2(argv, needle, capsys):
+    assert needle in _one_line_exit_2(argv, capsys)
+
+
+def test_bad_files_are_one_line_and_exit_2(tmp_path, capsys):
+    cases = {
+        "missing config": (["solve", "--config", str(tmp_path / "none.toml")], "config file not found"),
+        "missing task": (["solve", "--task", str(tmp_path / "none.json")], "task file not found"),
+    }
+    (tmp_path / "str.json").write_text(json.dumps([0.0] * 5 + ["fast"] + [0.0] * 26))
+    cases["a string"] = (["solve", "--task", str(tmp_path / "str.json")], "entry 5 is 'fast', not a number")
+    (tmp_path / "broken.json").write_text("[1, 2,")
+    cases["broken JSON"] = (["solve", "--task", str(tmp_path / "broken.json")], "not valid JSON")
+    (tmp_path / "short.json").write_text(json.dumps({"task": [0.0] * 3}))
+    cases["wrong length"] = (["solve", "--task", str(tmp_path / "short.json")], "got (3,)")
+    (tmp_path / "nokey.json").write_text(json.dumps({"tasks": [0.0] * 32}))
+    cases["no task entry"] = (["solve", "--task", str(tmp_path / "nokey.json")], "needs a 'task' entry")
+    (tmp_path / "bad.toml").write_text("[nlp]\nhorizn = 3\n")
+    cases["unknown key"] = (["solve", "--config", str(tmp_path / "bad.toml")], "horizn")
+    cases["missing store"] = (["data-summary", str(tmp_path / "nostore")], "no expert store")
+    for what, (argv, needle) in cases.items():
+        line = _one_line_exit_2(argv, capsys)
+        assert needle in line, (what, line)
+
+
+def test_a_task_outside_its_box_names_the_entry(tmp_path, cfg, capsys):
+    from jaxho.tasks import sample_task
+
+    task = sample_task(0, 0, cfg)
+    task[22] = 7.0  # x_uav(N).z above the box
+    (tmp_path / "high.json").write_text(json.dumps(task.tolist()))
+    line = _one_line_exit_2(["solve", "--task", str(tmp_path / "high.json")], capsys)
+    assert "x_uav(N).z" in line
+
+
+def test_help_version_and_errors_do_not_load_jax_or_casadi():
+    code = ("import sys, jaxho.cli as c\n"
+            "try:\n    c.main(['--version'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
+            "try:\n    c.main(['solve', '--seed', '-1'])\nexcept SystemExit as e:\n    assert e.code == 2\n"
+            "heavy = [m for m in ('jax', 'casadi', 'flax', 'orbax', 'optax', 'matplotlib') if m in sys.modules]\n"
+            "assert not heavy, heavy\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().startswith("jaxho ")
+
+
+def test_jaxho_runs_float64_whichever_is_imported_first():
+    for first in ("import jaxho, jax", "import jax, jaxho"):
+        code = f"{first}\nimport jax.numpy as jnp\nassert jnp.zeros(1).dtype == jnp.float64, jnp.zeros(1).dtype\n"
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert r.returncode == 0, (first, r.stderr)
+
+
+def test_the_public_api_resolves_lazily():
+    import jaxho
+
+    for name in jaxho.__all__:
+        assert getattr(jaxho, name) is not None, name
+    assert issubclass(jaxho.TaskError, jaxho.JaxhoError) and issubclass(jaxho.TaskError, ValueError)
+    with pytest.raises(AttributeError, match="nonesuch"):
+        jaxho.nonesuch  # noqa: B018
