@@ -7,6 +7,16 @@ import jaxho  # noqa: F401  (enables float64 JAX before anything else)
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+#: session fixtures that generate expert stores (tens of seconds): a test that needs one is slow
+SLOW_FIXTURES = {"small_store", "killed_and_resumed"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark every test that needs a :data:`SLOW_FIXTURES` fixture (directly or not) as ``slow``."""
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session")
 def cfg():

@@ -64,6 +64,7 @@ def test_unsupported_primitive_is_named():
         to_casadi(loop, [np.zeros(2)])
 
 
+@pytest.mark.slow
 def test_callback_matches_translation_in_values_jacobians_and_hessians(cfg):
     K = 4
     step = d.uav_step(cfg.uav)

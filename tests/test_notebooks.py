@@ -8,6 +8,7 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 MODEL = Path(__file__).resolve().parents[1] / "models" / "default" / "meta.json"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["quickstart", "surrogate", "benchmark"])
 def test_notebook_runs(name, tmp_path):
     import nbformat

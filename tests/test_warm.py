@@ -67,6 +67,7 @@ def test_warm_start_from_expert_trajectories_converges_to_the_cold_optimum(small
     assert agree >= 2
 
 
+@pytest.mark.slow
 def test_cold_fallback_after_a_failed_warm_start(cfg):
     task = sample_task(0, 2, cfg)  # converges cold in 124 iterations
     planner = HandoverPlanner(cfg, ipopt={"max_iter": 150})
@@ -88,6 +89,7 @@ def test_cold_fallback_after_a_failed_warm_start(cfg):
 
 def test_a_prediction_for_another_task_is_refused(tiny_cfg, tmp_path, cfg, planner):
     from test_surrogate import _export_tiny
+
     from jaxho.surrogate import Surrogate
 
     _export_tiny(tmp_path / "m", tiny_cfg)
