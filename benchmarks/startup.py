@@ -53,22 +53,33 @@ print("RESULT " + json.dumps(out))
 """
 
 
+#: every process starts in an empty directory, as a user's would (not beside the source tree)
+CWD = tempfile.mkdtemp(prefix="jaxho-startup-")
+
+
 def _wall(cmd: list[str], env: dict) -> float:
     t = time.perf_counter()
-    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    subprocess.run(cmd, env=env, check=True, capture_output=True, cwd=CWD)
     return time.perf_counter() - t
 
 
 def _probe(sizes, matmuls, reps, env) -> dict:
     code = PROBE.replace("SIZES", repr(list(sizes))).replace("MATMULS", repr(list(matmuls))).replace("REPS", str(reps))
-    r = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True, cwd=CWD)
     return json.loads(next(line for line in r.stdout.splitlines() if line.startswith("RESULT "))[7:])
+
+
+def jaxho_file() -> str:
+    r = subprocess.run([sys.executable, "-c", "import jaxho; print(jaxho.__file__)"], check=True, capture_output=True,
+                       text=True, cwd=CWD)
+    return r.stdout.strip()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 3, 64, 1024])
+    ap.add_argument("--installed", action="store_true", help="say in the table that jaxho was installed from a wheel")
     args = ap.parse_args()
     single_thread()
     cache = Path(tempfile.mkdtemp(prefix="jaxho-cache-"))
@@ -97,8 +108,9 @@ def main() -> None:
             lat_rows.append([n, m, f"{off['first_s'][k]:.2f}", f"{empty['first_s'][k]:.2f}", f"{filled['first_s'][k]:.2f}",
                              f"{filled['steady_ms'][k]:.1f}"])
     md = "\n".join([
-        f"# Start-up and first-call latency\n\nMachine: {machine()}; one thread. `[inference] matmul = \"auto\"` "
-        f"chose **{filled['auto']}** here.\n",
+        f"# Start-up and first-call latency\n\nMachine: {machine()}; one thread; jaxho "
+        f"{'installed from a wheel' if args.installed else 'from the checkout'} ({Path(jaxho_file()).parent}). "
+        f"`[inference] matmul = \"auto\"` chose **{filled['auto']}** here.\n",
         markdown_table(["what", "wall time (median)"], rows), "",
         "Surrogate `predict` for a batch size the process has not seen (first call, s) and again (steady, ms). "
         "`cache off`: no persistent cache; `empty`: the first process with the cache on (it fills it); "

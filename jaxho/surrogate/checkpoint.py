@@ -50,8 +50,14 @@ def pure(obj) -> dict:
     return nnx.to_pure_dict(nnx.state(obj)) if not isinstance(obj, dict) else obj
 
 
+def _dtype(leaf):
+    """The dtype of a state leaf: an array, or an abstract one (``jax.ShapeDtypeStruct`` of ``nnx.eval_shape``)."""
+    return leaf.dtype if hasattr(leaf, "dtype") else np.asarray(leaf).dtype
+
+
 def assign(obj, restored: dict, what: str) -> None:
-    """Write a restored pure dict into ``obj`` (a module or optimizer), checking paths and shapes."""
+    """Write a restored pure dict into ``obj`` (a module or optimizer, concrete or abstract as
+    :func:`jaxho.surrogate.model.abstract_models` makes it), checking paths and shapes."""
     state = nnx.state(obj)
     target = nnx.to_pure_dict(state)
     got, want = _flat(restored), _flat(target)
@@ -64,7 +70,7 @@ def assign(obj, restored: dict, what: str) -> None:
             raise CheckpointError(f"{what}: array {path!r} has shape {g.shape} in the checkpoint, "
                                   f"the model expects {np.shape(leaf)} (was it trained with another [surrogate] config?)")
     leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
-    new = [np.asarray(got["/".join(_key(k) for k in path)]).astype(np.asarray(leaf).dtype) for path, leaf in leaves]
+    new = [np.asarray(got["/".join(_key(k) for k in path)]).astype(_dtype(leaf)) for path, leaf in leaves]
     nnx.replace_by_pure_dict(state, jax.tree_util.tree_unflatten(treedef, new))
     nnx.update(obj, state)
 

@@ -98,6 +98,12 @@ class SubNet(nnx.Module):
         return jnp.swapaxes(ys, 0, 1)
 
 
+def abstract_models(cfg: Config, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
+    """The networks of :func:`build_models` with shapes and dtypes but no values (``nnx.eval_shape``):
+    what a checkpoint is loaded into, without paying for a random initialisation."""
+    return nnx.eval_shape(lambda: build_models(cfg, 0, robots))
+
+
 def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
     """Freshly initialised networks of ``robots`` with ``[surrogate]``'s sizes; robot ``i`` of
     :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""

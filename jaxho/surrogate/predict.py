@@ -20,7 +20,7 @@ from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model
 from .features import Normalizer, anchor, first_token, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
 from .fuse import fuse_positions
-from .model import ROBOTS, build_models, use_matmul
+from .model import ROBOTS, abstract_models, use_matmul
 
 #: the shipped model's directory (``models/default``; package data in an installed wheel)
 DEFAULT_MODEL = model_path("default")
@@ -120,7 +120,7 @@ class Surrogate:
         if norm_tau.mean.shape != (TASK_DIM,) or norm_y.mean.shape != (D_Y,):
             raise CheckpointError(f"{path}: normalisation statistics have shapes {norm_tau.mean.shape}, "
                                   f"{norm_y.mean.shape}; expected {(TASK_DIM,)}, {(D_Y,)}")
-        models = build_models(cfg, 0)
+        models = abstract_models(cfg)
         for r, m in models.items():
             if r not in weights:
                 raise CheckpointError(f"{path}: weights of the {r} network are missing")
