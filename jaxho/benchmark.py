@@ -37,6 +37,11 @@ class Run:
     handover_index: int
     init_source: str
     max_violation: float = float("nan")  # worst RK2 defect, box violation or start/goal error of the solution
+    # fidelity (docs/formulation.md §6), m: largest one-step position error per robot, open-loop end errors
+    fidelity_uav: float = float("nan")
+    fidelity_ugv: float = float("nan")
+    open_loop_uav: float = float("nan")
+    open_loop_ugv: float = float("nan")
 
     @property
     def total_time(self) -> float:
@@ -55,12 +60,17 @@ def violation(sol, cfg) -> float:
 
 def record(i, sol, failed: bool = False, cfg=None) -> Run:
     """Task ``i``'s solve ``sol`` as a :class:`Run`; ``failed`` marks a source that could not run (an oracle
-    without an optimum); with ``cfg``, its worst :func:`violation`."""
+    without an optimum); with ``cfg``, its worst :func:`violation` and its fidelity (``sol.fidelity``)."""
     if failed:
         return Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
-    return Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
-               sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source,
-               violation(sol, cfg) if cfg is not None else float("nan"))
+    run = Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
+              sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source,
+              violation(sol, cfg) if cfg is not None else float("nan"))
+    if cfg is not None:
+        f = sol.fidelity
+        run.fidelity_uav, run.fidelity_ugv = float(f.max_step_uav[0]), float(f.max_step_ugv[0])
+        run.open_loop_uav, run.open_loop_ugv = float(f.open_loop_uav[0]), float(f.open_loop_ugv[0])
+    return run
 
 
 def mean_ci(x, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -120,7 +130,9 @@ def same_handover(cold: list[Run], warm: list[Run]) -> float:
 
 def summary(runs: list[Run]) -> dict[str, Any]:
     """One column of Table 1: iterations (of the solved runs) with their range and the mean's 95 % CI,
-    mean costs of the solved runs, success rate, mean total time with its CI, worst violation."""
+    mean costs of the solved runs, success rate, mean total time with its CI, worst violation, and the
+    fidelity of the solved runs (median and max of the largest one-step error per robot, median open-loop
+    end error; metres)."""
     ok = [r for r in runs if r.success]
     it = np.array([r.iterations for r in ok]) if ok else np.array([np.nan])
     t = np.array([r.total_time for r in runs])
@@ -130,7 +142,22 @@ def summary(runs: list[Run]) -> dict[str, Any]:
         "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
         "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
         "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
+        **fidelity_summary(ok),
     }
+
+
+def fidelity_summary(runs: list[Run]) -> dict[str, float]:
+    """Median and max over ``runs`` of each robot's largest one-step position error, and the median
+    open-loop end errors (m; NaN without runs or without recorded fidelity)."""
+    out = {}
+    for robot in ("uav", "ugv"):
+        step = np.array([getattr(r, f"fidelity_{robot}") for r in runs], dtype=float)
+        end = np.array([getattr(r, f"open_loop_{robot}") for r in runs], dtype=float)
+        some = len(step) and not np.all(np.isnan(step))
+        out[f"fidelity_{robot}_median"] = float(np.nanmedian(step)) if some else float("nan")
+        out[f"fidelity_{robot}_max"] = float(np.nanmax(step)) if some else float("nan")
+        out[f"open_loop_{robot}_median"] = float(np.nanmedian(end)) if some else float("nan")
+    return out
 
 
 def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any, str]]:
@@ -241,7 +268,11 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
               f"{100 * T['same_handover']:.0f} % of the tasks; mean inference + guess time {1e3 * T['mean_init_time']:.1f} ms; "
               f"cold fallbacks {T['fallbacks']}",
               f"- worst RK2 defect, box violation or start/goal error of a solved run: cold {C['max_violation']:.1e}, "
-              f"warm {W['max_violation']:.1e}"]
+              f"warm {W['max_violation']:.1e}",
+              f"- fidelity (docs/formulation.md §6), largest one-step UAV position error against the continuous "
+              f"dynamics, median / max: cold {_cm(C['fidelity_uav_median'])} / {_cm(C['fidelity_uav_max'])} cm, warm "
+              f"{_cm(W['fidelity_uav_median'])} / {_cm(W['fidelity_uav_max'])} cm; median open-loop end error "
+              f"cold {_cm(C['open_loop_uav_median'])} cm, warm {_cm(W['open_loop_uav_median'])} cm"]
     if len(res.get("sources", {})) > 1:
         lines += ["", sources_markdown(res)]
     return "\n".join(lines)
@@ -255,19 +286,30 @@ def sources_markdown(res: dict[str, Any]) -> str:
              f"multipliers `{pre.get('dual')}` (configs/default.toml [warm.presets]). Times include inference and "
              "guess construction; a failed warm solve is retried cold (counted in its time).\n",
              "| start | options | success | cold fallbacks | mean iterations | mean time [s] | speedup (ratio of means) "
-             "| median per-task speedup | median cost change | same handover | worst violation |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| median per-task speedup | median cost change | same handover | worst violation "
+             "| UAV one-step error median / max [cm] | UAV open-loop end median [cm] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     C = res["table"]["cold"]
     lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
-                 f"| 1.00x | 1.00x | - | - | {C['max_violation']:.1e} |")
+                 f"| 1.00x | 1.00x | - | - | {C['max_violation']:.1e} | {_fid(C)} |")
     for label, T in res["sources"].items():
         W = T["warm"]
         which = res["source_presets"][label]
         lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
                      f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
                      f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
-                     f"{100 * T['same_handover']:.0f} % | {W['max_violation']:.1e} |")
+                     f"{100 * T['same_handover']:.0f} % | {W['max_violation']:.1e} | {_fid(W)} |")
     return "\n".join(lines)
+
+
+def _cm(v: float) -> str:
+    return "-" if v != v else f"{100 * v:.1f}"
+
+
+def _fid(S: dict[str, Any]) -> str:
+    """A :func:`summary`'s UAV fidelity as two table cells."""
+    return (f"{_cm(S.get('fidelity_uav_median', float('nan')))} / {_cm(S.get('fidelity_uav_max', float('nan')))} | "
+            f"{_cm(S.get('open_loop_uav_median', float('nan')))}")
 
 
 def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine: str = "") -> Path:

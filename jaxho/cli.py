@@ -75,6 +75,10 @@ def cmd_solve(args) -> int:
     print(f"cost:        time {sol.cost['time']:.4f}  kappa {sol.cost['kappa']:.4f}  "
           f"state {sol.cost['state']:.4f}  total {sol.cost['total']:.4f}")
     print(f"mission:     {sol.mission_time:.3f} s, handover at k = {sol.handover_index}")
+    fid = sol.fidelity
+    print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
+          f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
+          f"{'yes' if bool(fid.faithful()[0]) else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
     if args.plot:
         from .plots import plot_mission
 
@@ -88,7 +92,10 @@ def cmd_solve(args) -> int:
             "x_uav": sol.x_uav.tolist(), "x_ugv": sol.x_ugv.tolist(), "u_uav": sol.u_uav.tolist(),
             "u_ugv": sol.u_ugv.tolist(), "dt": sol.dt.tolist(), "eps": sol.eps.tolist(),
             "kappa": sol.kappa.tolist(), "nu": sol.nu.tolist(),
-        }, indent=1))
+            "fidelity": {"max_step_uav": float(fid.max_step_uav[0]), "max_step_ugv": float(fid.max_step_ugv[0]),
+                         "open_loop_uav": float(fid.open_loop_uav[0]), "open_loop_ugv": float(fid.open_loop_ugv[0]),
+                         "step_uav": fid.step_uav[0].tolist(), "step_ugv": fid.step_ugv[0].tolist()},
+        }, indent=1, default=float))
     return 0 if sol.success else 1
 
 

@@ -107,6 +107,7 @@ class NLPConfig:
     state_weight: tuple[float, ...]
     boundary: str
     cold_speed: float
+    substeps: int  # RK2 sub-steps per interval: x_{k+1} = RK2^s(x_k, u_k, dt_k / s); 1 = the paper's
 
     def __post_init__(self):
         _need(self.horizon >= 2, "nlp", f"horizon = {self.horizon} must be >= 2")
@@ -116,6 +117,7 @@ class NLPConfig:
         _need(0 < self.dt_min < self.dt_max, "nlp", "need 0 < dt_min < dt_max")
         _need(self.delta_c >= 0 and self.nu_max > 0, "nlp", "need delta_c >= 0 and nu_max > 0")
         _need(self.cold_speed > 0, "nlp", "cold_speed must be positive")
+        _need(self.substeps >= 1, "nlp", f"substeps = {self.substeps} must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -278,6 +280,19 @@ class BenchmarkConfig:
 
 
 @dataclass(frozen=True)
+class FidelityConfig:
+    """How far a plan is from the continuous dynamics (docs/formulation.md §6): the fine RK4 integration
+    that stands in for the continuous ODE and the one-step position error a faithful plan keeps below."""
+
+    substeps: int  # RK4 sub-steps per interval of the fine integration
+    tolerance: float  # m: a plan is faithful if every one-step position error is at most this
+
+    def __post_init__(self):
+        _need(self.substeps >= 1, "fidelity", f"substeps = {self.substeps} must be >= 1")
+        _need(self.tolerance > 0, "fidelity", f"tolerance = {self.tolerance} must be positive")
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -290,6 +305,7 @@ class Config:
     warm: WarmConfig
     inference: InferenceConfig
     benchmark: BenchmarkConfig
+    fidelity: FidelityConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -298,10 +314,17 @@ class Config:
         return d
 
     def fingerprint(self, sections: tuple[str, ...] | None = None) -> str:
-        """A short hash of the values of ``sections`` (default all), not of the file they came from."""
+        """A short hash of the values of ``sections`` (default all), not of the file they came from.
+
+        A key added later (:data:`_OPTIONAL`) at the value that reproduces the older behaviour is left out,
+        so results made before it existed keep their fingerprint."""
         d = self.to_dict()
         if sections is not None:
             d = {k: d[k] for k in sections}
+        for section, keys in _FINGERPRINT_NEUTRAL.items():
+            for k in keys:
+                if section in d and k in d[section] and d[section][k] == _OPTIONAL[section][k]:
+                    d[section] = {kk: v for kk, v in d[section].items() if kk != k}
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
@@ -317,7 +340,8 @@ class Config:
 
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
-             "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig}
+             "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
+             "fidelity": FidelityConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -439,10 +463,13 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour
-_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False}}
+_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False},
+                                        "nlp": {"substeps": 1}}
+#: of those, the keys a fingerprint leaves out at that value (stores made before ``nlp.substeps`` keep theirs)
+_FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "inference", "benchmark")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:

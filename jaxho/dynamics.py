@@ -1,6 +1,7 @@
 """The robots' dynamics and their discretisation, written once in ``jax.numpy``.
 
-Pure functions ``f(x, u, params) -> x_dot``; the RK2 integrator wraps any of them; rollouts are
+Pure functions ``f(x, u, params) -> x_dot``; the RK2 integrator (with ``nlp.substeps`` sub-steps per
+interval, :func:`discrete_steps`) wraps any of them; rollouts are
 ``lax.scan`` over steps and ``vmap`` over trajectories. The NLP reaches these same functions through
 :mod:`jaxho.casadi_bridge`.
 
@@ -10,12 +11,13 @@ UGV state ``[x, y, vx, vy]``, input ``[f_ugv, zeta]``.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
-from .config import UAVParams, UGVParams
+from .config import Config, UAVParams, UGVParams
 
 Array = jax.Array
 ODE = Callable[[Array, Array], Array]
@@ -83,23 +85,67 @@ def ugv_ode(x: Array, u: Array, p: UGVParams) -> Array:
     return jnp.stack([x[2], x[3], f * jnp.cos(zeta) / p.mass, f * jnp.sin(zeta) / p.mass])
 
 
-def rk2(ode: ODE) -> Callable[[Array, Array, Array], Array]:
-    """Explicit midpoint rule with zero-order-hold input: ``x + dt f(x + dt/2 f(x, u), u)``."""
+def _count(substeps) -> int:
+    """A number of sub-steps: an integer >= 1 (``ValueError`` otherwise)."""
+    if isinstance(substeps, bool) or not isinstance(substeps, numbers.Integral) or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    return int(substeps)
+
+
+def rk2(ode: ODE, substeps: int = 1) -> Callable[[Array, Array, Array], Array]:
+    """Explicit midpoint rule with zero-order-hold input, ``s = substeps`` sub-steps of ``h = dt / s``.
+
+    One sub-step is ``x + h f(x + h/2 f(x, u), u)``; the step is that map applied ``s`` times with the
+    same ``u`` (docs/formulation.md §1): ``x_{k+1} = RK2^s(x_k, u_k, dt_k / s)``. ``s = 1`` is the paper's
+    formulation. The loop is unrolled, so the step translates to CasADi like any other expression.
+    """
+    substeps = _count(substeps)
 
     def step(x: Array, u: Array, dt: Array) -> Array:
-        return x + dt * ode(x + 0.5 * dt * ode(x, u), u)
+        h = dt if substeps == 1 else dt / substeps
+        for _ in range(substeps):
+            x = x + h * ode(x + 0.5 * h * ode(x, u), u)
+        return x
 
     return step
 
 
-def uav_step(p: UAVParams) -> Callable[[Array, Array, Array], Array]:
-    """RK2 step of the UAV with its parameters bound: ``(x (12), u (4), dt ()) -> x_next``."""
-    return rk2(lambda x, u: uav_ode(x, u, p))
+def rk4(ode: ODE, substeps: int) -> Callable[[Array, Array, Array], Array]:
+    """Classical RK4 with zero-order-hold input, ``s = substeps`` sub-steps of ``h = dt / s``:
+    ``(x (nx,), u (nu,), dt ()) -> x (nx,)``. A fine integration of the continuous ODE (a ``fori_loop``,
+    for JAX only: the plan-fidelity check of docs/formulation.md §6, not the NLP)."""
+    substeps = _count(substeps)
+
+    def step(x: Array, u: Array, dt: Array) -> Array:
+        h = dt / substeps
+
+        def body(_, x):
+            k1 = ode(x, u)
+            k2 = ode(x + 0.5 * h * k1, u)
+            k3 = ode(x + 0.5 * h * k2, u)
+            k4 = ode(x + h * k3, u)
+            return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+        return jax.lax.fori_loop(0, substeps, body, x)
+
+    return step
 
 
-def ugv_step(p: UGVParams) -> Callable[[Array, Array, Array], Array]:
-    """RK2 step of the UGV with its parameters bound: ``(x (4), u (2), dt ()) -> x_next``."""
-    return rk2(lambda x, u: ugv_ode(x, u, p))
+def uav_step(p: UAVParams, substeps: int = 1) -> Callable[[Array, Array, Array], Array]:
+    """RK2 step of the UAV with its parameters bound: ``(x (12), u (4), dt ()) -> x_next`` (``substeps``: see :func:`rk2`)."""
+    return rk2(lambda x, u: uav_ode(x, u, p), substeps)
+
+
+def ugv_step(p: UGVParams, substeps: int = 1) -> Callable[[Array, Array, Array], Array]:
+    """RK2 step of the UGV with its parameters bound: ``(x (4), u (2), dt ()) -> x_next`` (``substeps``: see :func:`rk2`)."""
+    return rk2(lambda x, u: ugv_ode(x, u, p), substeps)
+
+
+def discrete_steps(cfg: Config) -> tuple[Callable[[Array, Array, Array], Array], Callable[[Array, Array, Array], Array]]:
+    """The model's discrete steps ``(uav_step, ugv_step)`` with ``cfg.nlp.substeps`` RK2 sub-steps: the one
+    definition of ``x_{k+1} = f_RK(x_k, u_k, dt_k)`` that the NLP, the rollouts, the guesses and the checks use."""
+    s = cfg.nlp.substeps
+    return uav_step(cfg.uav, s), ugv_step(cfg.ugv, s)
 
 
 def rollout(step: Callable, x0: Array, us: Array, dts: Array) -> Array:
@@ -115,7 +161,7 @@ def rollout(step: Callable, x0: Array, us: Array, dts: Array) -> Array:
 
 
 def defects(step: Callable, xs: Array, us: Array, dts: Array) -> Array:
-    """One-step RK2 defects ``x_{k+1} - step(x_k, u_k, dt_k)``, ``(K, nx)``."""
+    """One-step defects ``x_{k+1} - step(x_k, u_k, dt_k)``, ``(K, nx)``."""
     return xs[1:] - jax.vmap(step)(xs[:-1], us, dts)
 
 

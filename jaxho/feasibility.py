@@ -1,8 +1,14 @@
 """Batch feasibility checks of predicted (or any) trajectories, docs/formulation.md §6: one jitted, vmapped call.
 
-For each trajectory: the worst RK2 defect of every step (with given inputs, or the inputs derived by
-finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step), the worst violation of the state, input and ``dt`` boxes, the
-handover distance at the handover index, and the start and goal errors against the task.
+:func:`check`: for each trajectory, the worst RK2 defect of every step (the model's step, with
+``nlp.substeps`` sub-steps; with given inputs, or the inputs derived by finite-difference inverse
+dynamics refined by Gauss-Newton on each RK2 step), the worst violation of the state, input and ``dt``
+boxes, the handover distance at the handover index, and the start and goal errors against the task.
+
+:func:`fidelity`: how far a plan is from the continuous dynamics it stands for. Per step, the distance
+between node ``k+1``'s position and that of the continuous ODE integrated from node ``k`` with ``u_k``
+held over ``dt_k`` (fine RK4); and the distance of the open-loop end (the plan's inputs flown from node
+0) from node ``N``.
 """
 
 from __future__ import annotations
@@ -16,15 +22,17 @@ import numpy as np
 
 from .config import Config, load_config
 from .dynamics import (
+    discrete_steps,
     refine_inputs,
+    rk4,
     uav_inputs_from_states,
-    uav_step,
+    uav_ode,
     ugv_inputs_from_states,
-    ugv_step,
+    ugv_ode,
 )
 from .handover import distance_sq
 from .layout import NU_UAV, NU_UGV
-from .states import TASK_DIM, UAV_DIM, UGV_DIM
+from .states import COLUMNS, TASK_DIM, UAV_DIM, UGV_DIM
 from .tasks import SLICES
 
 
@@ -77,7 +85,7 @@ def _box_violation(x, lo, hi):
 @lru_cache(maxsize=8)
 def _checker(cfg: Config, derive: bool):
     u, g, n = cfg.uav, cfg.ugv, cfg.nlp
-    step_a, step_g = uav_step(u), ugv_step(g)
+    step_a, step_g = discrete_steps(cfg)
     lo_a, hi_a = jnp.array(u.state_min), jnp.array(u.state_max)
     lo_g, hi_g = jnp.array(g.state_min), jnp.array(g.state_max)
     lo_ug = jnp.array([g.force_min, g.zeta_min])
@@ -102,6 +110,15 @@ def _checker(cfg: Config, derive: bool):
     return jax.jit(jax.vmap(one))
 
 
+def _validated(expect: dict) -> None:
+    """Each ``name: (array, shape)`` has that shape and finite entries; else ``ValueError`` naming it."""
+    for name, (arr, shape) in expect.items():
+        if arr.shape != shape:
+            raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} contains NaN or inf")
+
+
 def check(tasks, x_uav, x_ugv, dt, u_uav=None, u_ugv=None, handover_index=None, cfg: Config | None = None) -> Report:
     """Check ``B`` trajectories at once.
 
@@ -122,13 +139,103 @@ def check(tasks, x_uav, x_ugv, dt, u_uav=None, u_ugv=None, handover_index=None, 
     ua = np.zeros((B, N, NU_UAV)) if derive else np.asarray(u_uav, dtype=np.float64)
     ug = np.zeros((B, N, NU_UGV)) if derive else np.asarray(u_ugv, dtype=np.float64)
     expect.update({"u_uav": (ua, (B, N, NU_UAV)), "u_ugv": (ug, (B, N, NU_UGV))})
-    for name, (arr, shape) in expect.items():
-        if arr.shape != shape:
-            raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} contains NaN or inf")
+    _validated(expect)
     k = np.full(B, -1, dtype=np.int64) if handover_index is None else np.asarray(handover_index, dtype=np.int64)
     if k.shape != (B,) or np.any(k >= N) or (handover_index is not None and np.any(k < 0)):
         raise ValueError(f"handover_index needs shape ({B},) with values in [0, {N - 1}]")
     outs = _checker(cfg, derive)(tasks, xa, xg, dt, ua, ug, k)
     return Report(*(np.asarray(o) for o in outs))
+
+
+# ----------------------------------------------------------------------------- plan fidelity
+
+@dataclass
+class Fidelity:
+    """How far ``B`` plans are from the continuous dynamics (docs/formulation.md §6), positions in metres.
+
+    ``step_uav (B, N)``, ``step_ugv (B, N)``: per step ``k``, ``|p(Phi(x_k, u_k, dt_k)) - p(x_{k+1})|_2``
+    with ``Phi`` the continuous ODE integrated over ``dt_k`` with ``u_k`` held (RK4,
+    ``fidelity.substeps`` sub-steps) and ``p`` the position (UAV 3-D, UGV 2-D).
+    ``open_loop_uav (B,)``, ``open_loop_ugv (B,)``: ``|p(x^ol_N) - p(x_N)|_2`` with ``x^ol_0 = x_0``,
+    ``x^ol_{k+1} = Phi(x^ol_k, u_k, dt_k)``: where the plan's inputs, flown without feedback, end.
+    ``tolerance``: the one-step error (m) :meth:`faithful` allows by default (``fidelity.tolerance``).
+    """
+
+    step_uav: np.ndarray
+    step_ugv: np.ndarray
+    open_loop_uav: np.ndarray
+    open_loop_ugv: np.ndarray
+    tolerance: float
+
+    def __len__(self) -> int:
+        return len(self.step_uav)
+
+    @property
+    def max_step_uav(self) -> np.ndarray:
+        """``(B,)``: the largest one-step UAV position error of each plan."""
+        return np.max(self.step_uav, axis=1)
+
+    @property
+    def max_step_ugv(self) -> np.ndarray:
+        """``(B,)``: the largest one-step UGV position error of each plan."""
+        return np.max(self.step_ugv, axis=1)
+
+    @property
+    def max_step(self) -> np.ndarray:
+        """``(B,)``: the largest one-step position error of either robot."""
+        return np.maximum(self.max_step_uav, self.max_step_ugv)
+
+    def faithful(self, tol: float | None = None) -> np.ndarray:
+        """``(B,)`` bool: every one-step position error of both robots at most ``tol`` (default
+        :attr:`tolerance`). The open-loop error is reported, not thresholded: it grows with the
+        horizon for any plan of an unstable robot flown without feedback."""
+        return self.max_step <= (self.tolerance if tol is None else tol)
+
+    def summary(self) -> str:
+        """One line per plan set: max one-step errors per robot and the open-loop end errors (the worst
+        plan's if ``B > 1``), in centimetres."""
+        return (f"max one-step error UAV {100 * np.max(self.max_step_uav):.2f} cm, UGV "
+                f"{100 * np.max(self.max_step_ugv):.2f} cm; open-loop end error UAV "
+                f"{100 * np.max(self.open_loop_uav):.1f} cm, UGV {100 * np.max(self.open_loop_ugv):.1f} cm")
+
+    @classmethod
+    def undefined(cls, B: int, N: int, tolerance: float) -> Fidelity:
+        """NaN everywhere: the fidelity of plans that have no finite values (a solve that crashed)."""
+        nan = np.full((B, N), np.nan)
+        return cls(nan, nan.copy(), np.full(B, np.nan), np.full(B, np.nan), tolerance)
+
+
+@lru_cache(maxsize=8)
+def _fidelity_checker(cfg: Config):
+    fine_a = rk4(lambda x, u: uav_ode(x, u, cfg.uav), cfg.fidelity.substeps)
+    fine_g = rk4(lambda x, u: ugv_ode(x, u, cfg.ugv), cfg.fidelity.substeps)
+    pa, pg = COLUMNS["uav"]["position"], COLUMNS["ugv"]["position"]
+
+    def robot(fine, pos, xs, us, dt):
+        one = jnp.linalg.norm(jax.vmap(fine)(xs[:-1], us, dt)[:, pos] - xs[1:, pos], axis=-1)  # (N,)
+        end, _ = jax.lax.scan(lambda x, inp: (fine(x, *inp), None), xs[0], (us, dt))
+        return one, jnp.linalg.norm(end[pos] - xs[-1, pos])
+
+    def one(xa, xg, ua, ug, dt):
+        sa, ea = robot(fine_a, pa, xa, ua, dt)
+        sg, eg = robot(fine_g, pg, xg, ug, dt)
+        return sa, sg, ea, eg
+
+    return jax.jit(jax.vmap(one))
+
+
+def fidelity(x_uav, x_ugv, u_uav, u_ugv, dt, cfg: Config | None = None) -> Fidelity:
+    """The fidelity of ``B`` plans at once (one jitted, vmapped call; :class:`Fidelity`).
+
+    ``x_uav (B, N+1, 12)``, ``x_ugv (B, N+1, 4)``, ``u_uav (B, N, 4)``, ``u_ugv (B, N, 2)``, ``dt (B, N)``;
+    the fine integration and the default tolerance are ``cfg.fidelity``'s. Wrong shapes or non-finite
+    entries raise ``ValueError`` naming the argument.
+    """
+    cfg = cfg or load_config()
+    N = cfg.nlp.horizon
+    xa, xg, ua, ug, dt = (np.asarray(v, dtype=np.float64) for v in (x_uav, x_ugv, u_uav, u_ugv, dt))
+    B = len(xa) if xa.ndim else 0
+    _validated({"x_uav": (xa, (B, N + 1, UAV_DIM)), "x_ugv": (xg, (B, N + 1, UGV_DIM)),
+                "u_uav": (ua, (B, N, NU_UAV)), "u_ugv": (ug, (B, N, NU_UGV)), "dt": (dt, (B, N))})
+    outs = _fidelity_checker(cfg)(xa, xg, ua, ug, dt)
+    return Fidelity(*(np.asarray(o) for o in outs), tolerance=cfg.fidelity.tolerance)

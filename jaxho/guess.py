@@ -22,17 +22,13 @@ def _input_fitter(cfg: Config):
     """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step."""
     import jax
 
-    from .dynamics import (
-        refine_inputs,
-        uav_inputs_from_states,
-        uav_step,
-        ugv_inputs_from_states,
-        ugv_step,
-    )
+    from .dynamics import discrete_steps, refine_inputs, uav_inputs_from_states, ugv_inputs_from_states
+
+    uav_step, ugv_step = discrete_steps(cfg)
 
     def fit(xa, xg, dt):
-        ua = refine_inputs(uav_step(cfg.uav), xa, uav_inputs_from_states(xa, dt, cfg.uav), dt)
-        ug = refine_inputs(ugv_step(cfg.ugv), xg, ugv_inputs_from_states(xg, dt, cfg.ugv), dt)
+        ua = refine_inputs(uav_step, xa, uav_inputs_from_states(xa, dt, cfg.uav), dt)
+        ug = refine_inputs(ugv_step, xg, ugv_inputs_from_states(xg, dt, cfg.ugv), dt)
         return ua, ug
 
     return jax.jit(fit)

@@ -49,14 +49,14 @@ class NLP:
 
 
 def stage_functions(cfg: Config) -> dict[str, ca.Function]:
-    """The translated JAX pieces: RK2 steps, complementarity and cost, as SX functions."""
+    """The translated JAX pieces: the RK2 steps (``nlp.substeps`` sub-steps, :func:`jaxho.dynamics.discrete_steps`),
+    complementarity and cost, as SX functions."""
     N, h = cfg.nlp.horizon, cfg.nlp.handover_height
     zx_uav, zx_ugv = np.zeros(NX_UAV), np.zeros(NX_UGV)
+    uav, ugv = dynamics.discrete_steps(cfg)
     return {
-        "uav_step": to_casadi(dynamics.uav_step(cfg.uav), [zx_uav, np.zeros(NU_UAV), 0.0], "uav_step",
-                              ["x", "u", "dt"], ["x_next"]),
-        "ugv_step": to_casadi(dynamics.ugv_step(cfg.ugv), [zx_ugv, np.zeros(NU_UGV), 0.0], "ugv_step",
-                              ["x", "u", "dt"], ["x_next"]),
+        "uav_step": to_casadi(uav, [zx_uav, np.zeros(NU_UAV), 0.0], "uav_step", ["x", "u", "dt"], ["x_next"]),
+        "ugv_step": to_casadi(ugv, [zx_ugv, np.zeros(NU_UGV), 0.0], "ugv_step", ["x", "u", "dt"], ["x_next"]),
         "complementarity": to_casadi(lambda xa, xg, e, n: handover.complementarity(xa, xg, e, n, h),
                                      [zx_uav, zx_ugv, 0.0, 0.0], "complementarity",
                                      ["x_uav", "x_ugv", "eps", "nu"], ["c"]),
@@ -67,7 +67,7 @@ def stage_functions(cfg: Config) -> dict[str, ca.Function]:
 
 
 def _dynamics_callback(cfg: Config) -> JaxCallback:
-    uav, ugv = dynamics.uav_step(cfg.uav), dynamics.ugv_step(cfg.ugv)
+    uav, ugv = dynamics.discrete_steps(cfg)
 
     def stage(xa, xg, ua, ug, dt):
         return uav(xa, ua, dt[0]), ugv(xg, ug, dt[0])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -18,6 +18,9 @@ from .layout import Layout
 from .ocp import NLP, build_nlp, variable_bounds
 from .tasks import validate_task
 
+if TYPE_CHECKING:
+    from .feasibility import Fidelity
+
 SUCCESS = "Solve_Succeeded"
 
 
@@ -27,7 +30,8 @@ class Solution:
 
     ``success`` is ``status == "Solve_Succeeded"``; ``Solved_To_Acceptable_Level`` is reported in
     ``status`` but is not a success. ``solve_time`` is the IPOPT call, ``init_time`` the time to
-    make the initial guess (0 for the cold start).
+    make the initial guess (0 for the cold start). :attr:`fidelity` (computed on first access, so
+    no timing includes it) says how far the plan is from the continuous dynamics.
     """
 
     task: np.ndarray
@@ -51,6 +55,8 @@ class Solution:
     lam_g: np.ndarray
     init_source: str = "cold"
     info: dict[str, Any] = field(default_factory=dict)
+    cfg: Config | None = field(default=None, repr=False, compare=False)  # the planner's (default: configs/default.toml)
+    _fidelity: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def total_time(self) -> float:
@@ -59,6 +65,27 @@ class Solution:
     @property
     def mission_time(self) -> float:
         return float(np.sum(self.dt))
+
+    @property
+    def fidelity(self) -> Fidelity:
+        """How far this plan is from the continuous dynamics (docs/formulation.md §6), one plan of a
+        :class:`~jaxho.feasibility.Fidelity`: ``fidelity.max_step_uav[0]`` is the largest one-step UAV
+        position error (m), ``fidelity.open_loop_uav[0]`` the open-loop end error. NaN for a solve
+        without finite values. Computed on first access (outside every timing) and cached until the
+        plan's states, inputs or steps change."""
+        from .feasibility import Fidelity, fidelity
+
+        arrays = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in
+                       (self.x_uav, self.x_ugv, self.u_uav, self.u_ugv, self.dt))
+        key = hash(b"".join(a.tobytes() for a in arrays))
+        if self._fidelity is None or self._fidelity[0] != key:
+            cfg = self.cfg or load_config()
+            if not all(np.all(np.isfinite(a)) for a in arrays):
+                value = Fidelity.undefined(1, cfg.nlp.horizon, cfg.fidelity.tolerance)
+            else:
+                value = fidelity(*(a[None] for a in arrays), cfg=cfg)
+            self._fidelity = (key, value)
+        return self._fidelity[1]
 
     def as_guess(self, with_duals: bool = False) -> Guess:
         """This solution as a start for another solve (primal, or primal-dual)."""
@@ -71,7 +98,7 @@ class Solution:
         return (f"{self.status}  iterations={self.iterations}  solve={self.solve_time:.3f}s  "
                 f"init={self.init_time:.3f}s  cost: time={c['time']:.3f} kappa={c['kappa']:.3f} "
                 f"state={c['state']:.3f} total={c['total']:.3f}  mission={self.mission_time:.2f}s  "
-                f"handover k={self.handover_index}")
+                f"handover k={self.handover_index}\nfidelity: {self.fidelity.summary()}")
 
 
 def _prefixed(options: Mapping[str, Any]) -> dict[str, Any]:
@@ -232,5 +259,5 @@ class HandoverPlanner:
             cost=cost_dict(f["x_uav"], f["kappa"], f["dt"], self.cfg.nlp),
             x_uav=f["x_uav"], x_ugv=f["x_ugv"], u_uav=f["u_uav"], u_ugv=f["u_ugv"], eps=f["eps"],
             kappa=f["kappa"], nu=f["nu"], dt=f["dt"], handover_index=int(handover_index(f["eps"])),
-            w=w, lam_x=lam_x, lam_g=lam_g, init_source=guess.source,
+            w=w, lam_x=lam_x, lam_g=lam_g, init_source=guess.source, cfg=self.cfg,
         )

@@ -40,10 +40,14 @@ def _ugv_rhs(x, u, P, lib):
     return [x[2], x[3], u[0] * lib.cos(u[1]) / P["mass"], u[0] * lib.sin(u[1]) / P["mass"]]
 
 
-def _rk2(rhs, x, u, dt, P, lib, cat):
-    k1 = cat(rhs(x, u, P, lib))
-    k2 = cat(rhs(x + dt / 2 * k1, u, P, lib))
-    return x + dt * k2
+def _rk2(rhs, x, u, dt, P, lib, cat, substeps=1):
+    """``substeps`` midpoint steps of ``dt / substeps`` with ``u`` held (1: one step of ``dt``)."""
+    h = dt / substeps if substeps > 1 else dt
+    for _ in range(substeps):
+        k1 = cat(rhs(x, u, P, lib))
+        k2 = cat(rhs(x + h / 2 * k1, u, P, lib))
+        x = x + h * k2
+    return x
 
 
 def params(cfg):
@@ -52,18 +56,25 @@ def params(cfg):
             {"mass": g.mass})
 
 
-def uav_rk2_np(x, u, dt, cfg):
+def uav_rk2_np(x, u, dt, cfg, substeps=None):
+    """One UAV step with ``substeps`` (default ``cfg.nlp.substeps``) RK2 sub-steps, numpy."""
     P = params(cfg)[0]
-    return _rk2(_uav_rhs, np.asarray(x, float), np.asarray(u, float), float(dt), P, np, np.array)
+    s = cfg.nlp.substeps if substeps is None else substeps
+    return _rk2(_uav_rhs, np.asarray(x, float), np.asarray(u, float), float(dt), P, np, np.array, s)
 
 
-def ugv_rk2_np(x, u, dt, cfg):
+def ugv_rk2_np(x, u, dt, cfg, substeps=None):
     P = params(cfg)[1]
-    return _rk2(_ugv_rhs, np.asarray(x, float), np.asarray(u, float), float(dt), P, np, np.array)
+    s = cfg.nlp.substeps if substeps is None else substeps
+    return _rk2(_ugv_rhs, np.asarray(x, float), np.asarray(u, float), float(dt), P, np, np.array, s)
 
 
 def uav_ode_np(x, u, cfg):
     return np.array(_uav_rhs(np.asarray(x, float), np.asarray(u, float), params(cfg)[0], np))
+
+
+def ugv_ode_np(x, u, cfg):
+    return np.array(_ugv_rhs(np.asarray(x, float), np.asarray(u, float), params(cfg)[1], np))
 
 
 def cost_np(x_uav, kappa, dt, cfg):
@@ -74,13 +85,15 @@ def cost_np(x_uav, kappa, dt, cfg):
 
 
 class HandwrittenNLP:
-    """docs/formulation.md §2 typed out directly in CasADi SX, stage by stage, same variable order."""
+    """docs/formulation.md §2 typed out directly in CasADi SX, stage by stage, same variable order, with
+    ``cfg.nlp.substeps`` midpoint sub-steps per interval."""
 
     def __init__(self, cfg):
         self.cfg = cfg
         n, ua, ug = cfg.nlp, cfg.uav, cfg.ugv
         N = self.N = n.horizon
         Pa, Pg = params(cfg)
+        s = n.substeps
         w = ca.SX.sym("w", 26 * N + 17)
         self.w = w
         pos = 0
@@ -92,8 +105,8 @@ class HandwrittenNLP:
                 NU.append(w[pos + 7]); DT.append(w[pos + 8]); pos += 9
         g, lbg, ubg = [], [], []
         for k in range(N):
-            g.append(X[k + 1] - _rk2(_uav_rhs, X[k], U[k], DT[k], Pa, ca, lambda v: ca.vertcat(*v)))
-            g.append(XG[k + 1] - _rk2(_ugv_rhs, XG[k], UG[k], DT[k], Pg, ca, lambda v: ca.vertcat(*v)))
+            g.append(X[k + 1] - _rk2(_uav_rhs, X[k], U[k], DT[k], Pa, ca, lambda v: ca.vertcat(*v), s))
+            g.append(XG[k + 1] - _rk2(_ugv_rhs, XG[k], UG[k], DT[k], Pg, ca, lambda v: ca.vertcat(*v), s))
             g.append(KA[k + 1] - KA[k] + EPS[k])
             d = (X[k][0] - XG[k][0]) ** 2 + (X[k][1] - XG[k][1]) ** 2 + (X[k][2] - n.handover_height) ** 2
             g.append(EPS[k] * (d - NU[k]))

@@ -13,9 +13,10 @@ def _eval(F, *args):
     return np.asarray(out if not isinstance(out, (list, tuple)) else out[0]).squeeze()
 
 
+@pytest.mark.parametrize("substeps", [1, 2])
 @pytest.mark.parametrize("robot", ["uav", "ugv"])
-def test_translated_step_equals_jax_with_equal_jacobians(cfg, robot):
-    step = d.uav_step(cfg.uav) if robot == "uav" else d.ugv_step(cfg.ugv)
+def test_translated_step_equals_jax_with_equal_jacobians(cfg, robot, substeps):
+    step = d.uav_step(cfg.uav, substeps) if robot == "uav" else d.ugv_step(cfg.ugv, substeps)
     nx, nu = (12, 4) if robot == "uav" else (4, 2)
     F = to_casadi(step, [np.zeros(nx), np.zeros(nu), 0.0], robot)
     x, u, dt = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt")

@@ -15,6 +15,8 @@ def test_defaults_hold_the_spec_numbers(cfg):
     assert cfg.surrogate.hidden == 256 and cfg.training.learning_rate == 1e-3
     assert cfg.training.epochs == 60 and cfg.training.mirror_y  # the paper: 200 epochs, no mirror images
     assert cfg.training.batch_size == 64  # the paper's 256 gives 16 updates per epoch and underfits (README)
+    assert cfg.nlp.substeps == 1  # the paper's formulation: one RK2 step per interval
+    assert cfg.fidelity.substeps == 50 and cfg.fidelity.tolerance == 0.02
 
 
 def test_unknown_missing_and_inconsistent_keys_are_named():

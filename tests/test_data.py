@@ -86,7 +86,7 @@ def test_stored_trajectories_satisfy_the_dynamics(killed_and_resumed):
     ds = load(out)
     import jaxho
 
-    ua, ug = jaxho.uav_step(cfg.uav), jaxho.ugv_step(cfg.ugv)
+    ua, ug = jaxho.discrete_steps(cfg)
     ok = ds.success.astype(bool)
     da = jaxho.batch_defects(ua)(ds.x_uav[ok], ds.u_uav[ok], ds.dt[ok])
     dg = jaxho.batch_defects(ug)(ds.x_ugv[ok], ds.u_ugv[ok], ds.dt[ok])

@@ -26,7 +26,7 @@ def test_fixed_tasks_solve(solved):
 
 def test_solution_satisfies_the_jax_and_independent_dynamics(cfg, solved):
     for _task, sol in solved:
-        ua, ug = d.uav_step(cfg.uav), d.ugv_step(cfg.ugv)
+        ua, ug = d.discrete_steps(cfg)
         assert np.abs(d.defects(ua, sol.x_uav, sol.u_uav, sol.dt)).max() < TOL
         assert np.abs(d.defects(ug, sol.x_ugv, sol.u_ugv, sol.dt)).max() < TOL
         # the JAX rollout from the start reproduces the states
@@ -159,9 +159,11 @@ def test_cli_solve_prints_and_plots(tmp_path, capsys):
     assert main(["solve", "--seed", "5", "--plot", str(out), "--json", str(js)]) == 0
     text = capsys.readouterr().out
     assert "Solve_Succeeded" in text and "iterations:" in text and "kappa" in text
+    assert "fidelity:" in text and "max one-step error UAV" in text and "open-loop end error" in text
     assert out.stat().st_size > 10_000
     data = json.loads(js.read_text())
     assert np.asarray(data["x_uav"]).shape == (41, 12)
+    assert len(data["fidelity"]["step_uav"]) == 40 and data["fidelity"]["max_step_uav"] == max(data["fidelity"]["step_uav"])
     # a task file with a bad entry is refused with the entry named
     bad = tmp_path / "task.json"
     t = data["task"]
