@@ -17,6 +17,8 @@ from .errors import JaxhoError, TaskError
 
 #: where ``jaxho benchmark`` writes unless told (the tracked tables live in benchmarks/results/)
 BENCHMARK_OUT = "jaxho-results"
+#: the --config option's help, the same for every subcommand that reads the planner's config
+CONFIG_HELP = "config TOML laid over configs/default.toml (it may hold only what it changes)"
 
 
 def _say(msg: str) -> None:
@@ -161,11 +163,8 @@ def cmd_train(args) -> int:
     from .surrogate.train import train
 
     cfg = load_config(args.config) if args.config else None
-    try:
-        res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after,
-                    robots=[args.robot] if args.robot else None)
-    except ValueError as e:  # a store without training or validation missions
-        raise JaxhoError(str(e)) from None
+    res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after,
+                robots=[args.robot] if args.robot else None)
     for r, hist in res["history"].items():
         if hist:
             print(f"{r}: epoch {hist[-1]['epoch']}, train {hist[-1]['train']:.5f}, val {hist[-1]['val']:.5f}")
@@ -318,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--seed", type=_natural, default=0, help="draw the task from this seed (default 0)")
     src.add_argument("--task", help="JSON file with a 32-entry task (a list, or {'task': [...]})")
     s.add_argument("--index", type=_natural, default=0, help="task index within the seed's stream")
-    s.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
+    s.add_argument("--config", help=CONFIG_HELP)
     s.add_argument("--plot", help="write a 3-D figure of the mission to this PNG")
     s.add_argument("--json", help="write the solution to this JSON file")
     s.set_defaults(func=cmd_solve)
@@ -329,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=_count, default=1, help="local worker processes (default 1)")
     g.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
     g.add_argument("--out", required=True, help="store directory (Zarr)")
-    g.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
+    g.add_argument("--config", help=CONFIG_HELP)
     g.set_defaults(func=cmd_generate)
 
     d = sub.add_parser("data-summary", help="counts, success rate, iterations, times, handover indices")
@@ -356,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default=BENCHMARK_OUT, help=f"where the table and figures go (default ./{BENCHMARK_OUT}/; "
                    "the tracked tables: --out benchmarks/results)")
     b.add_argument("--name", default="table1", help="file name stem of the outputs")
-    b.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
+    b.add_argument("--config", help=CONFIG_HELP)
     b.set_defaults(func=cmd_benchmark)
 
     m = sub.add_parser("demo", help="plan one random mission cold and warm with the shipped model")
@@ -364,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--index", type=_natural, default=0, help="mission index in the stream")
     m.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
     m.add_argument("--out", default="demo.png", help="the 3-D figure")
-    m.add_argument("--config", help="config TOML laid over configs/default.toml (it may hold only what it changes)")
+    m.add_argument("--config", help=CONFIG_HELP)
     m.set_defaults(func=cmd_demo)
     return ap
 

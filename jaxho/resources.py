@@ -55,13 +55,12 @@ def shipped_models() -> list[str]:
 
 def model_path(name_or_path: str | Path | None = None) -> Path:
     """A model directory: ``None`` is the shipped ``"default"``; a name without a slash that is not
-    an existing directory is a shipped model's (``"default"``); anything else is a path."""
-    if name_or_path is None:
-        name_or_path = "default"
-    p = Path(name_or_path)
-    if p.is_dir() or len(p.parts) != 1 or str(name_or_path) in (".", ".."):
+    an existing directory is a shipped model's (``"default"``), else an error listing the shipped
+    ones; anything else is a path (its loader says what is missing there)."""
+    p = Path("default" if name_or_path is None else name_or_path)
+    if p.is_dir() or len(p.parts) != 1:
         return p
     shipped = models_dir() / p.name
-    if shipped.is_dir():
-        return shipped
-    return p  # neither a directory nor a shipped name: the loader says what is missing
+    if not shipped.is_dir():
+        raise JaxhoError(f"no model {str(p)!r}: not a directory, nor a shipped model (shipped: {shipped_models()})")
+    return shipped

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from jaxho.errors import JaxhoError
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -19,6 +21,8 @@ def test_resources_are_the_checkout_folders_here():
     assert resources.model_path() == ROOT / "models" / "default"
     assert resources.model_path("default") == ROOT / "models" / "default"
     assert resources.model_path("runs/x/model") == Path("runs/x/model")  # a path stays a path
+    with pytest.raises(JaxhoError, match="no model 'nonesuch'.*default"):
+        resources.model_path("nonesuch")  # a bare name is a shipped model's or an error that lists them
 
 
 @pytest.mark.slow

@@ -13,7 +13,7 @@ from flax import nnx
 
 from ..config import Config, config_from_stored, per_robot_reflections, per_robot_weights
 from ..handover import distance_sq
-from ..resources import model_path, shipped_models
+from ..resources import model_path
 from ..runtime import enable_compilation_cache, resolve_matmul
 from ..states import COLUMNS, D_Y, DT_COL, TASK_DIM
 from ..tasks import SLICES, validate_tasks
@@ -107,9 +107,6 @@ class Surrogate:
         so a process after the first does not compile the networks again.
         """
         path = model_path(path)
-        if not path.is_dir() and len(path.parts) == 1:
-            raise CheckpointError(f"no model {str(path)!r}: not a directory, nor a shipped model "
-                                  f"(shipped: {shipped_models()})")
         weights, meta = load_model(path)
         enable_compilation_cache()
         try:

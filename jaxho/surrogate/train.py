@@ -23,6 +23,7 @@ import optax
 from flax import nnx
 
 from ..config import Config, TrainingConfig, config_from_stored
+from ..data.store import StoreError
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, first_token, make_targets, mirror_y, tasks_to_relative
@@ -177,7 +178,7 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     sp = ds.split()
     tr, va = sp["train"], sp["val"]
     if len(tr) == 0 or len(va) == 0:
-        raise ValueError(f"{data}: need at least one training and one validation mission, have {len(tr)} and {len(va)}")
+        raise StoreError(f"{data}: need at least one training and one validation mission, have {len(tr)} and {len(va)}")
     norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor)
 
     def part(idx, mirror=False):
