@@ -42,6 +42,9 @@ class Run:
     fidelity_ugv: float = float("nan")
     open_loop_uav: float = float("nan")
     open_loop_ugv: float = float("nan")
+    # m, position RMSE from the solver's start to the solution it reached (NaN for a failed solve or a cold fallback)
+    start_uav: float = float("nan")
+    start_ugv: float = float("nan")
 
     @property
     def total_time(self) -> float:
@@ -66,6 +69,9 @@ def record(i, sol, failed: bool = False, cfg=None) -> Run:
     run = Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
               sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source,
               violation(sol, cfg) if cfg is not None else float("nan"))
+    start = sol.info.get("start_distance")
+    if start and sol.success and "+cold" not in sol.init_source:
+        run.start_uav, run.start_ugv = start["uav"], start["ugv"]
     if cfg is not None:
         f = sol.fidelity
         run.fidelity_uav, run.fidelity_ugv = float(f.max_step_uav[0]), float(f.max_step_ugv[0])
@@ -142,8 +148,19 @@ def summary(runs: list[Run]) -> dict[str, Any]:
         "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
         "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
         "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
-        **fidelity_summary(ok),
+        **fidelity_summary(ok), **start_summary(ok),
     }
+
+
+def start_summary(runs: list[Run]) -> dict[str, float]:
+    """Median and p90 over ``runs`` of each robot's distance from the start to the optimum reached (m; NaN without any)."""
+    out = {}
+    for robot in ("uav", "ugv"):
+        d = np.array([getattr(r, f"start_{robot}") for r in runs], dtype=float)
+        d = d[np.isfinite(d)]
+        out[f"start_{robot}_median"] = float(np.median(d)) if d.size else float("nan")
+        out[f"start_{robot}_p90"] = float(np.percentile(d, 90)) if d.size else float("nan")
+    return out
 
 
 def fidelity_summary(runs: list[Run]) -> dict[str, float]:
@@ -287,18 +304,19 @@ def sources_markdown(res: dict[str, Any]) -> str:
              "guess construction; a failed warm solve is retried cold (counted in its time).\n",
              "| start | options | success | cold fallbacks | mean iterations | mean time [s] | speedup (ratio of means) "
              "| median per-task speedup | median cost change | same handover | worst violation "
-             "| UAV one-step error median / max [cm] | UAV open-loop end median [cm] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| UAV one-step error median / max [cm] | UAV open-loop end median [cm] "
+             "| start to optimum, UAV median / p90 [m] | UGV median [m] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     C = res["table"]["cold"]
     lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
-                 f"| 1.00x | 1.00x | - | - | {C['max_violation']:.1e} | {_fid(C)} |")
+                 f"| 1.00x | 1.00x | - | - | {C['max_violation']:.1e} | {_fid(C)} | {_start(C)} |")
     for label, T in res["sources"].items():
         W = T["warm"]
         which = res["source_presets"][label]
         lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
                      f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
                      f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
-                     f"{100 * T['same_handover']:.0f} % | {W['max_violation']:.1e} | {_fid(W)} |")
+                     f"{100 * T['same_handover']:.0f} % | {W['max_violation']:.1e} | {_fid(W)} | {_start(W)} |")
     return "\n".join(lines)
 
 
@@ -310,6 +328,15 @@ def _fid(S: dict[str, Any]) -> str:
     """A :func:`summary`'s UAV fidelity as two table cells."""
     return (f"{_cm(S.get('fidelity_uav_median', float('nan')))} / {_cm(S.get('fidelity_uav_max', float('nan')))} | "
             f"{_cm(S.get('open_loop_uav_median', float('nan')))}")
+
+
+def _start(S: dict[str, Any]) -> str:
+    """A :func:`summary`'s start-to-optimum distances as two table cells."""
+    def m(v):
+        return "-" if v != v else f"{v:.3f}"
+
+    return (f"{m(S.get('start_uav_median', float('nan')))} / {m(S.get('start_uav_p90', float('nan')))} | "
+            f"{m(S.get('start_ugv_median', float('nan')))}")
 
 
 def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine: str = "") -> Path:

@@ -112,6 +112,23 @@ def cmd_generate(args) -> int:
     return 0
 
 
+def cmd_relabel(args) -> int:
+    from .config import load_config
+    from .data.relabel import relabel, summary
+
+    cfg = load_config(args.config) if args.config else None
+    stores = relabel(args.data, args.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler)
+    for st in stores:
+        s = summary(st)
+        d = s["start_distance_uav"]
+        print(f"{st.path}: round {s['round']}, {st.committed} attempts; replaced {s['counts']['replaced']} of "
+              f"{st.successes} successes ({100 * s['replaced_share']:.1f} %), kept {s['counts']['kept: warm solve failed']} "
+              f"(warm solve failed) and {s['counts']['kept: higher cost']} (higher cost); median shift of the replaced "
+              f"UAV labels {s['shift_uav']['median']:.3f} m; prediction to warm optimum, UAV median / p90 "
+              f"{d['median']:.3f} / {d['p90']:.3f} m")
+    return 0
+
+
 def summarize(ds) -> str:
     """The text of ``jaxho data-summary``."""
     import numpy as np
@@ -164,7 +181,7 @@ def cmd_train(args) -> int:
 
     cfg = load_config(args.config) if args.config else None
     res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after,
-                robots=[args.robot] if args.robot else None)
+                robots=[args.robot] if args.robot else None, init=args.init)
     for r, hist in res["history"].items():
         if hist:
             print(f"{r}: epoch {hist[-1]['epoch']}, train {hist[-1]['train']:.5f}, val {hist[-1]['val']:.5f}")
@@ -342,8 +359,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=_count, default=None, help="K_max (default: config training.epochs); above a finished run's, it extends that run")
     t.add_argument("--stop-after", type=_count, default=None, help="end this call after so many epochs")
     t.add_argument("--robot", choices=["uav", "ugv"], help="train only this network (run both at once: two processes)")
+    t.add_argument("--init", default=None, help="start from this model's weights and statistics (fine-tuning; "
+                   "a model directory or shipped name)")
     t.add_argument("--config", help="config TOML (default: the store's problem with the [surrogate] and [training] of configs/default.toml)")
     t.set_defaults(func=cmd_train)
+
+    r = sub.add_parser("relabel", help="solve every stored success again from a model's prediction; the optima "
+                       "reached become the labels (resumable)")
+    r.add_argument("--data", required=True, nargs="+", help="expert store(s) to relabel")
+    r.add_argument("--model", default=None, help="surrogate model directory or shipped name (default: the shipped one)")
+    r.add_argument("--out", required=True, help="the new store (several sources: a directory, one store per source)")
+    r.add_argument("--workers", type=_count, default=1, help="local worker processes (default 1)")
+    r.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
+    r.add_argument("--config", help=CONFIG_HELP)
+    r.set_defaults(func=cmd_relabel)
 
     b = sub.add_parser("benchmark", help="the paper's Table 1: cold vs warm on tasks unseen in training")
     b.add_argument("--n", type=_count, default=None, help="tasks (default: config benchmark.n)")

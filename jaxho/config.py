@@ -293,6 +293,16 @@ class FidelityConfig:
 
 
 @dataclass(frozen=True)
+class RelabelConfig:
+    """Self-consistent labels (docs/formulation.md §3.4, ``jaxho relabel``)."""
+
+    cost_tolerance: float  # a warm optimum replaces the stored label if its cost is at most (1 + this) x the stored
+
+    def __post_init__(self):
+        _need(self.cost_tolerance >= 0, "relabel", f"cost_tolerance = {self.cost_tolerance} must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -306,6 +316,7 @@ class Config:
     inference: InferenceConfig
     benchmark: BenchmarkConfig
     fidelity: FidelityConfig
+    relabel: RelabelConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -341,7 +352,7 @@ class Config:
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
              "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
-             "fidelity": FidelityConfig}
+             "fidelity": FidelityConfig, "relabel": RelabelConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -469,7 +480,7 @@ _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore
 _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:

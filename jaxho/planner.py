@@ -16,6 +16,7 @@ from .guess import Guess, cold_start
 from .handover import handover_index
 from .layout import Layout
 from .ocp import NLP, build_nlp, variable_bounds
+from .states import position_rmse
 from .tasks import validate_task
 
 if TYPE_CHECKING:
@@ -249,6 +250,10 @@ class HandoverPlanner:
             lam_x, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
         sol = self._solution(task, w, lam_x, lam_g, status, iterations, solve_time, guess)
         sol.info["preset"] = preset
+        if res is not None:  # how far the solver went: the start's positions to the solution's (m, position RMSE)
+            start = self.layout.unpack(guess.w0)
+            sol.info["start_distance"] = {r: float(position_rmse(start[f"x_{r}"], getattr(sol, f"x_{r}"), r))
+                                          for r in ("uav", "ugv")}
         return sol
 
     def _solution(self, task, w, lam_x, lam_g, status, iterations, solve_time, guess: Guess) -> Solution:

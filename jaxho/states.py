@@ -46,3 +46,15 @@ UAV_Y = np.r_[Y_STATES["uav"], DT_COL]
 UGV_Y = np.r_[Y_STATES["ugv"], DT_COL]
 #: the x, y of both robots in a target vector
 Y_XY = np.concatenate([np.arange(D_Y)[Y_STATES[r]][HORIZONTAL] for r in ("uav", "ugv")])
+
+
+def rms(a, b) -> np.ndarray:
+    """Root mean square over the nodes (axis -2) of the Euclidean error (axis -1)."""
+    return np.sqrt(np.mean(np.sum((np.asarray(a) - np.asarray(b)) ** 2, axis=-1), axis=-1))
+
+
+def position_rmse(x, x_ref, robot: str) -> np.ndarray:
+    """Per trajectory, the :func:`rms` of ``robot``'s position error: 3-D for the UAV (``x (..., N+1, 12)``),
+    2-D for the UGV (``(..., N+1, 4)``)."""
+    pos = COLUMNS[robot]["position"]
+    return rms(np.asarray(x)[..., pos], np.asarray(x_ref)[..., pos])

@@ -11,9 +11,10 @@ import numpy as np
 
 from ..config import Config
 from .generate import generate, solve_attempt
+from .relabel import relabel
 from .store import IDENTITY_SECTIONS, STATUSES, Store, StoreError, _diff
 
-__all__ = ["STATUSES", "Dataset", "Store", "StoreError", "generate", "load", "solve_attempt"]
+__all__ = ["STATUSES", "Dataset", "Store", "StoreError", "check_combinable", "generate", "load", "relabel", "solve_attempt"]
 
 ARRAYS = ("task", "task_index", "success", "status", "iterations", "solve_time", "cost", "handover_index",
           "x_uav", "x_ugv", "u_uav", "u_ugv", "eps", "kappa", "nu", "dt", "lam_x", "lam_g")
@@ -112,6 +113,16 @@ def load(path: str | Path | Sequence[str | Path]) -> Dataset:
     if not paths:
         raise ValueError("no expert store given")
     stores = [Store.open(p) for p in paths]
+    check_combinable(stores)
+    reads = [{name: s.read(name) for name in ARRAYS} for s in stores]
+    arrays = reads[0] if len(reads) == 1 else {n: np.concatenate([r[n] for r in reads]) for n in ARRAYS}
+    parts = tuple((s.path, s.seed, len(r["task_index"])) for s, r in zip(stores, reads))
+    first = stores[0]
+    return Dataset(first.path, first.cfg, first.seed, arrays, parts)
+
+
+def check_combinable(stores: Sequence[Store]) -> None:
+    """Refuse stores that cannot be read as one dataset: another problem, another split, the same seed."""
     first = stores[0]
     for i, s in enumerate(stores[1:], 1):
         if s.cfg.fingerprint(IDENTITY_SECTIONS) != first.cfg.fingerprint(IDENTITY_SECTIONS):
@@ -126,7 +137,3 @@ def load(path: str | Path | Sequence[str | Path]) -> Dataset:
             if s.seed == t.seed:
                 raise StoreError(f"{s.path} and {t.path} were both made with seed {s.seed}, so they hold the "
                                  "same tasks; combine stores of different seeds")
-    reads = [{name: s.read(name) for name in ARRAYS} for s in stores]
-    arrays = reads[0] if len(reads) == 1 else {n: np.concatenate([r[n] for r in reads]) for n in ARRAYS}
-    parts = tuple((s.path, s.seed, len(r["task_index"])) for s, r in zip(stores, reads))
-    return Dataset(first.path, first.cfg, first.seed, arrays, parts)

@@ -63,16 +63,20 @@ def _init_worker(cfg_dict: dict) -> None:
 
 
 class _LocalExecutor:
-    def __init__(self, workers: int, cfg_dict: dict):
+    """A pool of ``workers`` spawned processes, each set up once by ``initializer(*initargs)``; runs ``task``."""
+
+    def __init__(self, workers: int, cfg_dict: dict, task: Callable = solve_attempt,
+                 initializer: Callable = _init_worker, initargs: tuple | None = None):
         import multiprocessing as mp
 
         # spawn: JAX is not fork-safe; each worker builds its own solver once
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                        initializer=_init_worker, initargs=(cfg_dict,))
+                                        initializer=initializer, initargs=(cfg_dict,) if initargs is None else initargs)
         self.workers = workers
+        self.task = task
 
     def submit(self, *args):
-        return self.pool.submit(solve_attempt, *args)
+        return self.pool.submit(self.task, *args)
 
     def wait(self, futures):
         done, _ = wait(futures, return_when=FIRST_COMPLETED)
@@ -83,15 +87,18 @@ class _LocalExecutor:
 
 
 class _DaskExecutor:
-    def __init__(self, address: Any, cfg_dict: dict):
+    """The workers of a Dask cluster (a scheduler address or a ``distributed.Client``); runs ``task``."""
+
+    def __init__(self, address: Any, cfg_dict: dict, task: Callable = solve_attempt):
         from distributed import Client
 
         self.client = address if hasattr(address, "submit") else Client(address)
         self._own = not hasattr(address, "submit")
         self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
+        self.task = task
 
     def submit(self, *args):
-        return self.client.submit(solve_attempt, *args, pure=False)
+        return self.client.submit(self.task, *args, pure=False)
 
     def wait(self, futures):
         from distributed import wait as dwait

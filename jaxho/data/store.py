@@ -86,8 +86,13 @@ class Store:
 
     # ------------------------------------------------------------------ open / create
     @classmethod
-    def open(cls, path: str | Path, cfg: Config | None = None, seed: int | None = None, create: bool = False) -> Store:
-        """Open a store; with ``create`` make it if absent. A given ``cfg``/``seed`` must match it."""
+    def open(cls, path: str | Path, cfg: Config | None = None, seed: int | None = None, create: bool = False,
+             extra: Mapping[str, tuple[tuple[int, ...], str]] | None = None, attrs: Mapping[str, Any] | None = None) -> Store:
+        """Open a store; with ``create`` make it if absent. A given ``cfg``/``seed`` must match it.
+
+        A store made here may hold ``extra`` per-attempt arrays beside :func:`fields` (name -> (shape,
+        dtype), recorded in its attributes, so they are checked and written like the others) and
+        further ``attrs`` (e.g. a relabelled store's ``provenance``)."""
         zarr = _zarr()
         path = Path(path).resolve()
         if not (path / "zarr.json").is_file():
@@ -103,13 +108,19 @@ class Store:
                 shutil.rmtree(tmp)
             group = zarr.open_group(str(tmp), mode="w")
             chunk = cfg.data.chunk
-            for name, (shape, dtype) in fields(cfg).items():
+            extra = {k: (tuple(int(d) for d in shape), str(dtype)) for k, (shape, dtype) in (extra or {}).items()}
+            clash = set(extra) & set(fields(cfg))
+            if clash:
+                raise ValueError(f"extra arrays {sorted(clash)} would replace the store's own")
+            for name, (shape, dtype) in {**fields(cfg), **extra}.items():
                 group.create_array(name, shape=(chunk,) + shape, chunks=(chunk,) + shape, dtype=dtype,
                                    fill_value=False if dtype == "bool" else 0)
             group.attrs.update({
                 "format": FORMAT, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(IDENTITY_SECTIONS),
                 "seed": int(seed), "statuses": list(STATUSES), "cost_terms": ["time", "kappa", "state"],
                 "committed": 0, "successes": 0,
+                **({"extra_fields": {k: [list(shape), dtype] for k, (shape, dtype) in extra.items()}} if extra else {}),
+                **dict(attrs or {}),
             })
             if path.exists():
                 path.rmdir()
@@ -140,8 +151,18 @@ class Store:
         store._check()
         return store
 
+    @property
+    def spec(self) -> dict[str, tuple[tuple[int, ...], str]]:
+        """Every per-attempt array: :func:`fields` and the store's extra ones."""
+        extra = self.group.attrs.get("extra_fields", {})
+        return {**fields(self.cfg), **{k: (tuple(shape), dtype) for k, (shape, dtype) in extra.items()}}
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        return dict(self.group.attrs)
+
     def _check(self) -> None:
-        expected = fields(self.cfg)
+        expected = self.spec
         names = set(self.group.array_keys())
         missing = set(expected) - names
         if missing:
@@ -172,7 +193,7 @@ class Store:
         if idx != list(range(start, start + len(records))):
             raise ValueError(f"records must continue at attempt {start} without gaps, got {idx[:3]}...")
         stop = start + len(records)
-        spec = fields(self.cfg)
+        spec = self.spec
         cap = min(self.group[n].shape[0] for n in spec)
         if stop > cap:
             new_cap = max(stop, 2 * cap)

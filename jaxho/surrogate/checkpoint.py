@@ -135,6 +135,18 @@ def save_model(path: str | Path, weights: dict, meta: dict) -> Path:
     return path
 
 
+def weights_fingerprint(weights: dict) -> str:
+    """A short hash of a model's weights (every array's path, dtype, shape and values): which model made a result."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for path, leaf in sorted(_flat(weights).items()):
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{path}:{a.dtype}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
 def load_model(path: str | Path) -> tuple[dict, dict]:
     """``(weights, meta)`` of a model directory; a clear error if it is missing or damaged."""
     ocp = _ocp()

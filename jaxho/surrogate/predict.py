@@ -15,9 +15,9 @@ from ..config import Config, config_from_stored, per_robot_reflections, per_robo
 from ..handover import distance_sq
 from ..resources import model_path
 from ..runtime import enable_compilation_cache, resolve_matmul
-from ..states import COLUMNS, D_Y, DT_COL, TASK_DIM
+from ..states import COLUMNS, D_Y, DT_COL, TASK_DIM, position_rmse, rms
 from ..tasks import SLICES, validate_tasks
-from .checkpoint import CheckpointError, assign, load_model
+from .checkpoint import CheckpointError, assign, load_model, weights_fingerprint
 from .features import Normalizer, anchor, first_token, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
 from .fuse import fuse_positions
 from .model import ROBOTS, abstract_models, use_matmul
@@ -122,7 +122,18 @@ class Surrogate:
             if r not in weights:
                 raise CheckpointError(f"{path}: weights of the {r} network are missing")
             assign(m, weights[r], f"{path}: {r} network")
-        return cls(models, norm_tau, norm_y, cfg, meta, path.resolve())
+        sur = cls(models, norm_tau, norm_y, cfg, meta, path.resolve())
+        sur.fingerprint = weights_fingerprint(weights)
+        return sur
+
+    #: a hash of the weights (:func:`~jaxho.surrogate.checkpoint.weights_fingerprint`); set by :meth:`load`
+    fingerprint: str | None = None
+
+    @property
+    def relabel_round(self) -> int:
+        """0 for a model trained on cold-start labels, r for one trained on the labels of the r-th
+        relabelling (``jaxho relabel``, docs/formulation.md §3.4); recorded in ``meta.json``."""
+        return int(self.meta.get("relabel_round", 0))
 
     def predict(self, tasks, reflections=None, matmul: str | None = None, fuse=None) -> Prediction:
         """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
@@ -197,18 +208,6 @@ class Surrogate:
                 raise ValueError(f"{what} for unknown network(s) {sorted(unknown)}; known: {list(ROBOTS)}")
             value = {**conf, **value}
         return dict(parse(value))
-
-
-def rms(a, b) -> np.ndarray:
-    """Root mean square over the nodes (axis -2) of the Euclidean error (axis -1)."""
-    return np.sqrt(np.mean(np.sum((np.asarray(a) - np.asarray(b)) ** 2, axis=-1), axis=-1))
-
-
-def position_rmse(x, x_ref, robot: str) -> np.ndarray:
-    """Per trajectory, the :func:`rms` of ``robot``'s position error: 3-D for the UAV (``x (..., N+1, 12)``),
-    2-D for the UGV (``(..., N+1, 4)``)."""
-    pos = COLUMNS[robot]["position"]
-    return rms(np.asarray(x)[..., pos], np.asarray(x_ref)[..., pos])
 
 
 def accuracy(pred: Prediction, x_uav, x_ugv, dt, handover_index) -> dict[str, dict[str, float]]:

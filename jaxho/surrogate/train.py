@@ -146,7 +146,7 @@ def _identity(cfg: Config) -> dict:
 
 
 def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, epochs: int | None = None,
-          progress: bool = True, stop_after: int | None = None, robots=None) -> dict[str, Any]:
+          progress: bool = True, stop_after: int | None = None, robots=None, init: str | Path | None = None) -> dict[str, Any]:
     """Train the subnetworks on the store at ``data`` (or several, see :func:`jaxho.data.load`); checkpoints and the model go to ``out``.
 
     Each robot's network is trained on its own (its own optimizer, plateau schedule and checkpoints
@@ -159,6 +159,12 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     so one network can be extended alone. ``stop_after`` ends
     this call after that many epochs per network. Without ``cfg``, the store's own config is used
     with the ``[surrogate]`` and ``[training]`` sections of ``configs/default.toml``.
+
+    ``init`` (a model directory or shipped name) starts the networks from that model's weights and keeps
+    its normalisation statistics: fine-tuning, e.g. a model of one relabelling round on the next round's
+    labels (docs/formulation.md §3.4; ``configs/finetune.toml`` holds its settings). Its ``[surrogate]``
+    settings must be ``cfg``'s. The exported model records ``relabel_round``: the lowest round of the
+    stores' labels (0 for cold-start labels).
     """
     from ..data import load
 
@@ -179,7 +185,11 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     tr, va = sp["train"], sp["val"]
     if len(tr) == 0 or len(va) == 0:
         raise StoreError(f"{data}: need at least one training and one validation mission, have {len(tr)} and {len(va)}")
-    norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor)
+    start = _initial(init, cfg) if init is not None else None
+    if start is None:
+        norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor)
+    else:
+        norm_tau, norm_y = start["norm_tau"], start["norm_y"]
 
     def part(idx, mirror=False):
         tasks, xa, xg, dt, g = ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.handover_index[idx]
@@ -192,9 +202,16 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     train_d, val_d = part(tr, t.mirror_y), part(va)
     fingerprint = ds.fingerprint()
     out = Path(out).resolve()
+    init_fp = start["fingerprint"] if start is not None else None
     meta_base = {"config": cfg.to_dict(), "dataset": " + ".join(str(p) for p in ds.paths), "dataset_fingerprint": fingerprint,
-                 "norm_tau": norm_tau.to_dict(), "norm_y": norm_y.to_dict()}
+                 "norm_tau": norm_tau.to_dict(), "norm_y": norm_y.to_dict(), "init_fingerprint": init_fp}
+    extra = {"relabel_round": _label_round(ds.paths)}
+    if start is not None:
+        extra["init"] = {"model": start["path"], "fingerprint": init_fp, "relabel_round": start["relabel_round"]}
     models = build_models(cfg, t.seed, robots)
+    if start is not None:  # resumed checkpoints overwrite these
+        for r in robots:
+            assign(models[r], start["weights"][r], f"{start['path']}: {r} network")
     histories, t_run = {}, time.perf_counter()
     for r in robots:
         pos_std = norm_y.std[ROBOTS[r][COLUMNS[r]["position"]]].astype(np.float32)
@@ -207,15 +224,15 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         if r in robots and histories[r] and histories[r][-1]["epoch"] >= t.epochs:
             final[r] = (models[r], histories[r])
         elif r not in robots:
-            done = _finished_elsewhere(r, cfg, out / f"ckpt-{r}", fingerprint)
+            done = _finished_elsewhere(r, cfg, out / f"ckpt-{r}", fingerprint, init_fp)
             if done is not None:
                 final[r] = done
     if len(final) == len(ROBOTS):
         model_dir = out / "model"
-        exported = {r: (_restore_best(r, m, h, cfg, out, fingerprint) if t.restore_best else h[-1]["epoch"])
+        exported = {r: (_restore_best(r, m, h, cfg, out, fingerprint, init_fp) if t.restore_best else h[-1]["epoch"])
                     for r, (m, h) in final.items()}
         export(model_dir, {r: m for r, (m, _) in final.items()}, cfg, norm_tau, norm_y, fingerprint,
-               {r: h for r, (_, h) in final.items()}, exported=exported)
+               {r: h for r, (_, h) in final.items()}, exported=exported, extra=extra)
         from ..plots import plot_history
 
         plot_history({r: h for r, (_, h) in final.items()}, out / "training_curves.png")
@@ -223,14 +240,50 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     return result
 
 
-def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path) -> int:
-    """Refuse a checkpoint of another dataset or other settings; its run's ``K_max``.
+def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
+    """The model that ``train(init=...)`` starts from: its weights, statistics, fingerprint and round."""
+    from ..resources import model_path
+    from .checkpoint import load_model, weights_fingerprint
+    from .features import Normalizer
+
+    path = model_path(init)
+    weights, meta = load_model(path)
+    try:
+        theirs = config_from_stored(meta["config"], source=f"{path}/meta.json").surrogate
+        norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
+    if theirs != cfg.surrogate:
+        raise CheckpointError(f"{path} has other [surrogate] settings than this training run; it cannot start it")
+    missing = set(ROBOTS) - set(weights)
+    if missing:
+        raise CheckpointError(f"{path}: weights of the {sorted(missing)} network(s) are missing")
+    return {"path": str(path), "weights": weights, "norm_tau": norm_tau, "norm_y": norm_y,
+            "fingerprint": weights_fingerprint(weights), "relabel_round": int(meta.get("relabel_round", 0))}
+
+
+def _label_round(paths) -> int:
+    """The lowest relabelling round of the stores' labels (0: cold-start labels)."""
+    from ..data import Store
+
+    rounds = []
+    for p in paths:
+        prov = Store.open(p).attrs.get("provenance")
+        rounds.append(int(prov.get("round", 0)) if isinstance(prov, dict) else 0)
+    return min(rounds)
+
+
+def _check_meta(meta: dict, cfg: Config, fingerprint: str, where: Path, init_fp: str | None = None) -> int:
+    """Refuse a checkpoint of another dataset, other settings or another starting model; its run's ``K_max``.
 
     ``cfg``'s ``epochs`` may exceed the run's (an extension, once the run has finished: see
     :meth:`RobotRun.resume`), not fall short of it."""
     if meta.get("dataset_fingerprint") != fingerprint:
         raise CheckpointError(f"{where} holds a run on another dataset ({meta.get('dataset_fingerprint')}, "
                               f"this one is {fingerprint}); use a new --out")
+    if meta.get("init_fingerprint") != init_fp:
+        raise CheckpointError(f"{where} holds a run started from another model ({meta.get('init_fingerprint')}, "
+                              f"this one starts from {init_fp}); use a new --out")
     stored = config_from_stored({**cfg.to_dict(), **{k: meta["config"][k] for k in ("surrogate", "training")}})
     if _identity(stored) != _identity(cfg):
         raise CheckpointError(f"{where} holds a run with other [surrogate]/[training] settings; use a new --out")
@@ -246,7 +299,8 @@ def _best_dir(out: Path, r: str) -> Path:
     return out / f"best-{r}"
 
 
-def _restore_best(r: str, model: SubNet, history: list[dict], cfg: Config, out: Path, fingerprint: str) -> int:
+def _restore_best(r: str, model: SubNet, history: list[dict], cfg: Config, out: Path, fingerprint: str,
+                  init_fp: str | None = None) -> int:
     """Load robot ``r``'s best weights (lowest median validation position RMSE) into ``model``; their epoch."""
     best = TrainingCheckpoints(_best_dir(out, r), keep=1)
     try:
@@ -254,14 +308,14 @@ def _restore_best(r: str, model: SubNet, history: list[dict], cfg: Config, out: 
         if epoch is None:  # no finite validation error was ever seen: keep the last epoch
             return history[-1]["epoch"]
         state, meta = best.restore(epoch)
-        _check_meta(meta, cfg, fingerprint, _best_dir(out, r))
+        _check_meta(meta, cfg, fingerprint, _best_dir(out, r), init_fp)
         assign(model, state["model"], f"{r} best weights")
         return int(epoch)
     finally:
         best.close()
 
 
-def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
+def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str, init_fp: str | None = None):
     """``(model, history)`` of robot ``r`` if its checkpoints show a finished run, else ``None``."""
     if not directory.is_dir():
         return None
@@ -271,7 +325,7 @@ def _finished_elsewhere(r: str, cfg: Config, directory: Path, fingerprint: str):
         if last is None:
             return None
         state, meta = ckpts.restore(last)
-        if last < _check_meta(meta, cfg, fingerprint, directory):  # finished = at its own run's K_max
+        if last < _check_meta(meta, cfg, fingerprint, directory, init_fp):  # finished = at its own run's K_max
             return None
         model = build_models(cfg, cfg.training.seed, (r,))[r]
         assign(model, state["model"], f"{r} weights")
@@ -321,6 +375,11 @@ class RobotRun:
     def fingerprint(self) -> str:
         return self.meta_base["dataset_fingerprint"]
 
+    @property
+    def init_fp(self) -> str | None:
+        """The fingerprint of the model the run started from (``None``: random initialisation)."""
+        return self.meta_base.get("init_fingerprint")
+
     def train(self, model: SubNet, train_d: Prepared, val_d: Prepared, pos_std: np.ndarray, progress: bool = True,
               stop_after: int | None = None) -> list[dict]:
         """Train ``model`` up to ``training.epochs`` (at most ``stop_after`` epochs in this call), resuming from
@@ -365,7 +424,7 @@ class RobotRun:
         if last is None:
             return 1
         state, meta = self.ckpts.restore(last)
-        k_run = _check_meta(meta, self.cfg, self.fingerprint, self.directory)
+        k_run = _check_meta(meta, self.cfg, self.fingerprint, self.directory, self.init_fp)
         if last < k_run < t.epochs:
             raise CheckpointError(f"{self.directory}: the run stopped at epoch {last} of its {k_run}; finish it "
                                   f"(--epochs {k_run}) before extending it to {t.epochs}")
@@ -375,7 +434,7 @@ class RobotRun:
         self.history = list(meta["history"])
         bmeta = self.best.restore(self.best.latest())[1] if self.best.latest() is not None else {}
         if "val_position_m" in bmeta:
-            _check_meta(bmeta, self.cfg, self.fingerprint, self.best_dir)
+            _check_meta(bmeta, self.cfg, self.fingerprint, self.best_dir, self.init_fp)
             self.best_pos = float(bmeta["val_position_m"])
         else:  # a run begun before these best weights were kept: the best of its kept epochs seeds them
             self.seed_best(last, state["model"])
@@ -457,11 +516,13 @@ class RobotRun:
 
 
 def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normalizer, fingerprint: str,
-           history: dict[str, list[dict]], metrics: dict | None = None, exported: dict[str, int] | None = None) -> Path:
+           history: dict[str, list[dict]], metrics: dict | None = None, exported: dict[str, int] | None = None,
+           extra: dict | None = None) -> Path:
     """Write a shippable model: weights of both networks, statistics, config (no optimizer state).
 
     ``history`` maps each robot to its per-epoch records (``epoch``, ``train``, ``val``, ``time``, ...);
-    ``exported`` the epoch each network's weights are from (default: its last).
+    ``exported`` the epoch each network's weights are from (default: its last); ``extra`` further entries
+    of ``meta.json`` (``relabel_round``, the ``init`` model).
     """
     exported = {r: (h[-1]["epoch"] if h else 0) for r, h in history.items()} | (exported or {})
     weights = {r: nnx.to_pure_dict(nnx.state(m, nnx.Param)) for r, m in models.items()}
@@ -470,6 +531,8 @@ def export(path, models: dict, cfg: Config, norm_tau: Normalizer, norm_y: Normal
             "train_time": {r: float(sum(e["time"] for e in h)) for r, h in history.items()},
             "final": {r: (h[-1] if h else None) for r, h in history.items()},
             "exported": {r: next((e for e in h if e["epoch"] == exported[r]), None) for r, h in history.items()}}
+    meta["relabel_round"] = 0
+    meta.update(extra or {})
     if metrics is not None:
         meta["metrics"] = metrics
     return save_model(path, weights, meta)

@@ -1,0 +1,178 @@
+"""``jaxho relabel``: self-consistent labels (docs/formulation.md §3.4)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from test_data import _test_config
+
+import jaxho
+from jaxho.cost import cost_dict
+from jaxho.data import Store, StoreError, load
+from jaxho.data.relabel import (KEPT_COST, KEPT_FAILED, NOT_A_SUCCESS, REPLACED, merge, out_paths, relabel,
+                                relabel_attempt, summary)
+from jaxho.surrogate import CheckpointError, Surrogate
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def relabelled(tmp_path_factory, small_store):
+    """``jaxho relabel`` of the small store with the shipped model, 2 workers, SIGKILLed mid-run, then resumed."""
+    tmp = tmp_path_factory.mktemp("relabel")
+    cfg_path, cfg = _test_config(tmp)  # commits every 2 attempts
+    out = tmp / "relabelled"
+    cmd = [sys.executable, "-m", "jaxho.cli", "relabel", "--data", str(small_store), "--out", str(out),
+           "--workers", "2", "--config", str(cfg_path)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    at_kill, deadline = 0, time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+        try:
+            at_kill = Store.open(out).committed
+        except StoreError:
+            continue
+        if at_kill >= 4:
+            break
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(0.5)
+    at_kill = Store.open(out).committed
+    rc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert rc.returncode == 0, rc.stderr[-2000:]
+    return out, cfg, cfg_path, at_kill, rc.stdout
+
+
+def test_kill_then_resume_gives_every_attempt_once_with_its_split(relabelled, small_store):
+    out, _, _, at_kill, stdout = relabelled
+    src, new = Store.open(small_store), Store.open(out)
+    assert 0 < at_kill < src.committed  # really killed mid-run
+    assert new.committed == src.committed and new.successes == src.successes
+    a, b = load(small_store), load(out)
+    np.testing.assert_array_equal(b.task_index, np.arange(src.committed))
+    np.testing.assert_array_equal(b.tasks, a.tasks)
+    np.testing.assert_array_equal(b.success, a.success)
+    for k in ("train", "val", "test"):
+        np.testing.assert_array_equal(b.split()[k], a.split()[k])
+    prov = new.attrs["provenance"]
+    assert prov["round"] == 1 and prov["source_seed"] == src.seed and prov["model_fingerprint"] == Surrogate.load().fingerprint
+    assert "round 1" in stdout and "replaced" in stdout
+
+
+def test_relabelled_trajectories_satisfy_the_dynamics(relabelled):
+    out, cfg, *_ = relabelled
+    ds = load(out)
+    ok = ds.success.astype(bool)
+    ua, ug = jaxho.discrete_steps(cfg)
+    da = jaxho.batch_defects(ua)(ds.x_uav[ok], ds.u_uav[ok], ds.dt[ok])
+    dg = jaxho.batch_defects(ug)(ds.x_ugv[ok], ds.u_ugv[ok], ds.dt[ok])
+    assert float(np.abs(da).max()) < 1e-6 and float(np.abs(dg).max()) < 1e-6
+
+
+def test_labels_follow_the_rule_and_the_outcome_is_recorded(relabelled, small_store):
+    out, cfg, *_ = relabelled
+    src, new = load(small_store), Store.open(out)
+    ds = load(out)
+    label = new.read("label")
+    assert set(np.unique(label[~src.success.astype(bool)])) <= {NOT_A_SUCCESS}
+    rep = label == REPLACED
+    assert rep.sum() >= 1  # the shipped model's starts reach other optima than the cold ones on some tasks
+    tol = cfg.relabel.cost_tolerance
+    for i in np.flatnonzero(src.success):
+        # the stored cost is the label's own (recomputed from its trajectories)
+        c = cost_dict(ds.x_uav[i], ds.kappa[i], ds.dt[i], cfg.nlp)
+        assert c["total"] == pytest.approx(ds.cost[i].sum(), rel=1e-9)
+        if label[i] == REPLACED:
+            assert ds.cost[i].sum() <= src.cost[i].sum() * (1 + tol)
+            np.testing.assert_allclose(new.read("warm_cost")[i], ds.cost[i])
+            assert ds.iterations[i] == new.read("warm_iterations")[i]
+        else:
+            np.testing.assert_array_equal(ds.x_uav[i], src.x_uav[i])
+            np.testing.assert_array_equal(ds.lam_g[i], src.lam_g[i])
+    d = new.read("start_distance")[src.success.astype(bool)]
+    assert np.all(np.isfinite(d)) and np.all(d >= 0)
+    s = summary(new)
+    assert s["counts"]["replaced"] == rep.sum() and s["replaced_share"] == pytest.approx(rep.sum() / src.success.sum())
+
+
+def test_a_relabelled_attempt_equals_a_fresh_warm_solve(relabelled, small_store):
+    out, cfg, *_ = relabelled
+    ds, new = load(out), Store.open(out)
+    i = int(np.flatnonzero(ds.success)[-1])  # solved after the kill
+    rec = relabel_attempt(cfg.to_dict(), str(Surrogate.load().path), i, ds.tasks[i])
+    assert rec["iterations"] == new.read("warm_iterations")[i]
+    np.testing.assert_allclose(rec["start_distance"], new.read("start_distance")[i], atol=1e-9)
+
+
+def test_rerun_is_a_no_op_and_other_relabellings_are_refused(relabelled, small_store, cfg):
+    out, tcfg, cfg_path, *_ = relabelled
+    before = Store.open(out).committed
+    relabel(small_store, None, out, cfg=tcfg, progress=False)
+    assert Store.open(out).committed == before
+    with pytest.raises(StoreError, match="cost_tolerance"):
+        relabel(small_store, None, out, cfg=tcfg.replace(relabel={"cost_tolerance": 0.05}), progress=False)
+    with pytest.raises(StoreError, match=r"nlp\.delta_c"):
+        relabel(small_store, None, out, cfg=tcfg.replace(nlp={"delta_c": 0.0}), progress=False)
+    with pytest.raises(StoreError, match="not a relabelled one"):
+        relabel(small_store, None, small_store, cfg=tcfg, progress=False)
+    r = subprocess.run([sys.executable, "-m", "jaxho.cli", "relabel", "--data", str(small_store), "--out", str(out),
+                        "--model", str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and "no surrogate model" in r.stderr
+
+
+def test_fine_tuning_from_a_model_records_the_round_and_its_start(relabelled, tmp_path, cfg):
+    from jaxho.surrogate import train
+    from jaxho.surrogate.checkpoint import load_model
+
+    out, *_ = relabelled
+    tune = cfg.replace(training={"epochs": 1, "batch_size": 16})
+    res = train(out, tmp_path / "ft", cfg=tune, progress=False, init="default")
+    assert res["finished"]
+    _, meta = load_model(res["model"])
+    shipped = Surrogate.load()
+    assert meta["relabel_round"] == 1 and meta["init"]["fingerprint"] == shipped.fingerprint
+    assert meta["norm_y"] == shipped.meta["norm_y"]  # the start's statistics are kept
+    assert Surrogate.load(res["model"]).relabel_round == 1
+    with pytest.raises(CheckpointError, match="started from another model"):
+        train(out, tmp_path / "ft", cfg=tune, progress=False)
+    with pytest.raises(CheckpointError, match=r"\[surrogate\]"):
+        train(out, tmp_path / "other", cfg=tune.replace(surrogate={"hidden": 16}), progress=False, init="default")
+
+
+# ------------------------------------------------------------------ the label rule, without solves
+
+def _row(cost):
+    return {"task_index": 0, "success": True, "status": 0, "iterations": 100, "solve_time": 1.0,
+            "cost": np.asarray(cost, float), "handover_index": 20, "x_uav": np.zeros((41, 12)), "x_ugv": np.zeros((41, 4)),
+            "u_uav": np.zeros((40, 4)), "u_ugv": np.zeros((40, 2)), "eps": np.zeros(40), "kappa": np.zeros(41),
+            "nu": np.zeros(40), "dt": np.full(40, 0.1), "lam_x": np.zeros(5), "lam_g": np.zeros(7), "task": np.zeros(32)}
+
+
+def _warm(cost, success=True):
+    w = _row(cost)
+    w.update(success=success, iterations=30, x_uav=np.ones((41, 12)), lam_g=np.ones(7), start_distance=np.array([0.05, 0.02]))
+    return w
+
+
+def test_merge_replaces_only_a_successful_solve_within_the_cost_tolerance():
+    src = _row([1.0, 0.5, 0.5])  # total 2.0
+    assert merge(src, None, 1e-3)["label"] == NOT_A_SUCCESS
+    failed = merge(src, _warm([1.0, 0.5, 0.5], success=False), 1e-3)
+    assert failed["label"] == KEPT_FAILED and failed["iterations"] == 100 and np.isnan(failed["warm_shift"]).all()
+    dearer = merge(src, _warm([1.0, 0.5, 0.503]), 1e-3)  # +0.15 %
+    assert dearer["label"] == KEPT_COST and dearer["x_uav"].sum() == 0 and dearer["warm_iterations"] == 30
+    assert dearer["warm_shift"][0] == pytest.approx(np.sqrt(3.0))  # UAV position moved by (1, 1, 1)
+    ok = merge(src, _warm([1.0, 0.5, 0.5019]), 1e-3)  # +0.095 %
+    assert ok["label"] == REPLACED and ok["x_uav"].sum() > 0 and ok["lam_g"].sum() == 7 and ok["iterations"] == 30
+    np.testing.assert_array_equal(ok["source_cost"], [1.0, 0.5, 0.5])
+
+
+def test_several_sources_go_to_one_store_each(tmp_path):
+    assert out_paths([tmp_path / "a"], tmp_path / "new") == [(tmp_path / "new").resolve()]
+    assert out_paths([tmp_path / "a", tmp_path / "b"], tmp_path / "new") == [(tmp_path / "new" / n).resolve() for n in "ab"]
+    with pytest.raises(StoreError, match="same name"):
+        out_paths([tmp_path / "x" / "a", tmp_path / "y" / "a"], tmp_path / "new")
