@@ -149,6 +149,16 @@ def test_any_solution_is_a_valid_start(planner, solved):
     # move to another local optimum; for this fixed task it finds one no worse than the cold one
     assert again.success and again.init_source == "solution"
     assert again.cost["total"] <= sol.cost["total"] * 1.02
+    # the start-to-optimum distance is recorded and agrees with one computed here from the two trajectories
+    from jaxho.benchmark import record
+    from jaxho.states import position_rmse
+
+    d = again.info["start_distance"]
+    assert d["uav"] == pytest.approx(float(position_rmse(sol.x_uav, again.x_uav, "uav")), abs=1e-12)
+    cold_d = sol.info["start_distance"]["uav"]  # from the cold start: metres, not centimetres
+    assert cold_d > 0.1 and d["uav"] < cold_d
+    run = record(0, again)
+    assert run.start_uav == d["uav"] and run.start_ugv == d["ugv"]
 
 
 def test_cli_solve_prints_and_plots(tmp_path, capsys):
