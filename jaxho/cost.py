@@ -13,6 +13,13 @@ from .config import NLPConfig
 
 Array = jax.Array
 TERMS = ("time", "kappa", "state")
+#: the [nlp] keys that define the objective: a model trained on optima of one objective is no start for another
+OBJECTIVE_KEYS = ("w_time", "w_kappa", "w_state", "state_weight")
+
+
+def objective(nlp: NLPConfig) -> dict[str, object]:
+    """The objective's weights of ``nlp`` (:data:`OBJECTIVE_KEYS`), to compare two configs by."""
+    return {k: getattr(nlp, k) for k in OBJECTIVE_KEYS}
 
 
 def cost_terms(x_uav: Array, kappa: Array, dt: Array, nlp: NLPConfig) -> Array:

@@ -11,7 +11,8 @@ import casadi as ca
 import numpy as np
 
 from .config import Config, load_config
-from .cost import cost_dict
+from .cost import cost_dict, objective
+from .errors import ConfigError
 from .guess import Guess, cold_start
 from .handover import handover_index
 from .layout import Layout
@@ -172,6 +173,7 @@ class HandoverPlanner:
             return init
         t0 = time.perf_counter()
         if hasattr(init, "predict"):
+            self._check_objective(init)
             pred = init.predict(np.asarray(task)[None])
             source = getattr(init, "source", "surrogate")
         elif hasattr(init, "x_uav") and hasattr(init, "dt"):
@@ -194,6 +196,18 @@ class HandoverPlanner:
         else:
             lam_x = lam_g = None
         return Guess(g.w0, source=source, lam_x0=lam_x, lam_g0=lam_g, init_time=time.perf_counter() - t0)
+
+    def _check_objective(self, surrogate) -> None:
+        """Refuse a surrogate trained on the optima of another objective than this planner's."""
+        theirs = getattr(surrogate, "cfg", None)
+        if theirs is None:
+            return
+        mine, other = objective(self.cfg.nlp), objective(theirs.nlp)
+        if mine != other:
+            differ = ", ".join(f"nlp.{k} {other[k]} (model) vs {mine[k]} (planner)" for k in mine if mine[k] != other[k])
+            where = getattr(surrogate, "path", None)
+            raise ConfigError(f"the surrogate{f' at {where}' if where else ''} was trained for another objective "
+                              f"({differ}); load the model trained for this planner's objective")
 
     def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).

@@ -100,3 +100,21 @@ def test_a_prediction_for_another_task_is_refused(tiny_cfg, tmp_path, cfg, plann
     assert guess.source == "prediction" and guess.w0.shape == (planner.layout.n_w,)
     with pytest.raises(ValueError, match="another task"):
         planner.guess(b, pred)
+
+
+def test_a_model_for_another_objective_is_refused(cfg, planner):
+    from jaxho.config import load_config
+    from jaxho.errors import ConfigError
+    from jaxho.planner import HandoverPlanner
+    from jaxho.resources import config_dir
+    from jaxho.surrogate import Surrogate
+    from jaxho.tasks import sample_task
+
+    literal = load_config(config_dir() / "paper-literal.toml")
+    assert literal.nlp.state_weight == (1.0,) * 12 and literal.nlp.w_time == cfg.nlp.w_time  # nothing else changes
+    assert literal.replace(nlp={"state_weight": cfg.nlp.state_weight}) == cfg
+    sur = Surrogate.load()  # trained for the default objective
+    task = sample_task(0, 0, cfg)
+    assert planner.guess(task, sur).source  # the default planner takes it
+    with pytest.raises(ConfigError, match=r"another objective \(nlp\.state_weight"):
+        HandoverPlanner(literal).solve(task, init=sur)
