@@ -47,12 +47,13 @@ _API = {
     "HandoverPlanner": "planner", "Solution": "planner",
     "plot_mission": "plots",
     "NearestMission": "retrieval",
+    "RacingPlanner": "race",
     "Prediction": "surrogate", "Surrogate": "surrogate",
-    "make_task": "tasks", "sample_task": "tasks", "sample_tasks": "tasks", "split_task": "tasks",
+    "make_task": "tasks", "sample_ood_tasks": "tasks", "sample_task": "tasks", "sample_tasks": "tasks", "split_task": "tasks",
     "validate_task": "tasks",
 }
 #: subpackages and modules reached as attributes (``jaxho.feasibility.check``)
-_MODULES = ("benchmark", "data", "dynamics", "feasibility", "plots", "runtime", "states", "surrogate")
+_MODULES = ("benchmark", "data", "dynamics", "feasibility", "plots", "race", "runtime", "states", "surrogate")
 
 __all__ = sorted([*_API, *_MODULES])
 

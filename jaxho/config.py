@@ -213,8 +213,13 @@ class WarmConfig:
     preset: str
     dual_preset: str
     presets: tuple
+    race: tuple  # per racing start (jaxho.race), the UAV mirror images averaged into the prediction
 
     def __post_init__(self):
+        _need(len(self.race) >= 1, "warm", "race needs at least one start")
+        for axes in self.race:
+            _need(all(a in ("x", "y") for a in axes) and len(set(axes)) == len(axes), "warm",
+                  f"race start {list(axes)} must list distinct axes of 'x', 'y'")
         names = dict(self.presets)
         for which in ("preset", "dual_preset"):
             _need(getattr(self, which) in names, "warm",
@@ -371,6 +376,11 @@ def _build(cls, raw: Mapping[str, Any], section: str):
             raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
         if cls is WarmConfig and name == "presets":
             vals[name] = _presets(v)
+            continue
+        if cls is WarmConfig and name == "race":
+            if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
+                raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
+            vals[name] = tuple(tuple(str(a) for a in axes) for axes in v)
             continue
         if cls is InferenceConfig and name == "reflections":
             vals[name] = per_robot_reflections(v, f"config [{section}]")

@@ -115,13 +115,17 @@ class HandoverPlanner:
     >>> sol = planner.solve(task, init=g)    # any Guess (or a previous Solution)
     """
 
-    def __init__(self, cfg: Config | None = None, backend: str = "translate", ipopt: Mapping[str, Any] | None = None):
+    def __init__(self, cfg: Config | None = None, backend: str = "translate", ipopt: Mapping[str, Any] | None = None,
+                 solver_options: Mapping[str, Any] | None = None):
+        """``ipopt``: IPOPT options over ``[ipopt]``; ``solver_options``: CasADi ``nlpsol`` options for every
+        solver built (e.g. an ``iteration_callback``, as :mod:`jaxho.race` uses)."""
         self.cfg = cfg or load_config()
         t0 = time.perf_counter()
         self.nlp: NLP = build_nlp(self.cfg, backend)
         opts = {"print_time": False, "error_on_fail": False, "ipopt.sb": "yes", **self.cfg.ipopt.options()}
         if ipopt:
             opts.update(_prefixed(ipopt))
+        opts.update(solver_options or {})
         self.options = opts
         self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
         self._solvers: dict[str, Any] = {"cold": self.solver}
