@@ -1,6 +1,7 @@
 """The study behind the warm-start presets (issue 6): every source under every preset.
 
     python benchmarks/warm_options.py [--n 30] [--seed 4242] [--data ../data/expert] [--model PATH]
+                                      [--sources lstm,nearest,oracle] [--name warm_options]
 
 Each task is solved cold with the default options, then warm from the surrogate, from the nearest
 stored mission (primal only, and with its multipliers) and from the oracle (the cold solution
@@ -30,28 +31,37 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=4242)
     ap.add_argument("--data", default=str(ROOT / "data" / "expert"))
     ap.add_argument("--model", default=None)
+    ap.add_argument("--sources", default="lstm,nearest,oracle", help="which starts (nearest needs --data)")
+    ap.add_argument("--name", default="warm_options")
     args = ap.parse_args()
+    wanted = set(args.sources.split(","))
+    unknown = wanted - {"lstm", "nearest", "oracle"}
+    if unknown:
+        raise SystemExit(f"unknown sources {sorted(unknown)}")
     cfg = jaxho.load_config().replace(warm={"fallback_cold": False})
     presets = dict(cfg.warm.presets)
     primal = [p for p, o in presets.items() if "warm_start_init_point" not in dict(o)]
     dual = ["cold"] + [p for p, o in presets.items() if "warm_start_init_point" in dict(o)]
     tasks = jaxho.sample_tasks(args.n, args.seed, cfg)
     sur = jaxho.Surrogate.load(args.model)
-    nearest = NearestMission.from_store(args.data)
-    nearest_p = nearest.primal_only()
+    nearest = NearestMission.from_store(args.data) if "nearest" in wanted else None
+    nearest_p = nearest.primal_only() if nearest is not None else None
     planner = jaxho.HandoverPlanner(cfg)
     for p in presets:
         planner.solver_for(p)
     for init in (sur, nearest):
-        planner.guess(tasks[0], init)
+        if init is not None:
+            planner.guess(tasks[0], init)
     rows: dict[tuple[str, str], list] = {("cold", "cold"): []}
     t0 = time.perf_counter()
     for i, task in enumerate(tasks):
         cold = planner.solve(task)
         c = bm.record(i, cold)
         rows[("cold", "cold")].append((c, c))
-        starts = {"lstm": (sur, primal), "nearest": (nearest_p, primal), "nearest + duals": (nearest, dual)}
-        if cold.success:
+        starts = {"lstm": (sur, primal)} if "lstm" in wanted else {}
+        if nearest is not None:
+            starts.update({"nearest": (nearest_p, primal), "nearest + duals": (nearest, dual)})
+        if cold.success and "oracle" in wanted:
             starts["oracle"] = (cold.as_guess(), primal)
             starts["oracle + duals"] = (cold.as_guess(with_duals=True), dual)
         for src, (init, names) in starts.items():
@@ -75,7 +85,7 @@ def main() -> None:
           + "; ".join(f"`{p}` = {dict(o) or 'the cold options'}" for p, o in presets.items()) + ".\n",
           markdown_table(["start", "preset", "success", "iterations (solved)", "mean time [s]", "speedup vs cold",
                           "median cost change", "same handover"], table)]
-    write("warm_options", "\n".join(md), {"args": vars(args), "presets": {p: dict(o) for p, o in presets.items()},
+    write(args.name, "\n".join(md), {"args": vars(args), "presets": {p: dict(o) for p, o in presets.items()},
                                           "results": data})
 
 
