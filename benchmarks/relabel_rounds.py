@@ -69,8 +69,11 @@ def relabel_stats(path: str) -> dict[str, float]:
     label, dist, shift = st.read("label"), st.read("start_distance"), st.read("warm_shift")
     ok = ds.success.astype(bool)
     rep = label == REPLACED
-    test = ds.split()["test"]
-    return {"replaced": float(rep.sum() / ok.sum()), "shift_uav": q(shift[rep, 0])[0], "shift_ugv": q(shift[rep, 1])[0],
+    # the source's split (a store still being relabelled would split its part differently)
+    test = load(st.attrs["provenance"]["source"]).split()["test"]
+    test = test[test < st.committed]
+    return {"attempts": st.committed, "test_missions": len(test),
+            "replaced": float(rep.sum() / ok.sum()), "shift_uav": q(shift[rep, 0])[0], "shift_ugv": q(shift[rep, 1])[0],
             "dist_uav": q(dist[ok, 0]), "dist_ugv": q(dist[ok, 1]), "dist_uav_test": q(dist[test, 0]),
             "dist_ugv_test": q(dist[test, 1])}
 
@@ -112,7 +115,7 @@ def main() -> None:
             return "-" if v is None or v != v else fmt.format(v)
 
         rows.append([sur.relabel_round, one(R.get("replaced"), "{:.1%}"), one(R.get("shift_uav"), "{:.3f}"),
-                     pair(R.get("dist_uav")), pair(R.get("dist_ugv")), pair(B.get("start_uav", nan2)),
+                     pair(R.get("dist_uav_test")), pair(R.get("dist_ugv_test")), pair(B.get("start_uav", nan2)),
                      f"{rec['rmse']['val']['uav']:.3f} / {rec['rmse']['test']['uav']:.3f}",
                      f"{rec['rmse']['val']['ugv']:.3f} / {rec['rmse']['test']['ugv']:.3f}",
                      one(B.get("iterations"), "{:.1f}"), one(B.get("speedup"), "{:.2f}x"),
@@ -122,12 +125,12 @@ def main() -> None:
     md = ["# Self-consistent labels, round by round (issue 16)\n",
           f"Machine: {machine()}. Round r's model is trained on round r's labels (0: the cold-start optima); its "
           "relabelling makes round r+1's labels. Distances are position RMSE over the 41 nodes, median / p90: "
-          "'prediction to optimum' over every success of the relabelled store, 'on unseen tasks' over the "
+          "'prediction to optimum' over the relabelled store's test split (missions no round trained on), 'on benchmark tasks' over the "
           "benchmark's warm solves (`jaxho benchmark --n 100`, seed 2026; OOD seed 2027). RMSE against the round's "
           "own labels on the first store's val / test split. Warm = the default preset, inference included; cost "
           "change = median against cold on the same tasks.\n",
-          markdown_table(["round", "labels replaced", "their median UAV shift [m]", "prediction to optimum, UAV [m]",
-                          "UGV [m]", "on unseen tasks, UAV [m]", "UAV RMSE val / test [m]", "UGV RMSE val / test [m]",
+          markdown_table(["round", "labels replaced", "their median UAV shift [m]", "prediction to optimum, test split, UAV [m]",
+                          "UGV [m]", "on benchmark tasks, UAV [m]", "UAV RMSE val / test [m]", "UGV RMSE val / test [m]",
                           "warm iterations", "speedup", "warm success", "cost change", "OOD iterations",
                           "OOD speedup", "OOD success", "OOD cost change"], rows)]
     write(args.name, "\n".join(md), {"rounds": data, "machine": machine()})
