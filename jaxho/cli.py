@@ -114,19 +114,27 @@ def cmd_generate(args) -> int:
 
 def cmd_relabel(args) -> int:
     from .config import load_config
-    from .data.relabel import relabel, summary
+    from .data.relabel import relabel
 
     cfg = load_config(args.config) if args.config else None
     stores = relabel(args.data, args.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler)
     for st in stores:
-        s = summary(st)
-        d = s["start_distance_uav"]
-        print(f"{st.path}: round {s['round']}, {st.committed} attempts; replaced {s['counts']['replaced']} of "
-              f"{st.successes} successes ({100 * s['replaced_share']:.1f} %), kept {s['counts']['kept: warm solve failed']} "
-              f"(warm solve failed) and {s['counts']['kept: higher cost']} (higher cost); median shift of the replaced "
-              f"UAV labels {s['shift_uav']['median']:.3f} m; prediction to warm optimum, UAV median / p90 "
-              f"{d['median']:.3f} / {d['p90']:.3f} m")
+        print(f"{st.path}: {_relabel_line(st)}")
     return 0
+
+
+def _relabel_line(st) -> str:
+    """A relabelled store's outcome in one line."""
+    from .data.relabel import summary
+
+    s = summary(st)
+    d = s["start_distance_uav"]
+    prov = st.attrs["provenance"]
+    return (f"relabel round {s['round']} (model {prov['model']}), {st.committed} attempts; replaced "
+            f"{s['counts']['replaced']} of {st.successes} successes ({100 * s['replaced_share']:.1f} %), kept "
+            f"{s['counts']['kept: warm solve failed']} (warm solve failed) and {s['counts']['kept: higher cost']} "
+            f"(higher cost); median shift of the replaced UAV labels {s['shift_uav']['median']:.3f} m; prediction "
+            f"to warm optimum, UAV median / p90 {d['median']:.3f} / {d['p90']:.3f} m")
 
 
 def summarize(ds) -> str:
@@ -167,6 +175,11 @@ def cmd_data_summary(args) -> int:
 
     ds = load(args.path)
     print(summarize(ds))
+    from .data import Store
+
+    prov = Store.open(args.path).attrs.get("provenance")
+    if isinstance(prov, dict) and prov.get("kind") == "relabel":
+        print(_relabel_line(Store.open(args.path)))
     if args.plot:
         from .plots import plot_store_summary
 

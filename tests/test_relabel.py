@@ -175,3 +175,13 @@ def test_several_sources_go_to_one_store_each(tmp_path):
     assert out_paths([tmp_path / "a", tmp_path / "b"], tmp_path / "new") == [(tmp_path / "new" / n).resolve() for n in "ab"]
     with pytest.raises(StoreError, match="same name"):
         out_paths([tmp_path / "x" / "a", tmp_path / "y" / "a"], tmp_path / "new")
+
+
+def test_data_summary_reports_the_relabelling(relabelled, capsys):
+    from jaxho.cli import main
+
+    out, *_ = relabelled
+    assert main(["data-summary", str(out)]) == 0
+    text = capsys.readouterr().out
+    n = int(np.sum(Store.open(out).read("label") == REPLACED))
+    assert "relabel round 1" in text and f"replaced {n} of" in text
