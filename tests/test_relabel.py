@@ -57,9 +57,10 @@ def test_kill_then_resume_gives_every_attempt_once_with_its_split(relabelled, sm
     np.testing.assert_array_equal(b.success, a.success)
     for k in ("train", "val", "test"):
         np.testing.assert_array_equal(b.split()[k], a.split()[k])
-    prov = new.attrs["provenance"]
-    assert prov["round"] == 1 and prov["source_seed"] == src.seed and prov["model_fingerprint"] == Surrogate.load().fingerprint
-    assert "round 1" in stdout and "replaced" in stdout
+    prov, shipped = new.attrs["provenance"], Surrogate.load()
+    assert prov["round"] == shipped.relabel_round + 1 and prov["source_seed"] == src.seed
+    assert prov["model_fingerprint"] == shipped.fingerprint
+    assert f"round {prov['round']}" in stdout and "replaced" in stdout
 
 
 def test_relabelled_trajectories_satisfy_the_dynamics(relabelled):
@@ -133,9 +134,10 @@ def test_fine_tuning_from_a_model_records_the_round_and_its_start(relabelled, tm
     assert res["finished"]
     _, meta = load_model(res["model"])
     shipped = Surrogate.load()
-    assert meta["relabel_round"] == 1 and meta["init"]["fingerprint"] == shipped.fingerprint
+    assert meta["relabel_round"] == shipped.relabel_round + 1 and meta["init"]["fingerprint"] == shipped.fingerprint
+    assert meta["init"]["relabel_round"] == shipped.relabel_round
     assert meta["norm_y"] == shipped.meta["norm_y"]  # the start's statistics are kept
-    assert Surrogate.load(res["model"]).relabel_round == 1
+    assert Surrogate.load(res["model"]).relabel_round == shipped.relabel_round + 1
     with pytest.raises(CheckpointError, match="started from another model"):
         train(out, tmp_path / "ft", cfg=tune, progress=False)
     with pytest.raises(CheckpointError, match=r"\[surrogate\]"):
@@ -184,4 +186,4 @@ def test_data_summary_reports_the_relabelling(relabelled, capsys):
     assert main(["data-summary", str(out)]) == 0
     text = capsys.readouterr().out
     n = int(np.sum(Store.open(out).read("label") == REPLACED))
-    assert "relabel round 1" in text and f"replaced {n} of" in text
+    assert f"relabel round {Surrogate.load().relabel_round + 1}" in text and f"replaced {n} of" in text
