@@ -207,3 +207,25 @@ def test_data_summary_cli(killed_and_resumed, tmp_path, capsys):
     text = capsys.readouterr().out
     assert f"successes:    {N}" in text and "handover index" in text and "split:" in text
     assert png.stat().st_size > 5000
+
+
+def test_a_commit_writes_both_counters_in_one_metadata_write(tmp_path, cfg, monkeypatch):
+    """A kill between two writes of the group's metadata must not leave ``committed`` and ``successes`` apart."""
+    import zarr
+
+    rec = solve_attempt(cfg.to_dict(), SEED, 0)
+    store = Store.open(tmp_path / "s", cfg, SEED, create=True)
+    writes = []
+    real = zarr.Group.update_attributes
+
+    def counted(self, new):
+        writes.append(dict(new))
+        return real(self, new)
+
+    monkeypatch.setattr(zarr.Group, "update_attributes", counted)
+    monkeypatch.setattr(zarr.core.attributes.Attributes, "__setitem__",
+                        lambda *a: pytest.fail("a counter was written on its own"))
+    store.commit([rec])
+    assert writes == [{"committed": 1, "successes": int(rec["success"])}]
+    again = Store.open(tmp_path / "s")
+    assert (again.committed, again.successes) == (1, int(rec["success"]))

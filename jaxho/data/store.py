@@ -115,7 +115,7 @@ class Store:
             for name, (shape, dtype) in {**fields(cfg), **extra}.items():
                 group.create_array(name, shape=(chunk,) + shape, chunks=(chunk,) + shape, dtype=dtype,
                                    fill_value=False if dtype == "bool" else 0)
-            group.attrs.update({
+            group.update_attributes({
                 "format": FORMAT, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(IDENTITY_SECTIONS),
                 "seed": int(seed), "statuses": list(STATUSES), "cost_terms": ["time", "kappa", "state"],
                 "committed": 0, "successes": 0,
@@ -205,8 +205,9 @@ class Store:
             block = np.stack([np.asarray(r[name], dtype=dtype).reshape(shape) for r in records])
             self.group[name][start:stop] = block
         n_ok = sum(bool(r["success"]) for r in records)
-        # the commit point: after it, the block is data
-        self.group.attrs.update({"committed": stop, "successes": self.successes + n_ok})
+        # the commit point: after it, the block is data. One write of the group's metadata for both counters
+        # (``attrs.update`` would write it once per key, and a kill between the two left the counts apart)
+        self.group.update_attributes({"committed": stop, "successes": self.successes + n_ok})
 
     def read(self, name: str) -> np.ndarray:
         return np.asarray(self.group[name][: self.committed])
