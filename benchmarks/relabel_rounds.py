@@ -109,7 +109,7 @@ def main() -> None:
         R, B, Od = rec.get("relabel", {}), rec.get("bench", {}), rec.get("ood", {})
 
         def pair(v, d=3):
-            return "-" if v is None or v[0] != v[0] else f"{v[0]:.{d}f} / {v[1]:.{d}f}"
+            return "-" if v is None or v[0] is None or v[0] != v[0] else f"{v[0]:.{d}f} / {v[1]:.{d}f}"
 
         def one(v, fmt):
             return "-" if v is None or v != v else fmt.format(v)
