@@ -22,7 +22,7 @@ import importlib as _importlib
 import os as _os
 import sys as _sys
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 # float64 JAX, whether JAX is imported before jaxho or (read from the environment) after it
 if "jax" in _sys.modules:
