@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 import jaxho  # noqa: E402
 from jaxho.data import Store, load  # noqa: E402
-from jaxho.data.relabel import REPLACED  # noqa: E402
+from jaxho.relabel import REPLACED  # noqa: E402
 from jaxho.states import position_rmse  # noqa: E402
 
 KEYS = ("model", "labels", "relabel", "bench", "ood")

@@ -53,7 +53,7 @@ _API = {
     "validate_task": "tasks",
 }
 #: subpackages and modules reached as attributes (``jaxho.feasibility.check``)
-_MODULES = ("benchmark", "data", "dynamics", "feasibility", "plots", "race", "runtime", "states", "surrogate")
+_MODULES = ("benchmark", "data", "dynamics", "feasibility", "plots", "race", "relabel", "runtime", "states", "surrogate")
 
 __all__ = sorted([*_API, *_MODULES])
 

@@ -114,7 +114,7 @@ def cmd_generate(args) -> int:
 
 def cmd_relabel(args) -> int:
     from .config import load_config
-    from .data.relabel import relabel
+    from .relabel import relabel
 
     cfg = load_config(args.config) if args.config else None
     stores = relabel(args.data, args.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler)
@@ -125,7 +125,7 @@ def cmd_relabel(args) -> int:
 
 def _relabel_line(st) -> str:
     """A relabelled store's outcome in one line."""
-    from .data.relabel import summary
+    from .relabel import summary
 
     s = summary(st)
     d = s["start_distance_uav"]

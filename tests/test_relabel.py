@@ -13,7 +13,7 @@ from test_data import _test_config
 import jaxho
 from jaxho.cost import cost_dict
 from jaxho.data import Store, StoreError, load
-from jaxho.data.relabel import KEPT_COST, KEPT_FAILED, NOT_A_SUCCESS, REPLACED, merge, out_paths, relabel, relabel_attempt, summary
+from jaxho.relabel import KEPT_COST, KEPT_FAILED, NOT_A_SUCCESS, REPLACED, merge, out_paths, relabel, relabel_attempt, summary
 from jaxho.surrogate import CheckpointError, Surrogate
 
 pytestmark = pytest.mark.slow

@@ -11,10 +11,9 @@ import numpy as np
 
 from ..config import Config
 from .generate import generate, solve_attempt
-from .relabel import relabel
 from .store import IDENTITY_SECTIONS, STATUSES, Store, StoreError, _diff
 
-__all__ = ["STATUSES", "Dataset", "Store", "StoreError", "check_combinable", "generate", "load", "relabel", "solve_attempt"]
+__all__ = ["STATUSES", "Dataset", "Store", "StoreError", "check_combinable", "generate", "load", "solve_attempt"]
 
 ARRAYS = ("task", "task_index", "success", "status", "iterations", "solve_time", "cost", "handover_index",
           "x_uav", "x_ugv", "u_uav", "u_ugv", "eps", "kappa", "nu", "dt", "lam_x", "lam_g")

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config
-from ..states import position_rmse
-from .generate import _DaskExecutor, _LocalExecutor, _planner
-from .store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
+from .config import Config
+from .data.generate import _DaskExecutor, _LocalExecutor, _planner
+from .data.store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
+from .states import position_rmse
 
 #: the ``label`` codes of a relabelled store
 LABELS = ("not a success", "replaced", "kept: warm solve failed", "kept: higher cost")
@@ -54,7 +54,7 @@ _SURROGATES: dict[str, Any] = {}
 def _surrogate(model: str):
     """One surrogate per process (and model directory), loaded on first use."""
     if model not in _SURROGATES:
-        from ..surrogate import Surrogate
+        from .surrogate import Surrogate
 
         _SURROGATES[model] = Surrogate.load(model)
     return _SURROGATES[model]
@@ -149,8 +149,8 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
     source at ``out`` is refused. ``scheduler``: a Dask scheduler address (or client), else ``workers``
     local processes. Returns the new stores.
     """
-    from ..surrogate import Surrogate
-    from . import check_combinable
+    from .data import check_combinable
+    from .surrogate import Surrogate
 
     paths = [data] if isinstance(data, (str, Path)) else list(data)
     if not paths:
