@@ -17,7 +17,6 @@ run resumes from its last commit; a rerun after the source grew continues to its
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 
 from .config import Config
 from .data.generate import _DaskExecutor, _LocalExecutor, _planner
+from .data.generate import _init_worker as _init_generate_worker
 from .data.store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
 from .states import position_rmse
 
@@ -61,9 +61,7 @@ def _surrogate(model: str):
 
 
 def _init_worker(cfg_dict: dict, model: str) -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    _planner(cfg_dict)
+    _init_generate_worker(cfg_dict)  # one thread, the planner built once
     _surrogate(model)
 
 
@@ -198,8 +196,8 @@ def _relabel_one(src: Store, store: Store, ex, cfg: Config, cfg_dict: dict, mode
     """Fill ``store`` from ``src``'s attempts ``store.committed .. src.committed``, in attempt order."""
     total = src.committed
     core = fields(cfg)
-    rows = {name: src.group[name] for name in core}
-    success = src.read("success")
+    rows = {name: src.read(name) for name in core}  # read once, not a chunk decode per attempt and array
+    success = rows["success"]
     tol = cfg.relabel.cost_tolerance
 
     def row(i: int) -> dict[str, Any]:
