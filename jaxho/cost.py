@@ -22,6 +22,24 @@ def objective(nlp: NLPConfig) -> dict[str, object]:
     return {k: getattr(nlp, k) for k in OBJECTIVE_KEYS}
 
 
+#: reflection axis -> the UAV state entry whose weight breaks that mirror symmetry (its position about the world origin)
+_MIRROR_ENTRY = {"x": 0, "y": 1}
+
+
+def symmetric_axes(nlp: NLPConfig) -> tuple[str, ...]:
+    """The mirror images (axis names of :data:`jaxho.surrogate.features.MIRRORS`) under which the
+    objective of ``nlp`` is invariant: a reflection about the anchor's line keeps every squared term
+    but that of the UAV's position along its axis, so an axis whose position weight is non-zero breaks it."""
+    return tuple(a for a, i in _MIRROR_ENTRY.items() if nlp.w_state == 0 or nlp.state_weight[i] == 0)
+
+
+def translation_invariant(nlp: NLPConfig) -> bool:
+    """Whether the objective of ``nlp`` is unchanged when both robots are moved together in x-y: true
+    unless the UAV's horizontal position is weighted (the paper's literal ``Q = I``). Where it is not,
+    an optimum depends on the absolute anchor, which the surrogate then takes as an input."""
+    return len(symmetric_axes(nlp)) == len(_MIRROR_ENTRY)
+
+
 def cost_terms(x_uav: Array, kappa: Array, dt: Array, nlp: NLPConfig) -> Array:
     """Weighted terms ``[time, kappa, state]`` from ``x_uav (N+1, 12)``, ``kappa (N+1,)``, ``dt (N,)``."""
     q = jnp.asarray(nlp.state_weight)

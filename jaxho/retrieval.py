@@ -2,7 +2,8 @@
 
 The baseline a learned warm start has to beat. Tasks are compared in the surrogate's UAV-anchored
 relative frame (docs/formulation.md §4), where every entry is a position in metres or a zero velocity, so the
-Euclidean distance needs no scaling; the neighbour's trajectories are shifted from its anchor to the
+Euclidean distance needs no scaling (where the objective is not translation-invariant the anchor's
+absolute position is a key too, as it is the surrogate's input); the neighbour's trajectories are shifted from its anchor to the
 new task's. Its multipliers come along as a dual guess, so the same object serves primal and
 primal-dual warm starts through ``planner.solve(task, init=nearest)``.
 """
@@ -15,7 +16,7 @@ import numpy as np
 
 from .config import Config
 from .states import DT_COL, UAV_DIM, UGV_DIM
-from .surrogate.features import anchor, make_targets, tasks_to_relative
+from .surrogate.features import anchor, encoder_input, make_targets
 from .surrogate.predict import Prediction, prediction_from_targets
 from .tasks import validate_tasks
 
@@ -42,7 +43,7 @@ class NearestMission:
         self.Y = make_targets(np.asarray(x_uav), np.asarray(x_ugv), np.asarray(dt), anchor(self.tasks))
         self.lam_x = None if lam_x is None else np.asarray(lam_x, dtype=np.float64)
         self.lam_g = None if lam_g is None else np.asarray(lam_g, dtype=np.float64)
-        self.keys = tasks_to_relative(self.tasks)
+        self.keys = encoder_input(self.tasks, cfg.nlp)
         self._keys_sq = np.sum(self.keys ** 2, axis=1)
         self.indices = np.arange(n) if indices is None else np.asarray(indices)
 
@@ -86,7 +87,7 @@ class NearestMission:
         return validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
 
     def _nearest(self, tasks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q = tasks_to_relative(tasks)
+        q = encoder_input(tasks, self.cfg.nlp)
         # |q - k|^2 = |q|^2 - 2 q.k + |k|^2 finds the nearest, in blocks so that 10^4 x 10^4 queries stay
         # small; its distance is then computed directly (the expansion cancels: ~1e-7 for an exact match)
         kk = self._keys_sq

@@ -48,7 +48,13 @@ def test_callback_and_translation_give_the_same_nlp(cfg):
     np.testing.assert_array_equal(a.ubg, b.ubg)
 
 
-def test_translated_nlp_equals_handwritten_reference(cfg):
+@pytest.mark.parametrize("variant", ["default", "paper-literal"])
+def test_translated_nlp_equals_handwritten_reference(cfg, variant):
+    if variant != "default":  # the paper's literal Q = I (configs/paper-literal.toml)
+        from jaxho.config import load_config
+        from jaxho.resources import config_dir
+
+        cfg = load_config(config_dir() / f"{variant}.toml")
     nlp, hand = build_nlp(cfg), ref.HandwrittenNLP(cfg)
     F = nlp.functions()
     p = sample_tasks(1, 0, cfg)[0]

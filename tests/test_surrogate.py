@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import shutil
 
@@ -98,8 +99,8 @@ def test_teacher_forcing_and_free_running_match_a_hand_unrolled_decoder():
 def test_tiny_model_overfits_16_missions(small_store, tiny_cfg):
     ds = load(small_store)
     ok = np.flatnonzero(ds.success)[:16]
-    nt, ny = fit_normalizers(ds.tasks[ok], ds.x_uav[ok], ds.x_ugv[ok], ds.dt[ok], 1e-3)
-    d = prepare(ds.tasks[ok], ds.x_uav[ok], ds.x_ugv[ok], ds.dt[ok], ds.handover_index[ok], nt, ny)
+    nt, ny = fit_normalizers(ds.tasks[ok], ds.x_uav[ok], ds.x_ugv[ok], ds.dt[ok], 1e-3, tiny_cfg.nlp)
+    d = prepare(ds.tasks[ok], ds.x_uav[ok], ds.x_ugv[ok], ds.dt[ok], ds.handover_index[ok], nt, ny, tiny_cfg.nlp)
     cols = ROBOTS["ugv"]
     model = SubNet(len(cols), hidden=32, layers=2, encoder_hidden=32, rngs=nnx.Rngs(0))
     opt = nnx.Optimizer(model, make_tx(tiny_cfg.replace(training={"learning_rate": 3e-3}).training), wrt=nnx.Param)
@@ -196,7 +197,7 @@ def _export_tiny(path, cfg):
     rng = np.random.default_rng(0)
     xa = np.repeat(np.linspace(0, 1, 41)[None, :, None], 50, 0) * np.ones((1, 1, 12)) + rng.normal(0, .1, (50, 41, 12))
     xg, dt = rng.normal(size=(50, 41, 4)), rng.uniform(0.02, 0.5, (50, 40))
-    nt, ny = fit_normalizers(tasks, xa, xg, dt, 1e-3)
+    nt, ny = fit_normalizers(tasks, xa, xg, dt, 1e-3, cfg.nlp)
     export(path, models, cfg, nt, ny, "fp", {r: [{"epoch": 1, "time": 0.0}] for r in models})
     return models, nt, ny
 
@@ -429,3 +430,81 @@ def test_the_training_names_load_on_first_access():
     assert pkg.loss_weights is loss_weights and pkg.p_tf is p_tf
     with pytest.raises(AttributeError):
         pkg.no_such_name  # noqa: B018
+
+
+# ------------------------------------------------------------------ the paper's literal objective (issue 15)
+
+def _literal(cfg):
+    from jaxho.config import load_config
+    from jaxho.resources import config_dir
+
+    lit = load_config(config_dir() / "paper-literal.toml")
+    return lit.replace(surrogate=dataclasses.asdict(cfg.surrogate), training=dataclasses.asdict(cfg.training) | {"mirror_y": False})
+
+
+def test_the_literal_objective_breaks_translation_and_mirror_symmetry_the_cost_confirms(cfg):
+    from jaxho.cost import cost_terms, symmetric_axes, translation_invariant
+    from jaxho.surrogate.features import reflect
+
+    lit = _literal(cfg)
+    assert symmetric_axes(cfg.nlp) == ("x", "y") and translation_invariant(cfg.nlp)
+    assert symmetric_axes(lit.nlp) == () and not translation_invariant(lit.nlp)
+    assert symmetric_axes(lit.replace(nlp={"state_weight": [0, 1] + [1] * 10}).nlp) == ("x",)
+    # against the cost itself: a random UAV path moved by (1.5, -0.7) m, and reflected about its start's line y = y0
+    rng = np.random.default_rng(3)
+    xa, kappa, dt = rng.normal(size=(41, 12)), rng.uniform(0, 1, 41), rng.uniform(0.05, 0.3, 40)
+    moved = xa.copy()
+    moved[:, :2] += [1.5, -0.7]
+    task = np.zeros((1, 32))
+    task[0, 4:16] = xa[0]
+    _, mirrored, _ = reflect(task, xa[None], np.zeros((1, 41, 4)), "y")
+    for c, invariant in ((cfg, True), (lit, False)):
+        base = float(np.sum(cost_terms(xa, kappa, dt, c.nlp)))
+        for other in (moved, mirrored[0]):
+            assert (float(np.sum(cost_terms(other, kappa, dt, c.nlp))) == pytest.approx(base, rel=1e-12)) == invariant
+
+
+def test_a_literal_model_reads_the_anchor_and_refuses_mirror_images(tiny_cfg, tmp_path):
+    lit = _literal(tiny_cfg)
+    _export_tiny(tmp_path / "lit", lit)
+    _export_tiny(tmp_path / "def", tiny_cfg)
+    literal, default = Surrogate.load(tmp_path / "lit"), Surrogate.load(tmp_path / "def")
+    assert literal.norm_tau.mean.shape == (34,) and default.norm_tau.mean.shape == (32,)
+    tasks = sample_tasks(4, 5, tiny_cfg)
+    xy = [[0, 4, 16, 20], [1, 5, 17, 21]]  # the x and y columns of both robots' starts and goals
+    for cols in xy:
+        tasks[:, cols] = np.clip(tasks[:, cols], -1.5, 5.5)
+    moved = tasks.copy()
+    shift = np.array([0.4, -0.3])  # the same missions, both robots moved together
+    moved[:, xy[0]] += shift[0]
+    moved[:, xy[1]] += shift[1]
+    for sur, follows in ((default, True), (literal, False)):
+        a, b = sur.predict(tasks, reflections=[]), sur.predict(moved, reflections=[])
+        # a translation-invariant model moves its prediction with the task; the literal one sees where it is
+        off = np.max(np.abs(b.x_uav[:, 1:40, :2] - a.x_uav[:, 1:40, :2] - shift))
+        assert (off < 1e-5) if follows else (off > 1e-4), off
+    literal.predict(tasks)  # the configured images are cut to the objective's symmetries: none
+    with pytest.raises(ValueError, match=r"cannot average mirror images \['y'\].*symmetric axes: \[\]"):
+        literal.predict(tasks, reflections={"uav": ["y"]})
+    # a model's input width follows its objective: a checkpoint of the other is refused
+    meta = json.loads((tmp_path / "def" / "meta.json").read_text())
+    meta["config"]["nlp"]["state_weight"] = [1.0] * 12
+    shutil.copytree(tmp_path / "def", tmp_path / "swapped")
+    (tmp_path / "swapped" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"expected \(34,\)"):
+        Surrogate.load(tmp_path / "swapped")
+
+
+def test_a_planner_refuses_a_literal_model_and_training_refuses_mirrors_or_another_objective(small_store, tiny_cfg,
+                                                                                             planner, tmp_path):
+    from jaxho.errors import ConfigError
+
+    lit = _literal(tiny_cfg)
+    _export_tiny(tmp_path / "lit", lit)
+    with pytest.raises(ConfigError, match="another objective"):
+        planner.solve(sample_tasks(1, 0, tiny_cfg)[0], init=Surrogate.load(tmp_path / "lit"))
+    with pytest.raises(ConfigError, match=r"mirror_y = true.*state_weight\[1\] = 1\.0"):
+        train(small_store, tmp_path / "m", cfg=lit.replace(training={"mirror_y": True}), progress=False)
+    with pytest.raises(ConfigError, match="another objective"):  # the store holds the default objective's optima
+        train(small_store, tmp_path / "m", cfg=lit, progress=False)
+    assert not (tmp_path / "m").exists()

@@ -112,7 +112,7 @@ def test_a_model_for_another_objective_is_refused(cfg, planner):
 
     literal = load_config(config_dir() / "paper-literal.toml")
     assert literal.nlp.state_weight == (1.0,) * 12 and literal.nlp.w_time == cfg.nlp.w_time  # nothing else changes
-    assert literal.replace(nlp={"state_weight": cfg.nlp.state_weight}) == cfg
+    assert literal.replace(nlp={"state_weight": cfg.nlp.state_weight}, training={"mirror_y": cfg.training.mirror_y}) == cfg
     sur = Surrogate.load()  # trained for the default objective
     task = sample_task(0, 0, cfg)
     assert planner.guess(task, sur).source  # the default planner takes it

@@ -1,8 +1,10 @@
 """Data processing for the surrogate (docs/formulation.md §4): the UAV-anchored relative frame and z-scores.
 
 Anchor ``a = [x_uav(0), y_uav(0)]``; the x and y of both robots in every state are shifted by
-``-a``, altitudes stay absolute. Inputs are the relative tasks ``tau_rel (32)``; targets
-``Y (N, 17)`` with ``y_k = [x_uav,k rel (12), x_ugv,k rel (4), dt_k]``, ``k = 0 .. N-1``.
+``-a``, altitudes stay absolute. Inputs are the relative tasks ``tau_rel (32)``, followed by the anchor itself
+(34) where the objective is not translation-invariant (:func:`jaxho.cost.translation_invariant`: the
+paper's literal ``Q = I`` weights the UAV's absolute position); targets ``Y (N, 17)`` with
+``y_k = [x_uav,k rel (12), x_ugv,k rel (4), dt_k]``, ``k = 0 .. N-1``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..states import DT_COL, HORIZONTAL, Y_STATES, Y_XY
+from ..config import NLPConfig
+from ..cost import translation_invariant
+from ..states import DT_COL, HORIZONTAL, TASK_DIM, Y_STATES, Y_XY
 from ..tasks import SLICES, TASK_XY
 
 _UAV0 = SLICES["uav_start"].start
@@ -36,6 +40,18 @@ def _shift(arr: np.ndarray, cols: np.ndarray, a: np.ndarray, sign: float) -> np.
 
 def tasks_to_relative(tasks: np.ndarray) -> np.ndarray:
     return _shift(tasks, TASK_XY, anchor(tasks), -1.0)
+
+
+def input_dim(nlp: NLPConfig) -> int:
+    """The width of the networks' input for the objective of ``nlp``: 32, or 34 with the anchor."""
+    return TASK_DIM + (0 if translation_invariant(nlp) else ANCHOR.stop - ANCHOR.start)
+
+
+def encoder_input(tasks: np.ndarray, nlp: NLPConfig) -> np.ndarray:
+    """``(n, 32) -> (n, input_dim(nlp))``: the relative tasks, and the anchor where the objective of
+    ``nlp`` depends on where in the world the mission is (:func:`jaxho.cost.translation_invariant`)."""
+    rel = tasks_to_relative(tasks)
+    return rel if translation_invariant(nlp) else np.concatenate([rel, anchor(tasks)], axis=-1)
 
 
 def tasks_from_relative(tasks_rel: np.ndarray, a: np.ndarray) -> np.ndarray:

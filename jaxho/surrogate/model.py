@@ -18,6 +18,7 @@ from flax import nnx
 from ..config import Config
 from ..runtime import resolve_matmul
 from ..states import TASK_DIM, UAV_Y, UGV_Y
+from .features import input_dim
 
 #: per robot, the target columns its network predicts (:data:`~jaxho.states.UAV_Y`, :data:`~jaxho.states.UGV_Y`)
 ROBOTS: dict[str, np.ndarray] = {"uav": UAV_Y, "ugv": UGV_Y}
@@ -54,13 +55,14 @@ class MLP(nnx.Module):
 
 
 class SubNet(nnx.Module):
-    """Encoder-decoder LSTM for one robot: ``tau (B, 32) -> y_hat (B, N, d_out)``."""
+    """Encoder-decoder LSTM for one robot: ``tau (B, d_in) -> y_hat (B, N, d_out)``; ``d_in`` is the
+    task's 32 entries, or 34 with the anchor (:func:`~jaxho.surrogate.features.input_dim`)."""
 
     def __init__(self, d_out: int, hidden: int = 256, layers: int = 2, encoder_hidden: int = 256, *,
-                 rngs: nnx.Rngs):
+                 rngs: nnx.Rngs, d_in: int = TASK_DIM):
         self.d_out, self.hidden, self.layers = d_out, hidden, layers
-        self.enc_h = MLP(TASK_DIM, encoder_hidden, layers * hidden, rngs=rngs)
-        self.enc_c = MLP(TASK_DIM, encoder_hidden, layers * hidden, rngs=rngs)
+        self.enc_h = MLP(d_in, encoder_hidden, layers * hidden, rngs=rngs)
+        self.enc_c = MLP(d_in, encoder_hidden, layers * hidden, rngs=rngs)
         self.cells = nnx.List([nnx.OptimizedLSTMCell(d_out if i == 0 else hidden, hidden, rngs=rngs) for i in range(layers)])
         self.head = nnx.Linear(hidden, d_out, rngs=rngs)
 
@@ -81,7 +83,7 @@ class SubNet(nnx.Module):
     def __call__(self, tau, in0, teacher, p_tf, key):
         """Decode ``N = teacher.shape[1]`` steps.
 
-        ``tau (B, 32)`` standardised task, ``in0 (B, d_out)`` first input token, ``teacher (B, N, d_out)``
+        ``tau (B, d_in)`` standardised task, ``in0 (B, d_out)`` first input token, ``teacher (B, N, d_out)``
         standardised ground truth (any values when ``p_tf = 0``), ``p_tf`` scalar, ``key`` a PRNG key.
         """
         B, N, _ = teacher.shape
@@ -105,8 +107,8 @@ def abstract_models(cfg: Config, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
 
 
 def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
-    """Freshly initialised networks of ``robots`` with ``[surrogate]``'s sizes; robot ``i`` of
-    :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""
+    """Freshly initialised networks of ``robots`` with ``[surrogate]``'s sizes and the input width the
+    objective of ``cfg.nlp`` needs; robot ``i`` of :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""
     s = cfg.surrogate
-    return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i))
+    return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i), d_in=input_dim(cfg.nlp))
             for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}

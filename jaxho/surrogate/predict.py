@@ -15,10 +15,12 @@ from ..config import Config, config_from_stored, per_robot_reflections, per_robo
 from ..handover import distance_sq
 from ..resources import model_path
 from ..runtime import enable_compilation_cache, resolve_matmul
-from ..states import COLUMNS, D_Y, DT_COL, TASK_DIM, position_rmse, rms
+from ..cost import symmetric_axes
+from ..states import COLUMNS, D_Y, DT_COL, position_rmse, rms
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model, weights_fingerprint
-from .features import Normalizer, anchor, first_token, reflect, reflection_group, split_targets, target_signs, tasks_to_relative
+from .features import (Normalizer, anchor, encoder_input, first_token, input_dim, reflect, reflection_group, split_targets,
+                       target_signs)
 from .fuse import fuse_positions
 from .model import ROBOTS, abstract_models, use_matmul
 
@@ -114,9 +116,10 @@ class Surrogate:
             norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
-        if norm_tau.mean.shape != (TASK_DIM,) or norm_y.mean.shape != (D_Y,):
+        d_in = input_dim(cfg.nlp)
+        if norm_tau.mean.shape != (d_in,) or norm_y.mean.shape != (D_Y,):
             raise CheckpointError(f"{path}: normalisation statistics have shapes {norm_tau.mean.shape}, "
-                                  f"{norm_y.mean.shape}; expected {(TASK_DIM,)}, {(D_Y,)}")
+                                  f"{norm_y.mean.shape}; expected {(d_in,)}, {(D_Y,)} for its objective")
         models = abstract_models(cfg)
         for r, m in models.items():
             if r not in weights:
@@ -171,7 +174,7 @@ class Surrogate:
                 if axes not in images:
                     images[axes] = reflect(images[axes[:-1]], axis=axes[-1])
             stacked = np.concatenate([images[axes] for axes in group])
-            tau = self.norm_tau(tasks_to_relative(stacked)).astype(np.float32)
+            tau = self.norm_tau(encoder_input(stacked, self.cfg.nlp)).astype(np.float32)
             in0 = first_token(stacked, self.norm_y)[:, cols].astype(np.float32)
             chunk = min(len(stacked), self.cfg.inference.chunk)  # both powers of two (or fewer rows than one chunk)
             o = np.concatenate([np.asarray(self._run(r, self._states[r], tau[i:i + chunk], in0[i:i + chunk], matmul))
@@ -192,8 +195,17 @@ class Surrogate:
         """``predict``'s ``reflections`` -> ``{robot: axes}``."""
         if isinstance(reflections, str):
             raise ValueError(f"reflections must be a sequence of axis names, got the string {reflections!r}")
-        return self._per_network(reflections, self.cfg.inference.reflections, "reflections",
-                                 lambda v: per_robot_reflections(v, "predict"))
+        allowed = symmetric_axes(self.cfg.nlp)
+        # the configured images (a runtime default) are those of the objective's symmetries; asked for, another is an error
+        conf = tuple((r, tuple(a for a in axes if a in allowed)) for r, axes in self.cfg.inference.reflections)
+        out = self._per_network(reflections, conf, "reflections", lambda v: per_robot_reflections(v, "predict"))
+        for r, axes in out.items():
+            bad = [a for a in axes if a not in allowed]
+            if bad:
+                raise ValueError(f"the {r} network cannot average mirror images {bad}: the objective this model was "
+                                 f"trained for weights the UAV's position along them (nlp.state_weight), so a "
+                                 f"reflected optimum is no optimum of the reflected task; symmetric axes: {list(allowed)}")
+        return out
 
     @staticmethod
     def _per_network(value, conf: tuple, what: str, parse) -> dict:

@@ -22,11 +22,13 @@ import numpy as np
 import optax
 from flax import nnx
 
-from ..config import Config, TrainingConfig, config_from_stored
+from ..config import REFLECTION_AXES, Config, NLPConfig, TrainingConfig, config_from_stored
+from ..cost import objective, symmetric_axes
+from ..errors import ConfigError
 from ..data.store import StoreError
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import Normalizer, anchor, first_token, make_targets, mirror_y, tasks_to_relative
+from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y
 from .model import ROBOTS, SubNet, build_models
 
 # ------------------------------------------------------------------ small parts
@@ -106,7 +108,7 @@ def evaluate(model, tau, in0, y, w, pos_std):
 class Prepared:
     """Standardised inputs and targets of one split."""
 
-    tau: np.ndarray  # (n, 32) float32
+    tau: np.ndarray  # (n, 32) float32, (n, 34) with the anchor (features.input_dim)
     y: np.ndarray  # (n, N, 17) float32
     in0: np.ndarray  # (n, 17) float32: the standardised start state with dt = 0
     g: np.ndarray  # (n,) expert handover index
@@ -115,15 +117,15 @@ class Prepared:
         return len(self.g)
 
 
-def fit_normalizers(tasks, x_uav, x_ugv, dt, floor: float) -> tuple[Normalizer, Normalizer]:
+def fit_normalizers(tasks, x_uav, x_ugv, dt, floor: float, nlp: NLPConfig) -> tuple[Normalizer, Normalizer]:
     a = anchor(tasks)
-    return Normalizer.fit(tasks_to_relative(tasks), floor), Normalizer.fit(make_targets(x_uav, x_ugv, dt, a), floor)
+    return Normalizer.fit(encoder_input(tasks, nlp), floor), Normalizer.fit(make_targets(x_uav, x_ugv, dt, a), floor)
 
 
-def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer) -> Prepared:
+def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer, nlp: NLPConfig) -> Prepared:
     a = anchor(tasks)
     return Prepared(
-        tau=norm_tau(tasks_to_relative(tasks)).astype(np.float32),
+        tau=norm_tau(encoder_input(tasks, nlp)).astype(np.float32),
         y=norm_y(make_targets(x_uav, x_ugv, dt, a)).astype(np.float32),
         in0=first_token(tasks, norm_y).astype(np.float32),
         g=np.asarray(g, dtype=np.int64),
@@ -181,13 +183,22 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     if unknown:
         raise ValueError(f"unknown robots {sorted(unknown)}; choose from {list(ROBOTS)}")
     t = cfg.training
+    broken = sorted(set(REFLECTION_AXES) - set(symmetric_axes(cfg.nlp)))
+    if t.mirror_y and "y" in broken:
+        raise ConfigError("[training] mirror_y = true, but the objective weights the UAV's y position "
+                          f"(nlp.state_weight[1] = {cfg.nlp.state_weight[1]}), so a mirrored optimum is no optimum "
+                          "of the mirrored task: set mirror_y = false (configs/paper-literal.toml does)")
+    if objective(ds.config.nlp) != objective(cfg.nlp):
+        raise ConfigError(f"{data}: the store's optima are of another objective than this training run's "
+                          "(nlp.w_time, w_kappa, w_state, state_weight): a model trained on them would claim the wrong one; "
+                          "train with the store's own config (the default when --config is left out)")
     sp = ds.split()
     tr, va = sp["train"], sp["val"]
     if len(tr) == 0 or len(va) == 0:
         raise StoreError(f"{data}: need at least one training and one validation mission, have {len(tr)} and {len(va)}")
     start = _initial(init, cfg) if init is not None else None
     if start is None:
-        norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor)
+        norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor, cfg.nlp)
     else:
         norm_tau, norm_y = start["norm_tau"], start["norm_y"]
 
@@ -197,7 +208,7 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
             mt, ma, mg = mirror_y(tasks, xa, xg)
             tasks, xa, xg = np.concatenate([tasks, mt]), np.concatenate([xa, ma]), np.concatenate([xg, mg])
             dt, g = np.concatenate([dt, dt]), np.concatenate([g, g])
-        return prepare(tasks, xa, xg, dt, g, norm_tau, norm_y)
+        return prepare(tasks, xa, xg, dt, g, norm_tau, norm_y, cfg.nlp)
 
     train_d, val_d = part(tr, t.mirror_y), part(va)
     fingerprint = ds.fingerprint()
@@ -249,12 +260,15 @@ def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
     path = model_path(init)
     weights, meta = load_model(path)
     try:
-        theirs = config_from_stored(meta["config"], source=f"{path}/meta.json").surrogate
+        stored = config_from_stored(meta["config"], source=f"{path}/meta.json")
+        theirs = stored.surrogate
         norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
     if theirs != cfg.surrogate:
         raise CheckpointError(f"{path} has other [surrogate] settings than this training run; it cannot start it")
+    if objective(stored.nlp) != objective(cfg.nlp):
+        raise CheckpointError(f"{path} was trained for another objective than this training run's; it cannot start it")
     missing = set(ROBOTS) - set(weights)
     if missing:
         raise CheckpointError(f"{path}: weights of the {sorted(missing)} network(s) are missing")
