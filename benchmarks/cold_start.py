@@ -132,7 +132,8 @@ def main() -> None:
                ]), "", f"- per-iteration ratio Callback / translated: {C['ms_per_iter'] / R['ms_per_iter']:.1f}x"]
     fails = [(i, r["status"]) for i, r in enumerate(ours) if not r["success"]]
     md += ["", f"- jaxho failures: {fails if fails else 'none'}"]
-    write(args.name, "\n".join(md), {"args": vars(args), "within_1pct": float(within), "max_defect": worst_defect, "jaxho": S, "handwritten": H, "per_task_ratio_median":
+    write(args.name, "\n".join(md), {"args": vars(args), "within_1pct": float(within), "max_defect": worst_defect,
+                                      "jaxho": S, "handwritten": H, "per_task_ratio_median":
                                         per_task, "ours": ours, "theirs": theirs,
                                         "callback": cb_rows, "callback_translated": cb_ref,
                                         "build": {"jaxho": planner.build_time, "handwritten": hand_build,

@@ -1,69 +1,28 @@
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
-import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
+from killrun import frequent_commit_config, kill_mid_run_then_resume
 
 from jaxho import reference as ref
-from jaxho.config import DEFAULT_CONFIG, config_from_dict
 from jaxho.data import Store, StoreError, generate, load, solve_attempt
 from jaxho.tasks import sample_task
 
 SEED, N = 3, 12
 
 
-def _test_config(tmp: Path) -> tuple[Path, object]:
-    raw = tomllib.loads(DEFAULT_CONFIG.read_text())
-    raw["data"].update({"commit_every": 2, "commit_seconds": 0.2, "chunk": 8})
-    path = tmp / "cfg.toml"
-    lines = []
-
-    def table(name, vals):
-        lines.append(f"[{name}]")
-        lines.extend(f"{k} = {json.dumps(v)}" for k, v in vals.items() if not isinstance(v, dict))
-        for k, v in vals.items():
-            if isinstance(v, dict):
-                table(f"{name}.{k}", v)
-
-    for section, vals in raw.items():
-        table(section, vals)
-    path.write_text("\n".join(lines) + "\n")
-    return path, config_from_dict(raw)
-
-
 @pytest.fixture(scope="module")
 def killed_and_resumed(tmp_path_factory):
     """Generate N missions with 2 workers, SIGKILL the process group mid-run, then resume."""
     tmp = tmp_path_factory.mktemp("gen")
-    cfg_path, cfg = _test_config(tmp)
+    cfg_path, cfg = frequent_commit_config(tmp)
     out = tmp / "store"
     cmd = [sys.executable, "-m", "jaxho.cli", "generate", "--n", str(N), "--seed", str(SEED), "--workers", "2",
            "--out", str(out), "--config", str(cfg_path)]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    committed_at_kill = 0
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-        try:
-            st = Store.open(out)
-            committed_at_kill = st.committed
-        except StoreError:
-            continue
-        if committed_at_kill >= 4:
-            break
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    time.sleep(0.5)
-    before = Store.open(out)
+    before, _ = kill_mid_run_then_resume(cmd, out, wait=240)
     state = {"committed": before.committed, "successes": before.successes}
-    rc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
-    assert rc.returncode == 0, rc.stderr[-2000:]
     return out, cfg, cfg_path, state
 
 

@@ -1,14 +1,11 @@
 """``jaxho relabel``: self-consistent labels (docs/formulation.md §3.4)."""
 
-import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-from test_data import _test_config
+from killrun import frequent_commit_config, kill_mid_run_then_resume
 
 import jaxho
 from jaxho.cost import cost_dict
@@ -23,26 +20,12 @@ pytestmark = pytest.mark.slow
 def relabelled(tmp_path_factory, small_store):
     """``jaxho relabel`` of the small store with the shipped model, 2 workers, SIGKILLed mid-run, then resumed."""
     tmp = tmp_path_factory.mktemp("relabel")
-    cfg_path, cfg = _test_config(tmp)  # commits every 2 attempts
+    cfg_path, cfg = frequent_commit_config(tmp)  # commits every 2 attempts
     out = tmp / "relabelled"
     cmd = [sys.executable, "-m", "jaxho.cli", "relabel", "--data", str(small_store), "--out", str(out),
            "--workers", "2", "--config", str(cfg_path)]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    at_kill, deadline = 0, time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-        try:
-            at_kill = Store.open(out).committed
-        except StoreError:
-            continue
-        if at_kill >= 4:
-            break
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    time.sleep(0.5)
-    at_kill = Store.open(out).committed
-    rc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert rc.returncode == 0, rc.stderr[-2000:]
+    before, rc = kill_mid_run_then_resume(cmd, out)
+    at_kill = before.committed
     return out, cfg, cfg_path, at_kill, rc.stdout
 
 

@@ -12,15 +12,14 @@ import numpy as np
 from flax import nnx
 
 from ..config import Config, config_from_stored, per_robot_reflections, per_robot_weights
+from ..cost import symmetric_axes
 from ..handover import distance_sq
 from ..resources import model_path
 from ..runtime import enable_compilation_cache, resolve_matmul
-from ..cost import symmetric_axes
 from ..states import COLUMNS, D_Y, DT_COL, position_rmse, rms
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model, weights_fingerprint
-from .features import (Normalizer, anchor, encoder_input, first_token, input_dim, reflect, reflection_group, split_targets,
-                       target_signs)
+from .features import Normalizer, anchor, encoder_input, first_token, input_dim, reflect, reflection_group, split_targets, target_signs
 from .fuse import fuse_positions
 from .model import ROBOTS, abstract_models, use_matmul
 

@@ -24,8 +24,8 @@ from flax import nnx
 
 from ..config import REFLECTION_AXES, Config, NLPConfig, TrainingConfig, config_from_stored
 from ..cost import objective, symmetric_axes
-from ..errors import ConfigError
 from ..data.store import StoreError
+from ..errors import ConfigError
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y
