@@ -1,6 +1,6 @@
 """Surrogate accuracy on the test split, inference time, training time per epoch.
 
-    python benchmarks/surrogate.py --data data/expert [--model models/default] [--write-metrics] [--fuse-scan]
+    python benchmarks/surrogate.py --data data/expert [--model models/default] [--write-metrics] [--fuse-scan] [--name N]
 
 Accuracy: per test mission, position RMSE of each robot, velocity and attitude RMSE, relative
 mission-time error and handover-index error against the expert solutions (median, mean, p90).
@@ -33,6 +33,7 @@ from _common import machine, markdown_table, write
 
 import jaxho  # noqa: E402
 from jaxho.config import per_robot_reflections, per_robot_weights  # noqa: E402
+from jaxho.cost import symmetric_axes  # noqa: E402
 from jaxho.data import load  # noqa: E402
 from jaxho.states import COLUMNS  # noqa: E402
 from jaxho.surrogate import Surrogate, accuracy  # noqa: E402
@@ -82,6 +83,7 @@ def main() -> None:
     ap.add_argument("--write-metrics", action="store_true")
     ap.add_argument("--spread", type=int, default=100, help="test tasks for the optimum-spread study (0: skip)")
     ap.add_argument("--fuse-scan", action="store_true", help="scan [inference] fuse on the validation split")
+    ap.add_argument("--name", default="surrogate", help="result file name under benchmarks/results/")
     args = ap.parse_args()
     sur = Surrogate.load(args.model)
     ds = load(args.data)
@@ -91,8 +93,9 @@ def main() -> None:
     one = jaxho.sample_tasks(1, 999, sur.cfg)
     many = jaxho.sample_tasks(1024, 999, sur.cfg)
     inf = sur.cfg.inference
-    conf = (inf.reflections, inf.matmul)
-    both, alone = per_robot_reflections(["x", "y"]), per_robot_reflections([])
+    sym = list(symmetric_axes(sur.cfg.nlp))  # the mirror images the model's objective has (none for the paper's Q = I)
+    conf = (tuple(sur.reflections.items()), inf.matmul)  # the configured images, cut to those
+    both, alone = per_robot_reflections(sym), per_robot_reflections([])
     fused = inf.fuse
     off = per_robot_weights(0.0)
     conf = (*conf, fused)
@@ -175,7 +178,7 @@ def main() -> None:
             "optimum_spread": spread, "predict_1_s": t1, "predict_1024_s": t1024, "train_time_per_epoch_s": per_epoch,
             "epochs": epochs, "train_time_s": train_time, "test_missions": int(len(te)),
             "dataset_fingerprint": ds.fingerprint()}
-    write("surrogate", "\n".join(md), data)
+    write(args.name, "\n".join(md), data)
     if args.write_metrics:
         path = Path(args.model or jaxho.surrogate.DEFAULT_MODEL) / "metrics.json"
         path.write_text(json.dumps(data, indent=1) + "\n")

@@ -484,6 +484,7 @@ def test_a_literal_model_reads_the_anchor_and_refuses_mirror_images(tiny_cfg, tm
         off = np.max(np.abs(b.x_uav[:, 1:40, :2] - a.x_uav[:, 1:40, :2] - shift))
         assert (off < 1e-5) if follows else (off > 1e-4), off
     literal.predict(tasks)  # the configured images are cut to the objective's symmetries: none
+    assert literal.reflections == {"uav": (), "ugv": ()} and default.reflections == dict(tiny_cfg.inference.reflections)
     with pytest.raises(ValueError, match=r"cannot average mirror images \['y'\].*symmetric axes: \[\]"):
         literal.predict(tasks, reflections={"uav": ["y"]})
     # a model's input width follows its objective: a checkpoint of the other is refused

@@ -137,6 +137,12 @@ class Surrogate:
         relabelling (``jaxho relabel``, docs/formulation.md §3.4); recorded in ``meta.json``."""
         return int(self.meta.get("relabel_round", 0))
 
+    @property
+    def reflections(self) -> dict[str, tuple[str, ...]]:
+        """The mirror images each network averages by default: ``[inference] reflections``, cut to the
+        axes the model's objective is symmetric about (:func:`jaxho.cost.symmetric_axes`)."""
+        return self._reflections(None)
+
     def predict(self, tasks, reflections=None, matmul: str | None = None, fuse=None) -> Prediction:
         """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
 
