@@ -308,6 +308,22 @@ class RelabelConfig:
 
 
 @dataclass(frozen=True)
+class ObstaclesConfig:
+    """Obstacles (docs/formulation.md §2.1, :mod:`jaxho.obstacles`): vertical cylinders, each robot's
+    x-y centre kept ``radius + its own radius`` away (plus ``margin`` in the NLP's rows)."""
+
+    max: int  # obstacle slots of the scene NLP (rows beyond a scene's obstacles are switched off)
+    uav_radius: float  # m
+    ugv_radius: float  # m
+    margin: float  # m added to every inflated radius in the NLP (not in the dense check)
+
+    def __post_init__(self):
+        _need(self.max >= 1, "obstacles", f"max = {self.max} must be >= 1")
+        _need(self.uav_radius >= 0 and self.ugv_radius >= 0 and self.margin >= 0, "obstacles",
+              "uav_radius, ugv_radius and margin must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -322,6 +338,7 @@ class Config:
     benchmark: BenchmarkConfig
     fidelity: FidelityConfig
     relabel: RelabelConfig
+    obstacles: ObstaclesConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -357,7 +374,7 @@ class Config:
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
              "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
-             "fidelity": FidelityConfig, "relabel": RelabelConfig}
+             "fidelity": FidelityConfig, "relabel": RelabelConfig, "obstacles": ObstaclesConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):

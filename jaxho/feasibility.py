@@ -9,6 +9,10 @@ boxes, the handover distance at the handover index, and the start and goal error
 between node ``k+1``'s position and that of the continuous ODE integrated from node ``k`` with ``u_k``
 held over ``dt_k`` (fine RK4); and the distance of the open-loop end (the plan's inputs flown from node
 0) from node ``N``.
+
+:func:`clearance`: how far a plan keeps both robots from a scene's obstacles (docs/formulation.md §2.1),
+densely: each step is flown from its node with its input held (fine RK4, ``fidelity.substeps``
+sub-steps), and every sub-step's x-y position is compared with every obstacle at that time.
 """
 
 from __future__ import annotations
@@ -239,3 +243,100 @@ def fidelity(x_uav, x_ugv, u_uav, u_ugv, dt, cfg: Config | None = None) -> Fidel
                 "u_uav": (ua, (B, N, NU_UAV)), "u_ugv": (ug, (B, N, NU_UGV)), "dt": (dt, (B, N))})
     outs = _fidelity_checker(cfg)(xa, xg, ua, ug, dt)
     return Fidelity(*(np.asarray(o) for o in outs), tolerance=cfg.fidelity.tolerance)
+
+
+# ----------------------------------------------------------------------------- obstacle clearance
+
+@dataclass
+class Clearance:
+    """How far ``B`` plans keep each robot from their obstacles, densely (docs/formulation.md §2.1), in
+    metres: ``uav (B,)``, ``ugv (B,)`` the smallest ``|p(t) - c_j(t)| - radius_j - robot radius`` over
+    every fine sub-step of every step and every obstacle (``inf`` without obstacles; negative = inside),
+    and ``time_uav``, ``time_ugv (B,)`` the mission times where they occur."""
+
+    uav: np.ndarray
+    ugv: np.ndarray
+    time_uav: np.ndarray
+    time_ugv: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.uav)
+
+    @property
+    def worst(self) -> np.ndarray:
+        """``(B,)``: the smaller of the two robots' clearances."""
+        return np.minimum(self.uav, self.ugv)
+
+    def clear(self, tol: float = 0.01) -> np.ndarray:
+        """``(B,)`` bool: neither robot closer than ``tol`` inside an obstacle."""
+        return self.worst >= -tol
+
+
+@lru_cache(maxsize=8)
+def _clearance_checker(cfg: Config):
+    s = cfg.fidelity.substeps
+    pa, pg = COLUMNS["uav"]["position"], COLUMNS["ugv"]["position"]
+    odes = {"uav": lambda x, u: uav_ode(x, u, cfg.uav), "ugv": lambda x, u: ugv_ode(x, u, cfg.ugv)}
+
+    def dense(ode, pos, xs, us, dt):
+        """``(N, s+1, 2)`` x-y positions and ``(N, s+1)`` times: each step flown from its node, u held."""
+        t0 = jnp.concatenate([jnp.zeros(1), jnp.cumsum(dt)[:-1]])
+
+        def step(x, u, h):
+            def sub(x, _):
+                k1 = ode(x, u)
+                k2 = ode(x + 0.5 * h * k1, u)
+                k3 = ode(x + 0.5 * h * k2, u)
+                k4 = ode(x + h * k3, u)
+                x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                return x, x[pos][:2]
+
+            _, path = jax.lax.scan(sub, x, None, length=s)
+            return jnp.concatenate([x[pos][:2][None], path])
+
+        paths = jax.vmap(step)(xs[:-1], us, dt / s)
+        times = t0[:, None] + dt[:, None] * jnp.arange(s + 1)[None] / s
+        return paths, times
+
+    def robot_clearance(paths, times, obs, mask, rho):
+        c = obs[:, None, None, :2] + times[None, :, :, None] * obs[:, None, None, 3:5]  # (m, N, s+1, 2)
+        gap = jnp.linalg.norm(paths[None] - c, axis=-1) - obs[:, 2, None, None] - rho
+        gap = jnp.where(mask[:, None, None], gap, jnp.inf)
+        i = jnp.argmin(gap)
+        return gap.reshape(-1)[i], jnp.broadcast_to(times[None], gap.shape).reshape(-1)[i]
+
+    def one(xa, xg, ua, ug, dt, obs, mask):
+        out = []
+        for robot, pos, xs, us in (("uav", pa, xa, ua), ("ugv", pg, xg, ug)):
+            paths, times = dense(odes[robot], pos, xs, us, dt)
+            rho = cfg.obstacles.uav_radius if robot == "uav" else cfg.obstacles.ugv_radius
+            out.append(robot_clearance(paths, times, obs, mask, rho))
+        return out[0][0], out[1][0], out[0][1], out[1][1]
+
+    return jax.jit(jax.vmap(one))
+
+
+def clearance(x_uav, x_ugv, u_uav, u_ugv, dt, obstacles, mask=None, cfg: Config | None = None) -> Clearance:
+    """The dense obstacle clearance of ``B`` plans at once (one jitted, vmapped call; :class:`Clearance`).
+
+    Plans as for :func:`fidelity`; ``obstacles (B, m, 5)`` rows ``[x, y, radius, vx, vy]``, ``mask (B, m)``
+    which of them are present (default all; plans of different scenes pad to one ``m``). Wrong shapes or
+    non-finite entries raise ``ValueError`` naming the argument.
+    """
+    cfg = cfg or load_config()
+    N = cfg.nlp.horizon
+    xa, xg, ua, ug, dt = (np.asarray(v, dtype=np.float64) for v in (x_uav, x_ugv, u_uav, u_ugv, dt))
+    ob = np.asarray(obstacles, dtype=np.float64)
+    B = len(xa) if xa.ndim else 0
+    m = ob.shape[1] if ob.ndim == 3 else -1
+    mk = np.ones((B, max(m, 0)), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    _validated({"x_uav": (xa, (B, N + 1, UAV_DIM)), "x_ugv": (xg, (B, N + 1, UGV_DIM)),
+                "u_uav": (ua, (B, N, NU_UAV)), "u_ugv": (ug, (B, N, NU_UGV)), "dt": (dt, (B, N)),
+                "obstacles": (ob, (B, max(m, 0), 5))})
+    if mk.shape != (B, m):
+        raise ValueError(f"mask has shape {mk.shape}, expected {(B, m)}")
+    if m == 0:
+        inf = np.full(B, np.inf)
+        return Clearance(inf, inf.copy(), np.full(B, np.nan), np.full(B, np.nan))
+    outs = _clearance_checker(cfg)(xa, xg, ua, ug, dt, ob, mk)
+    return Clearance(*(np.asarray(o) for o in outs))

@@ -44,14 +44,16 @@ class Guess:
     lam_g0: np.ndarray | None = None
     init_time: float = 0.0
 
-    def check(self, layout: Layout) -> Guess:
+    def check(self, layout: Layout, n_g: int | None = None) -> Guess:
+        """This guess, if its sizes are ``layout``'s (``n_g``: the rows of the NLP it starts, if not
+        ``layout.n_g``) and ``w0`` is finite; else ``ValueError`` naming the problem."""
         w0 = np.asarray(self.w0, dtype=np.float64).reshape(-1)
         if w0.size != layout.n_w:
             raise ValueError(f"guess has {w0.size} entries, the NLP has {layout.n_w}")
         if not np.all(np.isfinite(w0)):
             bad = int(np.flatnonzero(~np.isfinite(w0))[0])
             raise ValueError(f"guess entry {bad} is not finite")
-        for name, lam, n in (("lam_x0", self.lam_x0, layout.n_w), ("lam_g0", self.lam_g0, layout.n_g)):
+        for name, lam, n in (("lam_x0", self.lam_x0, layout.n_w), ("lam_g0", self.lam_g0, n_g or layout.n_g)):
             if lam is not None and np.asarray(lam).size != n:
                 raise ValueError(f"{name} has {np.asarray(lam).size} entries, expected {n}")
         return self

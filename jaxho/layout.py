@@ -6,8 +6,9 @@ Decision vector, stage by stage, each stage's states first and then its controls
     w_N = [x_uav,N (12), x_ugv,N (4), kappa_N]
 
 Constraint vector, per stage ``k < N``: the 17 gap constraints ``[uav (12), ugv (4), kappa (1)]``,
-then the complementarity. The NLP builder, the guesses, the solutions and the dataset all pack and
-unpack through :class:`Layout`.
+then the complementarity; then the start/goal equalities, if any; then, in a scene NLP, the node-time
+and obstacle rows. The NLP builder, the guesses, the solutions and the dataset all pack and unpack
+through :class:`Layout`.
 """
 
 from __future__ import annotations
@@ -57,14 +58,36 @@ class Layout:
 
     N: int
     equalities: bool = False  # start/goal as TASK_DIM (32) equality rows after the stage constraints
+    obstacles: int = 0  # obstacles of a scene NLP: node times join w, their rows and the obstacle rows come last
 
     @property
-    def n_w(self) -> int:
+    def n_w_base(self) -> int:
+        """The stages' variables: all of ``w`` except a scene NLP's node times."""
         return self.N * STAGE + STATE_BLOCK
 
     @property
-    def n_g(self) -> int:
+    def n_w(self) -> int:
+        return self.n_w_base + (self.N + 1 if self.obstacles else 0)
+
+    def time_index(self) -> np.ndarray:
+        """A scene NLP's node times ``t_0..t_N`` (the last ``N + 1`` entries of ``w``)."""
+        if not self.obstacles:
+            raise KeyError("only a scene NLP (obstacles > 0) has node-time variables")
+        return np.arange(self.n_w_base, self.n_w)
+
+    @property
+    def n_g_base(self) -> int:
+        """The obstacle-free NLP's rows: stages, then the start/goal equalities if any."""
         return self.N * CONSTRAINTS_PER_STAGE + (TASK_DIM if self.equalities else 0)
+
+    @property
+    def n_obstacle_rows(self) -> int:
+        return self.obstacles * 2 * 2 * 2 * self.N  # two robots, two ends of 2N segments (jaxho.obstacles)
+
+    @property
+    def n_g(self) -> int:
+        """All rows; a scene NLP adds ``N`` node-time rows ``t_k+1 - t_k - dt_k = 0``, then the obstacle rows."""
+        return self.n_g_base + ((self.N + self.n_obstacle_rows) if self.obstacles else 0)
 
     def shape(self, name: str) -> tuple[int, ...]:
         width, extra = FIELDS[name]
@@ -81,8 +104,9 @@ class Layout:
         return idx[:, 0] if name in SCALAR_FIELDS else idx
 
     def pack(self, fields: Mapping[str, np.ndarray], fill: float = np.nan) -> np.ndarray:
-        """Flat ``w`` from named arrays; missing fields are ``fill`` (NaN shows what was forgotten)."""
-        w = np.full(self.n_w, fill, dtype=np.float64)
+        """Flat stage variables ``w`` (``n_w_base`` entries) from named arrays; missing fields are ``fill``
+        (NaN shows what was forgotten)."""
+        w = np.full(self.n_w_base, fill, dtype=np.float64)
         for name, value in fields.items():
             value = np.asarray(value, dtype=np.float64)
             if value.shape != self.shape(name):
@@ -93,7 +117,7 @@ class Layout:
     def unpack(self, w: np.ndarray) -> dict[str, np.ndarray]:
         """Named arrays from a flat ``w`` (copies)."""
         w = np.asarray(w, dtype=np.float64).reshape(-1)
-        if w.size != self.n_w:
+        if w.size not in (self.n_w, self.n_w_base):
             raise ValueError(f"decision vector has {w.size} entries, expected {self.n_w}")
         return {name: w[self.index(name)].copy() for name in FIELDS}
 

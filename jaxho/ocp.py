@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from . import cost, dynamics, handover
+from . import obstacles as obstacle_rows
 from .casadi_bridge import JaxCallback, to_casadi
 from .config import Config
 from .layout import NU_UAV, NU_UGV, NX_UAV, NX_UGV, Layout, symbolic
@@ -76,14 +77,19 @@ def _dynamics_callback(cfg: Config) -> JaxCallback:
                        cfg.nlp.horizon)
 
 
-def build_nlp(cfg: Config, backend: str = "translate") -> NLP:
-    """Variables, constraints and cost of docs/formulation.md §2, in the layout of :mod:`jaxho.layout`."""
+def build_nlp(cfg: Config, backend: str = "translate", obstacles: int = 0) -> NLP:
+    """Variables, constraints and cost of docs/formulation.md §2, in the layout of :mod:`jaxho.layout`.
+
+    ``obstacles = m > 0`` builds the scene NLP of ``m`` obstacles (§2.1): ``p`` is the task followed by
+    ``m`` rows ``[x, y, radius, vx, vy]``; the node times ``t_0..t_N`` join ``w`` (after the stages) with
+    the rows ``t_k+1 - t_k - dt_k = 0``, and :func:`jaxho.obstacles.scene_rows` (``>= 0``) come last.
+    """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     N = cfg.nlp.horizon
-    layout = Layout(N, equalities=cfg.nlp.boundary == "equalities")
+    layout = Layout(N, equalities=cfg.nlp.boundary == "equalities", obstacles=obstacles)
     Sym = ca.SX if backend == "translate" else ca.MX
-    w, p = Sym.sym("w", layout.n_w), Sym.sym("p", TASK_DIM)
+    w, p = Sym.sym("w", layout.n_w), Sym.sym("p", TASK_DIM + obstacle_rows.WIDTH * obstacles)
     F = stage_functions(cfg)
     keep: list = []
 
@@ -117,6 +123,16 @@ def build_nlp(cfg: Config, backend: str = "translate") -> NLP:
         g = ca.vertcat(g, g_bc)
         lbg = np.concatenate([lbg, np.zeros(TASK_DIM)])
         ubg = np.concatenate([ubg, np.zeros(TASK_DIM)])
+    if obstacles:  # node times as variables keep every obstacle row local (a sum of steps would couple them all)
+        t = w[layout.time_index().tolist()]
+        rows = to_casadi(lambda xa, xg, t, dt, ob: obstacle_rows.scene_rows(xa, xg, t, dt, ob, cfg),
+                         [np.zeros((N + 1, NX_UAV)), np.zeros((N + 1, NX_UGV)), np.zeros(N + 1), np.zeros(N),
+                          np.zeros((obstacles, obstacle_rows.WIDTH))],
+                         "obstacle_rows", ["x_uav", "x_ugv", "t", "dt", "obstacles"], ["rows"])
+        ob = ca.reshape(p[TASK_DIM:], obstacle_rows.WIDTH, obstacles).T  # row-major (m, 5) from the flat parameter
+        g = ca.vertcat(g, t[1:] - t[:-1] - dt, rows(xa, xg, t, dt, ob))
+        lbg = np.concatenate([lbg, np.zeros(N + layout.n_obstacle_rows)])
+        ubg = np.concatenate([ubg, np.zeros(N), np.full(layout.n_obstacle_rows, np.inf)])
     f = ca.sum1(F["cost"](xa, ka, dt))
     assert g.size1() == layout.n_g, (g.size1(), layout.n_g)
     return NLP(layout, cfg, backend, w, p, f, g, lbg, ubg, keep)
@@ -155,4 +171,9 @@ def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout) -> tuple[np.n
             arrs["x_uav"][0] = task[SLICES["uav_start"]]
             arrs["x_ugv"][N] = task[SLICES["ugv_goal"]]
             arrs["x_uav"][N] = task[SLICES["uav_goal"]]
-    return layout.pack(lo), layout.pack(hi)
+    lbw, ubw = layout.pack(lo), layout.pack(hi)
+    if layout.obstacles:  # a scene NLP's node times: t_0 = 0, then within the horizon's longest mission
+        t_lo, t_hi = np.zeros(N + 1), np.full(N + 1, N * nlp.dt_max)
+        t_hi[0] = 0.0
+        lbw, ubw = np.concatenate([lbw, t_lo]), np.concatenate([ubw, t_hi])
+    return lbw, ubw

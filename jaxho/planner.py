@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -57,6 +58,7 @@ class Solution:
     lam_g: np.ndarray
     init_source: str = "cold"
     info: dict[str, Any] = field(default_factory=dict)
+    obstacles: np.ndarray | None = None  # (m, 5) rows [x, y, radius, vx, vy] of a scene solve (jaxho.obstacles)
     cfg: Config | None = field(default=None, repr=False, compare=False)  # the planner's (default: configs/default.toml)
     _fidelity: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -89,6 +91,21 @@ class Solution:
             self._fidelity = (key, value)
         return self._fidelity[1]
 
+    @property
+    def clearance(self):
+        """The plan's dense obstacle clearance (:func:`jaxho.feasibility.clearance`, one plan): ``None``
+        for an obstacle-free solve, NaN for one without finite values. ``clearance.worst[0]`` is the
+        smaller robot clearance in metres (negative = inside an obstacle)."""
+        if self.obstacles is None:
+            return None
+        from .feasibility import Clearance, clearance
+
+        arrays = tuple(np.asarray(a, dtype=np.float64) for a in (self.x_uav, self.x_ugv, self.u_uav, self.u_ugv, self.dt))
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            nan = np.full(1, np.nan)
+            return Clearance(nan, nan.copy(), nan.copy(), nan.copy())
+        return clearance(*(a[None] for a in arrays), self.obstacles[None], cfg=self.cfg or load_config())
+
     def as_guess(self, with_duals: bool = False) -> Guess:
         """This solution as a start for another solve (primal, or primal-dual)."""
         return Guess(self.w.copy(), source="solution",
@@ -101,6 +118,20 @@ class Solution:
                 f"init={self.init_time:.3f}s  cost: time={c['time']:.3f} kappa={c['kappa']:.3f} "
                 f"state={c['state']:.3f} total={c['total']:.3f}  mission={self.mission_time:.2f}s  "
                 f"handover k={self.handover_index}\nfidelity: {self.fidelity.summary()}")
+
+
+def _fit_duals(guess: Guess, layout: Layout, max_obstacles: int) -> Guess:
+    """A guess's constraint multipliers fitted to ``layout``'s rows. A scene NLP's own rows come after the
+    obstacle-free NLP's, so a guess from another scene (any obstacle count up to ``max_obstacles``, or
+    none) keeps those and starts the rest at 0; any other size is left for :meth:`Guess.check` to refuse."""
+    if guess.lam_g0 is None:
+        return guess
+    lam = np.asarray(guess.lam_g0, dtype=np.float64).reshape(-1)
+    base = layout.n_g_base
+    sizes = {dataclasses.replace(layout, obstacles=m).n_g for m in range(max_obstacles + 1)}
+    if lam.size != layout.n_g and lam.size in sizes:
+        lam = np.concatenate([lam[:base], np.zeros(layout.n_g - base)])
+    return dataclasses.replace(guess, lam_g0=lam)
 
 
 def _prefixed(options: Mapping[str, Any]) -> dict[str, Any]:
@@ -129,16 +160,31 @@ class HandoverPlanner:
         self.options = opts
         self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
         self._solvers: dict[str, Any] = {"cold": self.solver}
+        self.backend = backend
+        self._scenes: dict[int, NLP] = {}  # scene NLPs by obstacle count, built on first use
         if backend == "callback":
             self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
 
-    def solver_for(self, preset: str):
-        """The IPOPT solver with the warm-start preset ``preset`` laid over the cold options (built once)."""
-        if preset not in self._solvers:
+    def solver_for(self, preset: str, obstacles: int = 0):
+        """The IPOPT solver with the warm-start preset ``preset`` laid over the cold options (built once);
+        ``obstacles = m > 0``: that of the scene NLP of ``m`` obstacles (:meth:`scene_nlp`)."""
+        key = preset if not obstacles else (preset, obstacles)
+        if key not in self._solvers:
+            nlp = self.scene_nlp(obstacles) if obstacles else self.nlp
             extra = _prefixed(self.cfg.warm.options(preset))
-            self._solvers[preset] = ca.nlpsol(f"handover_{preset}", "ipopt", self.nlp.problem(), {**self.options, **extra})
-        return self._solvers[preset]
+            name = f"handover_{preset}" + (f"_{obstacles}obstacles" if obstacles else "")
+            self._solvers[key] = ca.nlpsol(name, "ipopt", nlp.problem(), {**self.options, **extra})
+        return self._solvers[key]
+
+    def scene_nlp(self, m: int) -> NLP:
+        """The NLP of a scene with ``1 <= m <= obstacles.max`` obstacles (docs/formulation.md §2.1),
+        built on first use (seconds) and reused for every scene of that many: the obstacles are parameters."""
+        if not 1 <= m <= self.cfg.obstacles.max:
+            raise ValueError(f"a scene NLP has 1 to obstacles.max = {self.cfg.obstacles.max} obstacles, got {m}")
+        if m not in self._scenes:
+            self._scenes[m] = build_nlp(self.cfg, self.backend, obstacles=m)
+        return self._scenes[m]
 
     def preset_for(self, guess: Guess) -> str:
         """``"cold"`` for the cold start, else ``warm.dual_preset`` or ``warm.preset`` by whether the
@@ -213,8 +259,13 @@ class HandoverPlanner:
             raise ConfigError(f"the surrogate{f' at {where}' if where else ''} was trained for another objective "
                               f"({differ}); load the model trained for this planner's objective")
 
-    def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None) -> Solution:
+    def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).
+
+        ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
+        :func:`jaxho.obstacles.validate_obstacles` says what is refused), solved in the scene NLP, which
+        has ``obstacles.max`` slots; ``None`` is the obstacle-free NLP, unchanged. The start (cold or
+        warm) does not see the obstacles.
 
         A warm start uses the IPOPT options of its preset (:meth:`preset_for`; ``"cold"`` = the
         cold start's own options, the paper's comparison), recorded in ``info["preset"]``; ``preset``
@@ -225,14 +276,18 @@ class HandoverPlanner:
         failed solve returns ``success=False`` with IPOPT's status.
         """
         task = validate_task(task, self.cfg)
-        guess = self.guess(task, init).check(self.layout)
+        if obstacles is not None:
+            from .obstacles import validate_obstacles
+
+            obstacles = validate_obstacles(obstacles, task, self.cfg)
+        guess = self.guess(task, init)
         if preset is not None:
             self.cfg.warm.options(preset)  # a KeyError naming the known presets
         chosen = preset if preset is not None and guess.source != "cold" else self.preset_for(guess)
-        sol = self._solve(task, guess, chosen)
+        sol = self._solve(task, guess, chosen, obstacles)
         fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
         if not sol.success and fallback and guess.source != "cold":
-            cold = self._solve(task, self.cold_start(task), "cold")
+            cold = self._solve(task, self.cold_start(task), "cold", obstacles)
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
             cold.iterations += sol.iterations
@@ -242,14 +297,24 @@ class HandoverPlanner:
             return cold
         return sol
 
-    def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold") -> Solution:
-        solver = self.solver_for(preset)
-        lbw, ubw = variable_bounds(task, self.cfg, self.layout)
-        args = dict(x0=guess.w0, p=task, lbx=lbw, ubx=ubw, lbg=self.nlp.lbg, ubg=self.nlp.ubg)
-        if guess.lam_x0 is not None:
-            args["lam_x0"] = guess.lam_x0
-        if guess.lam_g0 is not None:
-            args["lam_g0"] = guess.lam_g0
+    def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None) -> Solution:
+        m = 0 if obstacles is None else len(obstacles)  # no obstacles: the obstacle-free NLP itself
+        nlp = self.scene_nlp(m) if m else self.nlp
+        solver = self.solver_for(preset, m)
+        lbw, ubw = variable_bounds(task, self.cfg, nlp.layout)
+        guess = _fit_duals(guess, nlp.layout, self.cfg.obstacles.max).check(self.layout, n_g=nlp.layout.n_g)
+        w0, lam_x0, lam_g0, p = guess.w0, guess.lam_x0, guess.lam_g0, task
+        if m:  # the node times follow from the guess's steps (their bounds' multipliers start at 0)
+            from .obstacles import node_times
+
+            w0 = np.concatenate([w0, node_times(self.layout.unpack(w0)["dt"])])
+            lam_x0 = None if lam_x0 is None else np.concatenate([lam_x0, np.zeros(self.layout.N + 1)])
+            p = np.concatenate([task, obstacles.ravel()])
+        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
         t0 = time.perf_counter()
         try:
             res = solver(**args)
@@ -262,11 +327,13 @@ class HandoverPlanner:
         iterations = int(stats.get("iter_count", 0) or 0)
         if res is None:
             w = np.full(self.layout.n_w, np.nan)
-            lam_x, lam_g = np.full(self.layout.n_w, np.nan), np.full(self.layout.n_g, np.nan)
+            lam_x, lam_g = np.full(self.layout.n_w, np.nan), np.full(nlp.layout.n_g, np.nan)
         else:
-            w = np.asarray(res["x"]).ravel()
-            lam_x, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
+            n = self.layout.n_w  # a scene's node times are the sums of its steps: dropped
+            w = np.asarray(res["x"]).ravel()[:n]
+            lam_x, lam_g = np.asarray(res["lam_x"]).ravel()[:n], np.asarray(res["lam_g"]).ravel()
         sol = self._solution(task, w, lam_x, lam_g, status, iterations, solve_time, guess)
+        sol.obstacles = None if obstacles is None else obstacles.copy()
         sol.info["preset"] = preset
         if res is not None:  # how far the solver went: the start's positions to the solution's (m, position RMSE)
             start = self.layout.unpack(guess.w0)

@@ -1,0 +1,172 @@
+"""Obstacles in the NLP (docs/formulation.md §2.1): input checks, the row geometry, the dense clearance, a scene solve."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from jaxho import obstacles as ob
+from jaxho import reference as ref
+from jaxho.feasibility import check, clearance
+from jaxho.ocp import build_nlp, variable_bounds
+from jaxho.tasks import sample_tasks
+
+
+@pytest.fixture(scope="module")
+def task(cfg):
+    return sample_tasks(1, 77, cfg)[0]
+
+
+@pytest.mark.parametrize("rows, message", [
+    (np.zeros((2, 4)), r"shape \(m, 5\)"),
+    (np.tile([[-1.5, -1.5, 0.2, 0, 0]], (5, 1)), "5 obstacle rows, more than obstacles.max = 4"),
+    ([[-1.9, -1.9, 0.05, 0, 0], [2.0, np.nan, 0.2, 0, 0]], r"obstacles\[1\]\.y is nan"),
+    ([[1.0, 1.0, 0.2, np.inf, 0]], r"obstacles\[0\]\.vx is inf"),
+    ([[1.0, 1.0, 0.0, 0, 0]], r"obstacles\[0\]\.radius is 0: it must be > 0"),
+    ([[1.0, 1.0, -0.3, 0, 0]], r"obstacles\[0\]\.radius is -0.3"),
+])
+def test_bad_obstacle_rows_are_refused_naming_row_and_field(cfg, task, rows, message):
+    with pytest.raises(ob.ObstacleError, match=message):
+        ob.validate_obstacles(rows, task, cfg)
+
+
+@pytest.mark.parametrize("where, robot", [("start", "uav"), ("start", "ugv"), ("goal", "uav"), ("goal", "ugv")])
+def test_an_obstacle_holding_a_start_or_a_standing_one_holding_a_goal_is_refused(cfg, task, where, robot):
+    from jaxho.tasks import SLICES
+
+    p = task[SLICES[f"{robot}_{where}"]][:2]
+    inside = [[p[0] + 0.05, p[1], 0.05, 0.0, 0.0]]  # 5 cm from the centre, inflated radius 0.05 + rho
+    with pytest.raises(ob.ObstacleError, match=rf"holds the {robot.upper()}'s {where}"):
+        ob.validate_obstacles(inside, task, cfg)
+    if where == "goal":  # a moving obstacle may cross a goal: the robot waits
+        moving = [[*inside[0][:3], 0.3, 0.0]]
+        assert ob.validate_obstacles(moving, task, cfg).shape == (1, 5)
+
+
+def test_both_ends_clear_by_the_chord_rule_keep_the_whole_segment_clear():
+    """The row |q - c|^2 - R^2 - L^2/4 >= 0 at both ends of a segment of relative length L: every point
+    of the chord is at least R from the centre (checked by sampling 201 points of each of 4000 segments)."""
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(-2, 2, (4000, 2)), rng.uniform(-2, 2, (4000, 2))
+    R = rng.uniform(0.2, 1.0, 4000)
+    L2 = np.sum((b - a) ** 2, axis=1)
+    ok = (np.sum(a ** 2, axis=1) - R ** 2 - L2 / 4 >= 0) & (np.sum(b ** 2, axis=1) - R ** 2 - L2 / 4 >= 0)
+    s = np.linspace(0, 1, 201)[None, :, None]
+    dmin = np.min(np.linalg.norm(a[:, None] + s * (b - a)[:, None], axis=-1), axis=1)
+    assert ok.sum() > 1000 and np.all(dmin[ok] >= R[ok] - 1e-12)
+    assert np.any(dmin[~ok] < R[~ok])  # and the rule is not vacuous: segments it refuses do cut the circle
+
+
+def test_the_half_time_sample_is_the_ugv_path_at_half_time(cfg):
+    """The UGV's acceleration is constant over a step, so its continuous path is the quadratic the
+    samples assume: the half-time sample equals the ODE integrated over dt/2 (hand-written RK2, 1000
+    sub-steps; RK2 is exact for a constant acceleration)."""
+    x0 = np.array([1.0, 2.0, 0.4, -0.3])
+    u, dt = np.array([8.0, 0.7]), 0.45
+    x1 = ref.ugv_rk2_np(x0, u, dt, cfg, substeps=1)
+    half = ref.ugv_rk2_np(x0, u, dt / 2, cfg, substeps=1000)
+    p = np.stack([x0[:2], x1[:2]])
+    v = np.stack([x0[2:], x1[2:]])
+    pts, ts = ob.sample_points(p, v, np.array([0.0, dt]), np.array([dt]))
+    np.testing.assert_allclose(np.asarray(pts[1]), half[:2], atol=1e-12)
+    assert float(ts[1]) == pytest.approx(dt / 2)
+
+
+def _resting_plan(cfg, xg, xa=(5.0, 5.0, 1.0)):
+    """Both robots at rest for 40 steps of 0.1 s: the UGV at ``xg`` without force, the UAV hovering at ``xa``."""
+    N = cfg.nlp.horizon
+    x_uav = np.zeros((1, N + 1, 12))
+    x_uav[..., :3] = xa
+    x_ugv = np.zeros((1, N + 1, 4))
+    x_ugv[..., :2] = xg
+    hover = cfg.uav.mass * cfg.uav.g / 4
+    return x_uav, x_ugv, np.full((1, N, 4), hover), np.zeros((1, N, 2)), np.full((1, N), 0.1)
+
+
+def test_dense_clearance_of_a_robot_at_rest_and_an_obstacle_passing_it_is_the_closed_form(cfg):
+    """An obstacle of radius 0.3 at (0, 0.9) moving at 0.5 m/s along x past a UGV at rest at (1, 0):
+    closest at t = 2 s, clearance 0.9 - 0.3 - 0.4 = 0.2 m; the hovering UAV far away keeps its distance."""
+    plan = _resting_plan(cfg, (1.0, 0.0))
+    obs = np.array([[[0.0, 0.9, 0.3, 0.5, 0.0]]])
+    c = clearance(*plan, obs, cfg=cfg)
+    assert c.ugv[0] == pytest.approx(0.9 - 0.3 - cfg.obstacles.ugv_radius, abs=1e-9)
+    assert c.time_ugv[0] == pytest.approx(2.0, abs=1e-9)
+    expect_uav = min(np.hypot(5.0 - (0.5 * t), 5.0 - 0.9) for t in np.linspace(0, 4, 4001)) - 0.3 - cfg.obstacles.uav_radius
+    assert c.uav[0] == pytest.approx(expect_uav, abs=1e-6)
+    # through the robot: negative; a masked-out row counts for nothing; no obstacles at all: inf
+    hit = clearance(*plan, np.array([[[0.0, 0.0, 0.3, 0.5, 0.0]]]), cfg=cfg)
+    assert hit.ugv[0] == pytest.approx(-0.7, abs=1e-9) and not hit.clear()[0]
+    both = np.concatenate([obs, [[[0.0, 0.0, 0.3, 0.5, 0.0]]]], axis=1)
+    assert clearance(*plan, both, mask=[[True, False]], cfg=cfg).ugv[0] == pytest.approx(c.ugv[0])
+    assert np.isinf(clearance(*plan, np.zeros((1, 0, 5)), cfg=cfg).worst[0])
+    with pytest.raises(ValueError, match="obstacles has shape"):
+        clearance(*plan, np.zeros((1, 2, 4)), cfg=cfg)
+
+
+def test_a_scene_nlp_keeps_the_obstacle_free_rows_and_cost(cfg, task):
+    free, scene = build_nlp(cfg), build_nlp(cfg, obstacles=2)
+    assert scene.layout.n_w == free.layout.n_w + cfg.nlp.horizon + 1
+    assert scene.layout.n_g == free.layout.n_g + cfg.nlp.horizon + 2 * 2 * 2 * 2 * cfg.nlp.horizon
+    F, S = free.functions(), scene.functions()
+    rng = np.random.default_rng(2)
+    lo, hi = variable_bounds(task, cfg, free.layout)
+    for _ in range(3):
+        w = np.where(np.isfinite(lo) & np.isfinite(hi), lo + rng.uniform(size=lo.size) * (hi - lo), rng.normal(size=lo.size))
+        t = ob.node_times(free.layout.unpack(w)["dt"])
+        obs = np.array([[1.0, 2.0, 0.3, 0.2, -0.1], [3.0, 0.5, 0.5, 0.0, 0.0]])
+        f0, g0 = F(w, task)
+        f1, g1 = S(np.concatenate([w, t]), np.concatenate([task, obs.ravel()]))
+        g1 = np.asarray(g1).ravel()
+        assert float(f1) == float(f0)
+        np.testing.assert_array_equal(g1[:free.layout.n_g], np.asarray(g0).ravel())
+        np.testing.assert_allclose(g1[free.layout.n_g:free.layout.n_g + cfg.nlp.horizon], 0.0, atol=1e-12)  # times consistent
+        rows = np.asarray(ob.scene_rows(*(free.layout.unpack(w)[k] for k in ("x_uav", "x_ugv")), t,
+                                        free.layout.unpack(w)["dt"], obs, cfg))
+        np.testing.assert_allclose(g1[free.layout.n_g + cfg.nlp.horizon:], rows, rtol=1e-12, atol=1e-12)
+    assert np.all(scene.ubg[free.layout.n_g + cfg.nlp.horizon:] == np.inf)
+    assert isinstance(scene.g, ca.SX)
+
+
+@pytest.fixture(scope="module")
+def scene(cfg, planner, task):
+    """The obstacle-free optimum, then the same task with a standing obstacle on the UAV's path at
+    k = 20 and one crossing the UGV's path at the time it passes k = 20."""
+    free = planner.solve(task)
+    t20 = float(np.sum(free.dt[:20]))
+    c_uav = free.x_uav[20, :2]
+    v = np.array([0.0, 0.4])
+    c_ugv = free.x_ugv[20, :2] - v * t20  # where it starts so that it is on the UGV's path at t20
+    obs = np.array([[*c_uav, 0.3, 0.0, 0.0], [*c_ugv, 0.25, *v]])
+    return free, obs, planner.solve(task, obstacles=obs)
+
+
+def test_a_scene_solve_is_feasible_clear_densely_and_goes_around(cfg, scene):
+    free, obs, sol = scene
+    assert sol.success, sol.status
+    assert sol.obstacles.shape == (2, 5) and free.obstacles is None and free.clearance is None
+    rep = check(sol.task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
+    assert rep.worst[0] <= 1e-6
+    c = sol.clearance
+    assert c.clear(0.01)[0], (c.uav, c.ugv)
+    assert np.min(clearance(free.x_uav[None], free.x_ugv[None], free.u_uav[None], free.u_ugv[None], free.dt[None],
+                            obs[None], cfg=cfg).worst) < -0.2  # the obstacle-free plan runs through them
+    # every sampled point of both robots keeps radius + robot radius + margin (the rows' own guarantee at the samples)
+    t = ob.node_times(sol.dt)
+    for robot, x in (("uav", sol.x_uav), ("ugv", sol.x_ugv)):
+        pts, ts = ob.sample_points(x[:, :2], x[:, 6:8] if robot == "uav" else x[:, 2:4], t, sol.dt)
+        d = np.linalg.norm(np.asarray(pts)[None] - np.asarray(ob.centres(obs, np.asarray(ts))).transpose(1, 0, 2), axis=-1)
+        R = obs[:, 2, None] + ob.robot_radius(cfg, robot) + cfg.obstacles.margin
+        assert np.all(d >= R - 1e-6)
+    assert sol.cost["total"] > free.cost["total"]
+
+
+def test_scene_and_obstacle_free_solves_warm_start_each_other_with_multipliers(cfg, planner, scene):
+    free, obs, sol = scene
+    again = planner.solve(sol.task, init=sol.as_guess(with_duals=True), obstacles=obs)
+    assert again.success and again.iterations < sol.iterations / 3
+    assert again.lam_g.size == planner.scene_nlp(2).layout.n_g
+    # an obstacle-free guess (multipliers included) starts a scene, and a scene's an obstacle-free solve
+    assert planner.solve(sol.task, init=free.as_guess(with_duals=True), obstacles=obs).success
+    back = planner.solve(sol.task, init=sol.as_guess(with_duals=True))
+    assert back.success and back.lam_g.size == planner.layout.n_g
+    with pytest.raises(ValueError, match="a scene NLP has 1 to obstacles.max = 4"):
+        planner.scene_nlp(5)
