@@ -8,6 +8,8 @@ The public API on one screen::
     sol = planner.solve(tasks[0])             # cold start -> Solution
     sur = jaxho.Surrogate.load()              # the shipped LSTMs (models/default; a name or a path)
     sol = planner.solve(tasks[0], init=sur)   # warm start from the prediction ([warm] preset)
+    task, obs = jaxho.sample_scene(seed, i)   # a task and (m, 5) obstacles [x, y, radius, vx, vy]
+    sol = planner.solve(task, obstacles=obs)  # around them (docs/formulation.md §2.1); sol.clearance
     near = jaxho.NearestMission.from_store(p) # the nearest stored mission, with its multipliers ([warm] preset)
     report = jaxho.feasibility.check(...)     # batched feasibility of any trajectories
     ds = jaxho.data.load("data/expert")       # an expert store, with .split()
@@ -48,12 +50,15 @@ _API = {
     "plot_mission": "plots",
     "NearestMission": "retrieval",
     "RacingPlanner": "race",
+    "ObstacleError": "obstacles", "validate_obstacles": "obstacles",
+    "sample_scene": "scenes",
     "Prediction": "surrogate", "Surrogate": "surrogate",
     "make_task": "tasks", "sample_ood_tasks": "tasks", "sample_task": "tasks", "sample_tasks": "tasks", "split_task": "tasks",
     "validate_task": "tasks",
 }
 #: subpackages and modules reached as attributes (``jaxho.feasibility.check``)
-_MODULES = ("benchmark", "data", "dynamics", "feasibility", "plots", "race", "relabel", "runtime", "states", "surrogate")
+_MODULES = ("benchmark", "data", "dynamics", "feasibility", "obstacles", "plots", "race", "relabel", "runtime", "scenes", "states",
+            "surrogate")
 
 __all__ = sorted([*_API, *_MODULES])
 

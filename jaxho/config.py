@@ -277,6 +277,7 @@ class BenchmarkConfig:
     seed: int
     demo_seed: int
     ood_seed: int
+    scene_seed: int  # the scenes of benchmarks/scenes.py (jaxho.sample_scene)
     ood_xy: tuple[float, float]
     ood_uav_z: tuple[float, float]
 
@@ -316,9 +317,16 @@ class ObstaclesConfig:
     uav_radius: float  # m
     ugv_radius: float  # m
     margin: float  # m added to every inflated radius in the NLP (not in the dense check)
+    radius: tuple[float, float]  # m: a sampled scene's obstacle radii (jaxho.scenes)
+    speed_max: float  # m/s: a sampled moving obstacle's largest speed
+    moving_fraction: float  # the chance that a sampled obstacle moves
 
     def __post_init__(self):
         _need(self.max >= 1, "obstacles", f"max = {self.max} must be >= 1")
+        _need(len(self.radius) == 2 and 0 < self.radius[0] <= self.radius[1], "obstacles",
+              f"radius = {list(self.radius)} must be [lo, hi] with 0 < lo <= hi")
+        _need(self.speed_max >= 0 and 0 <= self.moving_fraction <= 1, "obstacles",
+              "speed_max must be >= 0 and moving_fraction in [0, 1]")
         _need(self.uav_radius >= 0 and self.ugv_radius >= 0 and self.margin >= 0, "obstacles",
               "uav_radius, ugv_radius and margin must be >= 0")
 

@@ -59,12 +59,14 @@ class Guess:
         return self
 
 
-def cold_start(task: np.ndarray, cfg: Config, layout: Layout) -> Guess:
+def cold_start(task: np.ndarray, cfg: Config, layout: Layout, obstacles: np.ndarray | None = None) -> Guess:
     """docs/formulation.md §2's fixed baseline start.
 
     States linearly interpolated from start to goal over ``k = 0..N``; rotors at hover thrust,
     ``f_ugv = zeta = 0``; ``dt_k = T0 / N`` with ``T0 = clip(max(|dp_uav|, |dp_ugv|) / v0,
     N dt_min, N dt_max)``; ``kappa_k = 1`` for ``k <= N/2`` and 0 after, ``eps_{N/2} = 1``, ``nu = 0``.
+    With ``obstacles`` (a scene, §2.1), the nodes inside an obstacle at their time are moved out of it
+    (:func:`jaxho.obstacles.push_out`).
     """
     task = validate_task(task, cfg)
     N, nlp = layout.N, cfg.nlp
@@ -87,6 +89,13 @@ def cold_start(task: np.ndarray, cfg: Config, layout: Layout) -> Guess:
         "nu": np.zeros(N),
         "dt": np.full(N, T0 / N),
     }
+    if obstacles is not None and len(obstacles):
+        from .obstacles import node_times, push_out, robot_radius
+
+        t = node_times(fields["dt"])
+        for robot in ("uav", "ugv"):
+            x = fields[f"x_{robot}"]
+            x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
     return Guess(layout.pack(fields), source="cold")
 
 

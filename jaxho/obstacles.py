@@ -51,8 +51,9 @@ def validate_obstacles(obstacles, task: np.ndarray, cfg: Config) -> np.ndarray:
     """``obstacles`` as a float64 ``(m, 5)`` array, or :class:`ObstacleError` naming the row and field.
 
     A row is refused if it is not finite, its radius is not positive, or a robot's start lies inside it
-    inflated by that robot's radius (at ``t = 0``); a standing obstacle (``vx = vy = 0``) is also refused
-    where it holds a robot's goal. A moving one may cross a goal: the robot then waits for it to pass.
+    inflated by that robot's radius and ``obstacles.margin`` (at ``t = 0``; the NLP's rows would be
+    violated there); a standing obstacle (``vx = vy = 0``) is also refused where it holds a robot's goal.
+    A moving one may cross a goal: the robot then waits for it to pass.
     """
     arr = np.asarray(obstacles, dtype=np.float64) if not isinstance(obstacles, np.ndarray) else obstacles.astype(np.float64)
     if arr.ndim == 1 and arr.size == WIDTH:
@@ -70,7 +71,7 @@ def validate_obstacles(obstacles, task: np.ndarray, cfg: Config) -> np.ndarray:
             raise ObstacleError(f"obstacles[{i}].radius is {row[2]:g}: it must be > 0")
         for robot in ROBOTS:
             pos = COLUMNS[robot]["position"]
-            R = row[2] + robot_radius(cfg, robot)
+            R = row[2] + robot_radius(cfg, robot) + cfg.obstacles.margin  # the NLP's own rows hold at the start
             for where in ("start", "goal"):
                 if where == "goal" and (row[3] != 0 or row[4] != 0):
                     continue
@@ -78,8 +79,28 @@ def validate_obstacles(obstacles, task: np.ndarray, cfg: Config) -> np.ndarray:
                 d = float(np.hypot(*(p - row[:2])))
                 if d < R:
                     raise ObstacleError(f"obstacles[{i}] (x, y, radius) holds the {robot.upper()}'s {where}: it is "
-                                        f"{d:.3f} m from the centre, inside radius + {robot.upper()} radius = {R:.3f} m")
+                                        f"{d:.3f} m from the centre, inside radius + {robot.upper()} radius + margin = {R:.3f} m")
     return arr
+
+
+def push_out(p: np.ndarray, t: np.ndarray, obstacles: np.ndarray, inflation: float, factor: float = 1.2) -> np.ndarray:
+    """A path's nodes moved out of the obstacles: each node ``p_k (N+1, 2)`` closer than ``factor`` x the
+    inflated radius to an obstacle's centre at ``t_k`` is moved radially to that distance (sideways from
+    the path where it is on the centre). The cold start of a scene: IPOPT started on a straight line
+    through an obstacle often stops with a local infeasibility."""
+    out = np.array(p, dtype=np.float64, copy=True)
+    for x, y, r, vx, vy in obstacles:
+        R = factor * (r + inflation)
+        for k in range(1, len(out) - 1):  # start and goal are fixed
+            c = np.array([x + vx * t[k], y + vy * t[k]])
+            d = out[k] - c
+            n = float(np.hypot(*d))
+            if n < R:
+                if n < 1e-9:
+                    along = out[min(k + 1, len(out) - 1)] - out[k - 1]
+                    d, n = np.array([-along[1], along[0]]), float(np.hypot(*along)) or 1.0
+                out[k] = c + d / n * R
+    return out
 
 
 def centres(obstacles: Array, t: Array) -> Array:

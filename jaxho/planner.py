@@ -207,16 +207,18 @@ class HandoverPlanner:
     def layout(self) -> Layout:
         return self.nlp.layout
 
-    def cold_start(self, task) -> Guess:
-        return cold_start(task, self.cfg, self.layout)
+    def cold_start(self, task, obstacles=None) -> Guess:
+        """docs/formulation.md §2's cold start; with ``obstacles``, moved out of them (a scene, §2.1)."""
+        return cold_start(task, self.cfg, self.layout, obstacles)
 
-    def guess(self, task, init=None) -> Guess:
-        """The full NLP start for ``task`` from any source: ``None`` (cold), a :class:`Guess`, a
-        :class:`Solution`, a surrogate (anything with ``predict``) or one task's ``Prediction``."""
+    def guess(self, task, init=None, obstacles=None) -> Guess:
+        """The full NLP start for ``task`` from any source: ``None`` (cold; around ``obstacles`` if
+        given), a :class:`Guess`, a :class:`Solution`, a surrogate (anything with ``predict``) or one
+        task's ``Prediction``."""
         from .guess import from_trajectories
 
         if init is None:
-            return self.cold_start(task)
+            return self.cold_start(task, obstacles)
         if isinstance(init, Solution):
             return init.as_guess()
         if isinstance(init, Guess):
@@ -265,7 +267,7 @@ class HandoverPlanner:
         ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
         :func:`jaxho.obstacles.validate_obstacles` says what is refused), solved in the scene NLP, which
         has ``obstacles.max`` slots; ``None`` is the obstacle-free NLP, unchanged. The start (cold or
-        warm) does not see the obstacles.
+        warm from a model) does not see the obstacles, except that the cold start's nodes are moved out of them.
 
         A warm start uses the IPOPT options of its preset (:meth:`preset_for`; ``"cold"`` = the
         cold start's own options, the paper's comparison), recorded in ``info["preset"]``; ``preset``
@@ -280,14 +282,14 @@ class HandoverPlanner:
             from .obstacles import validate_obstacles
 
             obstacles = validate_obstacles(obstacles, task, self.cfg)
-        guess = self.guess(task, init)
+        guess = self.guess(task, init, obstacles)
         if preset is not None:
             self.cfg.warm.options(preset)  # a KeyError naming the known presets
         chosen = preset if preset is not None and guess.source != "cold" else self.preset_for(guess)
         sol = self._solve(task, guess, chosen, obstacles)
         fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
         if not sol.success and fallback and guess.source != "cold":
-            cold = self._solve(task, self.cold_start(task), "cold", obstacles)
+            cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles)
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
             cold.iterations += sol.iterations

@@ -13,7 +13,15 @@ from jaxho.tasks import sample_tasks
 
 @pytest.fixture(scope="module")
 def task(cfg):
-    return sample_tasks(1, 77, cfg)[0]
+    """The first task of stream 77 whose starts and goals are all more than 1 m apart."""
+    from jaxho.tasks import SLICES
+
+    for t in sample_tasks(50, 77, cfg):
+        pts = np.array([t[s][:2] for s in SLICES.values()])
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+        if np.all(d[np.triu_indices(4, 1)] > 1.0):
+            return t
+    raise AssertionError("no such task")
 
 
 @pytest.mark.parametrize("rows, message", [
@@ -170,3 +178,23 @@ def test_scene_and_obstacle_free_solves_warm_start_each_other_with_multipliers(c
     assert back.success and back.lam_g.size == planner.layout.n_g
     with pytest.raises(ValueError, match="a scene NLP has 1 to obstacles.max = 4"):
         planner.scene_nlp(5)
+
+
+def test_scenes_are_deterministic_valid_and_block_the_obstacle_free_optimum(cfg, planner):
+    from jaxho.scenes import sample_scene
+
+    task, obs = sample_scene(3030, 1, cfg, planner)
+    again_task, again = sample_scene(3030, 1, cfg, planner)
+    np.testing.assert_array_equal(task, again_task)
+    np.testing.assert_array_equal(obs, again)
+    other = sample_scene(3030, 2, cfg, planner)[1]
+    assert obs.shape != other.shape or not np.array_equal(obs, other)
+    for o in (obs, other):
+        assert 1 <= len(o) <= cfg.obstacles.max
+        assert np.all((o[:, 2] >= cfg.obstacles.radius[0]) & (o[:, 2] <= cfg.obstacles.radius[1]))
+        assert np.all(np.hypot(o[:, 3], o[:, 4]) <= cfg.obstacles.speed_max + 1e-12)
+        ob.validate_obstacles(o, task if o is obs else sample_scene(3030, 2, cfg, planner)[0], cfg)
+    free = planner.solve(task)
+    first = clearance(free.x_uav[None], free.x_ugv[None], free.u_uav[None], free.u_ugv[None], free.dt[None],
+                      obs[None, :1], cfg=cfg)
+    assert first.worst[0] < -obs[0, 2]  # the first obstacle sits on a robot's obstacle-free path when it passes

@@ -1,0 +1,71 @@
+"""Scenes: a task and obstacles placed where they matter (docs/formulation.md §2.1).
+
+Scene ``i`` of seed ``S`` is task ``i`` of stream ``S`` (:func:`jaxho.sample_task`) with 1 to
+``obstacles.max`` obstacles drawn from their own stream ``(S, i, 1)``, so it is deterministic like a task.
+The first obstacle crosses the obstacle-free optimum's path: it is on one robot's (chosen at random)
+path at the time that robot passes a node drawn from the middle half of the mission; the others
+stand or move anywhere around the mission. Each moves with probability ``obstacles.moving_fraction``,
+at a speed up to ``obstacles.speed_max`` in a random heading. A drawn obstacle that holds a start (or,
+standing, a goal) is drawn again (:func:`jaxho.obstacles.validate_obstacles`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import Config, load_config
+from .obstacles import ObstacleError, validate_obstacles
+from .tasks import sample_task
+
+#: draws of one obstacle before it is given up (it then is left out)
+TRIES = 100
+
+
+def sample_scene(seed: int, index: int, cfg: Config | None = None, planner=None) -> tuple[np.ndarray, np.ndarray]:
+    """Scene ``index`` of stream ``seed``: ``(task (32,), obstacles (m, 5))``, ``1 <= m <= obstacles.max``.
+
+    ``planner`` (a :class:`jaxho.HandoverPlanner` of ``cfg``, built if not given) solves the task without
+    obstacles to place the first one on a robot's path; where that solve fails, the straight lines from
+    start to goal stand in for the path.
+    """
+    cfg = cfg or load_config()
+    task = sample_task(seed, index, cfg)
+    o = cfg.obstacles
+    rng = np.random.default_rng([int(seed), int(index), 1])
+    m = int(rng.integers(1, o.max + 1))
+    if planner is None:
+        from .planner import HandoverPlanner
+
+        planner = HandoverPlanner(cfg)
+    free = planner.solve(task)
+    N = cfg.nlp.horizon
+    if free.success:
+        paths = {"uav": free.x_uav[:, :2], "ugv": free.x_ugv[:, :2]}
+        times = np.concatenate([[0.0], np.cumsum(free.dt)])
+    else:  # straight lines at the cold start's pace
+        guess = planner.layout.unpack(planner.cold_start(task).w0)
+        paths = {"uav": guess["x_uav"][:, :2], "ugv": guess["x_ugv"][:, :2]}
+        times = np.concatenate([[0.0], np.cumsum(guess["dt"])])
+    every = np.concatenate(list(paths.values()))
+    lo, hi = every.min(0) - 1.0, every.max(0) + 1.0
+    rows: list[np.ndarray] = []
+    for j in range(m):
+        for _ in range(TRIES):
+            radius = rng.uniform(*o.radius)
+            moving = rng.uniform() < o.moving_fraction
+            v = (rng.uniform(0.1 * o.speed_max, o.speed_max) * np.array([np.cos(h := rng.uniform(0, 2 * np.pi)), np.sin(h)])
+                 if moving else np.zeros(2))
+            if j == 0:  # on a robot's path when it passes node k
+                robot = ("uav", "ugv")[int(rng.integers(2))]
+                k = int(rng.integers(N // 4, 3 * N // 4 + 1))
+                centre = paths[robot][k] - v * times[k]
+            else:
+                centre = rng.uniform(lo, hi) - v * rng.uniform(0, times[-1])
+            row = np.array([*centre, radius, *v])
+            try:
+                validate_obstacles(np.array(rows + [row]), task, cfg)
+            except ObstacleError:
+                continue
+            rows.append(row)
+            break
+    return task, np.array(rows).reshape(-1, 5)
