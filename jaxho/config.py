@@ -317,9 +317,13 @@ class ObstaclesConfig:
     uav_radius: float  # m
     ugv_radius: float  # m
     margin: float  # m added to every inflated radius in the NLP (not in the dense check)
+    slack_weight: float  # > 0: each obstacle row gets a slack weighted so in the cost (elastic rows); 0: hard rows
+    slack_tol: float  # m^2: an elastic solve whose largest slack exceeds this is no success
     radius: tuple[float, float]  # m: a sampled scene's obstacle radii (jaxho.scenes)
     speed_max: float  # m/s: a sampled moving obstacle's largest speed
     moving_fraction: float  # the chance that a sampled obstacle moves
+    start_clear_time: float  # s: a sampled obstacle reaches no start before this
+    goal_free_after: float  # s: a sampled obstacle holds no goal after this
 
     def __post_init__(self):
         _need(self.max >= 1, "obstacles", f"max = {self.max} must be >= 1")

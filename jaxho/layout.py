@@ -59,6 +59,7 @@ class Layout:
     N: int
     equalities: bool = False  # start/goal as TASK_DIM (32) equality rows after the stage constraints
     obstacles: int = 0  # obstacles of a scene NLP: node times join w, their rows and the obstacle rows come last
+    elastic: bool = False  # a scene NLP's obstacle rows have slacks (after the node times), penalised in the cost
 
     @property
     def n_w_base(self) -> int:
@@ -67,13 +68,21 @@ class Layout:
 
     @property
     def n_w(self) -> int:
-        return self.n_w_base + (self.N + 1 if self.obstacles else 0)
+        if not self.obstacles:
+            return self.n_w_base
+        return self.n_w_base + self.N + 1 + (self.n_obstacle_rows if self.elastic else 0)
 
     def time_index(self) -> np.ndarray:
-        """A scene NLP's node times ``t_0..t_N`` (the last ``N + 1`` entries of ``w``)."""
+        """A scene NLP's node times ``t_0..t_N`` (the ``N + 1`` entries of ``w`` after the stages)."""
         if not self.obstacles:
             raise KeyError("only a scene NLP (obstacles > 0) has node-time variables")
-        return np.arange(self.n_w_base, self.n_w)
+        return np.arange(self.n_w_base, self.n_w_base + self.N + 1)
+
+    def slack_index(self) -> np.ndarray:
+        """An elastic scene NLP's slacks, one per obstacle row (the last entries of ``w``)."""
+        if not (self.obstacles and self.elastic):
+            raise KeyError("only an elastic scene NLP has slack variables")
+        return np.arange(self.n_w_base + self.N + 1, self.n_w)
 
     @property
     def n_g_base(self) -> int:

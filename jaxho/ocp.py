@@ -87,7 +87,8 @@ def build_nlp(cfg: Config, backend: str = "translate", obstacles: int = 0) -> NL
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     N = cfg.nlp.horizon
-    layout = Layout(N, equalities=cfg.nlp.boundary == "equalities", obstacles=obstacles)
+    layout = Layout(N, equalities=cfg.nlp.boundary == "equalities", obstacles=obstacles,
+                    elastic=bool(obstacles) and cfg.obstacles.slack_weight > 0)
     Sym = ca.SX if backend == "translate" else ca.MX
     w, p = Sym.sym("w", layout.n_w), Sym.sym("p", TASK_DIM + obstacle_rows.WIDTH * obstacles)
     F = stage_functions(cfg)
@@ -130,10 +131,16 @@ def build_nlp(cfg: Config, backend: str = "translate", obstacles: int = 0) -> NL
                           np.zeros((obstacles, obstacle_rows.WIDTH))],
                          "obstacle_rows", ["x_uav", "x_ugv", "t", "dt", "obstacles"], ["rows"])
         ob = ca.reshape(p[TASK_DIM:], obstacle_rows.WIDTH, obstacles).T  # row-major (m, 5) from the flat parameter
-        g = ca.vertcat(g, t[1:] - t[:-1] - dt, rows(xa, xg, t, dt, ob))
+        r = rows(xa, xg, t, dt, ob)
+        if layout.elastic:  # rows + slack >= 0, slack >= 0 and weighted in the cost: never locally infeasible
+            slack = w[layout.slack_index().tolist()]
+            r = r + slack
+        g = ca.vertcat(g, t[1:] - t[:-1] - dt, r)
         lbg = np.concatenate([lbg, np.zeros(N + layout.n_obstacle_rows)])
         ubg = np.concatenate([ubg, np.zeros(N), np.full(layout.n_obstacle_rows, np.inf)])
     f = ca.sum1(F["cost"](xa, ka, dt))
+    if layout.elastic:
+        f = f + cfg.obstacles.slack_weight * ca.sum1(w[layout.slack_index().tolist()])
     assert g.size1() == layout.n_g, (g.size1(), layout.n_g)
     return NLP(layout, cfg, backend, w, p, f, g, lbg, ubg, keep)
 
@@ -176,4 +183,7 @@ def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout) -> tuple[np.n
         t_lo, t_hi = np.zeros(N + 1), np.full(N + 1, N * nlp.dt_max)
         t_hi[0] = 0.0
         lbw, ubw = np.concatenate([lbw, t_lo]), np.concatenate([ubw, t_hi])
+        if layout.elastic:
+            lbw = np.concatenate([lbw, np.zeros(layout.n_obstacle_rows)])
+            ubw = np.concatenate([ubw, np.full(layout.n_obstacle_rows, np.inf)])
     return lbw, ubw

@@ -309,8 +309,9 @@ class HandoverPlanner:
         if m:  # the node times follow from the guess's steps (their bounds' multipliers start at 0)
             from .obstacles import node_times
 
-            w0 = np.concatenate([w0, node_times(self.layout.unpack(w0)["dt"])])
-            lam_x0 = None if lam_x0 is None else np.concatenate([lam_x0, np.zeros(self.layout.N + 1)])
+            extra = nlp.layout.n_w - self.layout.n_w - (self.layout.N + 1)  # an elastic NLP's slacks start at 0
+            w0 = np.concatenate([w0, node_times(self.layout.unpack(w0)["dt"]), np.zeros(extra)])
+            lam_x0 = None if lam_x0 is None else np.concatenate([lam_x0, np.zeros(nlp.layout.n_w - self.layout.n_w)])
             p = np.concatenate([task, obstacles.ravel()])
         args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=nlp.lbg, ubg=nlp.ubg)
         if lam_x0 is not None:
@@ -332,10 +333,17 @@ class HandoverPlanner:
             lam_x, lam_g = np.full(self.layout.n_w, np.nan), np.full(nlp.layout.n_g, np.nan)
         else:
             n = self.layout.n_w  # a scene's node times are the sums of its steps: dropped
-            w = np.asarray(res["x"]).ravel()[:n]
+            x = np.asarray(res["x"]).ravel()
+            if nlp.layout.elastic:  # the largest slack: how far a row is from holding (m^2)
+                slack = float(np.max(x[nlp.layout.slack_index()]))
+                if status == SUCCESS and slack > self.cfg.obstacles.slack_tol:
+                    status = f"Obstacle_Slack ({slack:.1e} > obstacles.slack_tol)"
+            w = x[:n]
             lam_x, lam_g = np.asarray(res["lam_x"]).ravel()[:n], np.asarray(res["lam_g"]).ravel()
         sol = self._solution(task, w, lam_x, lam_g, status, iterations, solve_time, guess)
         sol.obstacles = None if obstacles is None else obstacles.copy()
+        if res is not None and m and nlp.layout.elastic:
+            sol.info["obstacle_slack"] = slack
         sol.info["preset"] = preset
         if res is not None:  # how far the solver went: the start's positions to the solution's (m, position RMSE)
             start = self.layout.unpack(guess.w0)

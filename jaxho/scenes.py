@@ -6,7 +6,9 @@ The first obstacle crosses the obstacle-free optimum's path: it is on one robot'
 path at the time that robot passes a node drawn from the middle half of the mission; the others
 stand or move anywhere around the mission. Each moves with probability ``obstacles.moving_fraction``,
 at a speed up to ``obstacles.speed_max`` in a random heading. A drawn obstacle that holds a start (or,
-standing, a goal) is drawn again (:func:`jaxho.obstacles.validate_obstacles`).
+standing, a goal) is drawn again (:func:`jaxho.obstacles.validate_obstacles`), and so is one that reaches
+a start before ``obstacles.start_clear_time`` or holds a goal after ``goal_free_after``: a scene no
+robot could fly is no test of the planner.
 """
 
 from __future__ import annotations
@@ -19,6 +21,27 @@ from .tasks import sample_task
 
 #: draws of one obstacle before it is given up (it then is left out)
 TRIES = 100
+#: s: the time grid on which a sampled obstacle's sweep over starts and goals is checked
+_GRID = 0.05
+
+
+def _fair(row: np.ndarray, task: np.ndarray, cfg: Config) -> bool:
+    """Whether an obstacle leaves the robots a chance: it reaches no start before
+    ``obstacles.start_clear_time`` (they start at rest) and holds no goal after ``goal_free_after``,
+    within the longest mission ``N dt_max`` (distances with the robot radius and the margin)."""
+    from .obstacles import robot_radius
+    from .tasks import SLICES
+
+    o = cfg.obstacles
+    t = np.arange(0.0, cfg.nlp.horizon * cfg.nlp.dt_max + _GRID, _GRID)
+    c = row[:2] + t[:, None] * row[3:5]
+    for robot in ("uav", "ugv"):
+        R = row[2] + robot_radius(cfg, robot) + o.margin
+        for where, window in (("start", t <= o.start_clear_time), ("goal", t >= o.goal_free_after)):
+            p = task[SLICES[f"{robot}_{where}"]][:2]
+            if np.any(np.hypot(*(c[window] - p).T) < R):
+                return False
+    return True
 
 
 def sample_scene(seed: int, index: int, cfg: Config | None = None, planner=None) -> tuple[np.ndarray, np.ndarray]:
@@ -65,6 +88,8 @@ def sample_scene(seed: int, index: int, cfg: Config | None = None, planner=None)
             try:
                 validate_obstacles(np.array(rows + [row]), task, cfg)
             except ObstacleError:
+                continue
+            if not _fair(row, task, cfg):
                 continue
             rows.append(row)
             break

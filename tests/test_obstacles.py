@@ -198,3 +198,27 @@ def test_scenes_are_deterministic_valid_and_block_the_obstacle_free_optimum(cfg,
     first = clearance(free.x_uav[None], free.x_ugv[None], free.u_uav[None], free.u_ugv[None], free.dt[None],
                       obs[None, :1], cfg=cfg)
     assert first.worst[0] < -obs[0, 2]  # the first obstacle sits on a robot's obstacle-free path when it passes
+
+
+def test_elastic_rows_keep_a_feasible_plan_and_report_a_blocked_goal_as_no_success(cfg, scene):
+    from jaxho.planner import HandoverPlanner
+    from jaxho.tasks import SLICES
+
+    free, obs, sol = scene
+    elastic = HandoverPlanner(cfg.replace(obstacles={"slack_weight": 1000.0}))
+    assert elastic.scene_nlp(2).layout.n_w == planner_n_w(cfg, 2) + 2 * 2 * 2 * 2 * cfg.nlp.horizon  # a slack per row
+    same = elastic.solve(sol.task, init=sol, obstacles=obs)
+    assert same.success and same.info["obstacle_slack"] <= cfg.obstacles.slack_tol
+    assert sol.cost["total"] * 0.99 <= same.cost["total"] <= sol.cost["total"] * (1 + 1e-6)  # that plan or a nearby optimum
+    # an obstacle creeping over the UGV's goal (1 mm/s) holds it for the whole horizon: no plan can arrive
+    g = sol.task[SLICES["ugv_goal"]][:2]
+    blocked = elastic.solve(sol.task, obstacles=[[g[0], g[1], 0.3, 0.001, 0.0]])
+    assert not blocked.success
+    assert blocked.status.startswith("Obstacle_Slack") or blocked.status != "Solve_Succeeded"
+
+
+def planner_n_w(cfg, m):
+    """The hard scene NLP's variables: the stages and the node times."""
+    from jaxho.layout import Layout
+
+    return Layout(cfg.nlp.horizon, obstacles=m).n_w
