@@ -1,7 +1,10 @@
 """Scenes: a task and obstacles placed where they matter (docs/formulation.md §2.1).
 
 Scene ``i`` of seed ``S`` is task ``i`` of stream ``S`` (:func:`jaxho.sample_task`) with 1 to
-``obstacles.max`` obstacles drawn from their own stream ``(S, i, 1)``, so it is deterministic like a task.
+``obstacles.max`` obstacles drawn from their own stream ``(S, i, 1, 0)``, so it is deterministic like a
+task. Where that task leaves no room for the first obstacle (its path is everywhere within reach of
+its starts and goals), task ``i + a 10^6`` with the stream ``(S, i, 1, a)`` is used, for the first
+``a`` that has room.
 The first obstacle crosses the obstacle-free optimum's path: it is on one robot's (chosen at random)
 path at the time that robot passes a node drawn from the middle half of the mission; the others
 stand or move anywhere around the mission. Each moves with probability ``obstacles.moving_fraction``,
@@ -20,7 +23,9 @@ from .obstacles import ObstacleError, validate_obstacles
 from .tasks import sample_task
 
 #: draws of one obstacle before it is given up (it then is left out)
-TRIES = 100
+TRIES = 200
+#: tasks tried per scene (see :func:`sample_scene`) and the index stride between them
+TASK_TRIES, TASK_STRIDE = 10, 1_000_000
 #: s: the time grid on which a sampled obstacle's sweep over starts and goals is checked
 _GRID = 0.05
 
@@ -52,14 +57,22 @@ def sample_scene(seed: int, index: int, cfg: Config | None = None, planner=None)
     start to goal stand in for the path.
     """
     cfg = cfg or load_config()
-    task = sample_task(seed, index, cfg)
-    o = cfg.obstacles
-    rng = np.random.default_rng([int(seed), int(index), 1])
-    m = int(rng.integers(1, o.max + 1))
     if planner is None:
         from .planner import HandoverPlanner
 
         planner = HandoverPlanner(cfg)
+    for a in range(TASK_TRIES):
+        task = sample_task(seed, index + a * TASK_STRIDE, cfg)
+        rows = _obstacles(task, np.random.default_rng([int(seed), int(index), 1, a]), cfg, planner)
+        if len(rows):
+            break
+    return task, rows
+
+
+def _obstacles(task: np.ndarray, rng: np.random.Generator, cfg: Config, planner) -> np.ndarray:
+    """The obstacles of one scene's task (none if not even the first could be placed)."""
+    o = cfg.obstacles
+    m = int(rng.integers(1, o.max + 1))
     free = planner.solve(task)
     N = cfg.nlp.horizon
     if free.success:
@@ -93,4 +106,6 @@ def sample_scene(seed: int, index: int, cfg: Config | None = None, planner=None)
                 continue
             rows.append(row)
             break
-    return task, np.array(rows).reshape(-1, 5)
+        if not rows:
+            break  # the first obstacle found no place: the caller tries another task
+    return np.array(rows).reshape(-1, 5)

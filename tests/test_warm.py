@@ -118,3 +118,28 @@ def test_a_model_for_another_objective_is_refused(cfg, planner):
     assert planner.guess(task, sur).source  # the default planner takes it
     with pytest.raises(ConfigError, match=r"another objective \(nlp\.state_weight"):
         HandoverPlanner(literal).solve(task, init=sur)
+
+
+def test_the_shipped_paper_literal_model_serves_its_own_planner_only(cfg, planner):
+    """models/paper-literal (issue 15): trained for Q = I, it reads the anchor, averages no mirror images,
+    warm-starts a literal planner in fewer iterations than cold, and the default planner refuses it."""
+    from jaxho.config import load_config
+    from jaxho.errors import ConfigError
+    from jaxho.planner import HandoverPlanner
+    from jaxho.resources import config_dir, shipped_models
+    from jaxho.surrogate import Surrogate
+    from jaxho.tasks import sample_tasks
+
+    assert "paper-literal" in shipped_models()
+    sur = Surrogate.load("paper-literal")
+    literal = load_config(config_dir() / "paper-literal.toml")
+    assert sur.cfg.nlp.state_weight == (1.0,) * 12 and sur.norm_tau.mean.shape == (34,)
+    assert sur.reflections == {"uav": (), "ugv": ()}
+    lit = HandoverPlanner(literal)
+    tasks = sample_tasks(3, 2026, literal)
+    cold = [lit.solve(t) for t in tasks]
+    warm = [lit.solve(t, init=sur) for t in tasks]
+    assert all(w.success for w in warm) and all(c.success for c in cold)
+    assert sum(w.iterations for w in warm) < sum(c.iterations for c in cold)
+    with pytest.raises(ConfigError, match="another objective"):
+        planner.solve(tasks[0], init=sur)
