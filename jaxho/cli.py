@@ -106,7 +106,8 @@ def cmd_generate(args) -> int:
     from .data import generate
 
     cfg = load_config(args.config)
-    store = generate(args.out, cfg, n=args.n, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
+    store = generate(args.out, cfg, n=args.n, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                     scenes=args.scenes)
     print(f"{store.path}: {store.successes} successes in {store.committed} attempts "
           f"({100 * store.successes / max(store.committed, 1):.1f} % success)")
     return 0
@@ -358,6 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=_count, default=1, help="local worker processes (default 1)")
     g.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
     g.add_argument("--out", required=True, help="store directory (Zarr)")
+    g.add_argument("--scenes", action="store_true",
+                   help="a scene store: attempt i is jaxho.sample_scene(seed, i) (or, a data.scene_empty_fraction "
+                        "of them, task i in an empty world), obstacles stored with it")
     g.add_argument("--config", help=CONFIG_HELP)
     g.set_defaults(func=cmd_generate)
 

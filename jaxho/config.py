@@ -154,8 +154,10 @@ class DataConfig:
     commit_seconds: float
     split: tuple[float, float, float]
     split_seed: int
+    scene_empty_fraction: float  # a scene store's share of attempts in an empty world (jaxho generate --scenes)
 
     def __post_init__(self):
+        _need(0.0 <= self.scene_empty_fraction <= 1.0, "data", "scene_empty_fraction must be in [0, 1]")
         _need(len(self.split) == 3 and abs(sum(self.split) - 1.0) <= 1e-9 and min(self.split) >= 0, "data",
               "split needs three non-negative fractions summing to 1")
         _need(self.chunk >= 1 and self.commit_every >= 1 and self.n_success >= 1, "data",
@@ -170,6 +172,10 @@ class SurrogateConfig:
     layers: int
     encoder_hidden: int
     std_floor: float
+    obstacle_slots: int  # obstacles the encoder sees (padded slots, jaxho.surrogate.features); 0: an obstacle-free model
+
+    def __post_init__(self):
+        _need(self.obstacle_slots >= 0, "surrogate", f"obstacle_slots = {self.obstacle_slots} must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -514,9 +520,11 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour
 _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False},
-                                        "nlp": {"substeps": 1}}
+                                        "nlp": {"substeps": 1}, "data": {"scene_empty_fraction": 0.2},
+                                        "surrogate": {"obstacle_slots": 0}}
 #: of those, the keys a fingerprint leaves out at that value (stores made before ``nlp.substeps`` keep theirs)
-_FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",)}
+_FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",), "data": ("scene_empty_fraction",),
+                                                      "surrogate": ("obstacle_slots",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
 RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel")

@@ -100,14 +100,16 @@ def cold_start(task: np.ndarray, cfg: Config, layout: Layout, obstacles: np.ndar
 
 
 def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config,
-                      layout: Layout, source: str = "trajectory", init_time: float = 0.0) -> Guess:
+                      layout: Layout, source: str = "trajectory", init_time: float = 0.0,
+                      obstacles: np.ndarray | None = None) -> Guess:
     """A full NLP start from predicted (or retrieved) states and steps, docs/formulation.md §5.
 
     The task's own start and goal states at ``k = 0`` and ``k = N``; states and ``dt`` clipped to their
     boxes; inputs by finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step,
     clipped; the handover at
     ``g = argmin_k d_k``: ``kappa = 1`` up to ``g`` and 0 after, ``eps_g = 1``,
-    ``nu_g = clip(d_g, 0, nu_max)``.
+    ``nu_g = clip(d_g, 0, nu_max)``. With ``obstacles`` (a scene), nodes inside an obstacle at their
+    time are first moved out of it, as in :func:`cold_start`, and the inputs fitted to the moved states.
     """
     from .handover import distance_sq
 
@@ -123,6 +125,12 @@ def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt
     xa = np.clip(xa, u.state_min, u.state_max)
     xg = np.clip(xg, g.state_min, g.state_max)
     dt = np.clip(np.asarray(dt, dtype=np.float64), nlp.dt_min, nlp.dt_max)
+    if obstacles is not None and len(obstacles):
+        from .obstacles import node_times, push_out, robot_radius
+
+        t = node_times(dt)
+        for robot, x in (("uav", xa), ("ugv", xg)):
+            x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
     ua, ug = (np.array(v) for v in _input_fitter(cfg)(xa, xg, dt))
     ua = np.clip(ua, u.thrust_min, u.thrust_max)
     ug[:, 0] = np.clip(ug[:, 0], g.force_min, g.force_max)

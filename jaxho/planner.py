@@ -226,7 +226,8 @@ class HandoverPlanner:
         t0 = time.perf_counter()
         if hasattr(init, "predict"):
             self._check_objective(init)
-            pred = init.predict(np.asarray(task)[None])
+            sees = obstacles is not None and len(obstacles) and getattr(init, "obstacle_slots", 0)
+            pred = init.predict(np.asarray(task)[None], **({"obstacles": obstacles} if sees else {}))
             source = getattr(init, "source", "surrogate")
         elif hasattr(init, "x_uav") and hasattr(init, "dt"):
             pred, source = init, "prediction"
@@ -241,7 +242,7 @@ class HandoverPlanner:
         made_for = getattr(pred, "tasks", None)
         if made_for is not None and not np.allclose(np.asarray(made_for).reshape(-1), np.asarray(task)):
             raise ValueError("the prediction was made for another task")
-        g = from_trajectories(task, xa, xg, dt, self.cfg, self.layout, source=source)
+        g = from_trajectories(task, xa, xg, dt, self.cfg, self.layout, source=source, obstacles=obstacles)
         lam_x, lam_g = getattr(pred, "lam_x", None), getattr(pred, "lam_g", None)
         if lam_x is not None and lam_g is not None:
             lam_x, lam_g = np.asarray(lam_x).reshape(-1), np.asarray(lam_g).reshape(-1)
@@ -266,8 +267,9 @@ class HandoverPlanner:
 
         ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
         :func:`jaxho.obstacles.validate_obstacles` says what is refused), solved in the scene NLP, which
-        has ``obstacles.max`` slots; ``None`` is the obstacle-free NLP, unchanged. The start (cold or
-        warm from a model) does not see the obstacles, except that the cold start's nodes are moved out of them.
+        has ``obstacles.max`` slots; ``None`` is the obstacle-free NLP, unchanged. A scenes model
+        (``init.obstacle_slots > 0``) is given the obstacles; an obstacle-free one predicts the empty world's
+        plan. A start made here (cold, or from a prediction) has its nodes moved out of the obstacles.
 
         A warm start uses the IPOPT options of its preset (:meth:`preset_for`; ``"cold"`` = the
         cold start's own options, the paper's comparison), recorded in ``info["preset"]``; ``preset``

@@ -8,7 +8,7 @@ import jaxho  # noqa: F401  (enables float64 JAX before anything else)
 sys.path.insert(0, str(Path(__file__).parent))
 
 #: session fixtures that generate expert stores (tens of seconds): a test that needs one is slow
-SLOW_FIXTURES = {"small_store", "killed_and_resumed"}
+SLOW_FIXTURES = {"small_store", "killed_and_resumed", "scene_store"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -51,6 +51,16 @@ def small_store(tmp_path_factory, cfg):
 
     out = tmp_path_factory.mktemp("small") / "store"
     generate(out, cfg, n=16, seed=11, workers=2, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def scene_store(tmp_path_factory, cfg):
+    """4 successes of a scene store (seed 13; a third of the attempts in an empty world), 2 workers."""
+    from jaxho.data import generate
+
+    out = tmp_path_factory.mktemp("scenes") / "store"
+    generate(out, cfg.replace(data={"scene_empty_fraction": 0.34, "split": [0.5, 0.25, 0.25]}), n=4, seed=13, workers=2, progress=False, scenes=True)
     return out
 
 

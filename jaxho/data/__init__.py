@@ -17,6 +17,9 @@ __all__ = ["STATUSES", "Dataset", "Store", "StoreError", "check_combinable", "ge
 
 ARRAYS = ("task", "task_index", "success", "status", "iterations", "solve_time", "cost", "handover_index",
           "x_uav", "x_ugv", "u_uav", "u_ugv", "eps", "kappa", "nu", "dt", "lam_x", "lam_g")
+#: a scene store's own arrays (:func:`~jaxho.data.generate.scene_fields`); an obstacle-free store read
+#: with scene stores gets them empty (no obstacles, clearance inf)
+SCENE_ARRAYS = ("obstacles", "n_obstacles", "lam_scene", "clearance")
 
 
 @dataclass
@@ -56,6 +59,11 @@ class Dataset:
         return int(self.arrays["success"].sum())
 
     @property
+    def has_obstacles(self) -> bool:
+        """Whether the arrays include scenes' obstacles (``obstacles (n, max, 5)``, ``n_obstacles (n,)``)."""
+        return "obstacles" in self.arrays
+
+    @property
     def paths(self) -> list[Path]:
         return [p for p, _, _ in self.parts] or [self.path]
 
@@ -79,7 +87,7 @@ class Dataset:
         """A hash of the stored tasks and trajectories of the successes (what a model is trained on)."""
         h = hashlib.sha256()
         ok = self.arrays["success"]
-        for name in ("task_index", "task", "x_uav", "x_ugv", "dt", "eps"):
+        for name in ("task_index", "task", "x_uav", "x_ugv", "dt", "eps") + (("obstacles",) if self.has_obstacles else ()):
             h.update(np.ascontiguousarray(self.arrays[name][ok]).tobytes())
         return h.hexdigest()[:16]
 
@@ -113,8 +121,21 @@ def load(path: str | Path | Sequence[str | Path]) -> Dataset:
         raise ValueError("no expert store given")
     stores = [Store.open(p) for p in paths]
     check_combinable(stores)
+    scenes = any(s.is_scenes for s in stores)
     reads = [{name: s.read(name) for name in ARRAYS} for s in stores]
-    arrays = reads[0] if len(reads) == 1 else {n: np.concatenate([r[n] for r in reads]) for n in ARRAYS}
+    if scenes:
+        from .generate import scene_fields
+
+        spec = scene_fields(next(s for s in stores if s.is_scenes).cfg)
+        for s, r in zip(stores, reads):
+            n = len(r["task_index"])
+            if s.is_scenes:
+                r.update({name: s.read(name) for name in SCENE_ARRAYS})
+            else:
+                r.update({name: np.zeros((n,) + shape, dtype) for name, (shape, dtype) in spec.items()})
+                r["clearance"][:] = np.inf
+    names = ARRAYS + (SCENE_ARRAYS if scenes else ())
+    arrays = reads[0] if len(reads) == 1 else {n: np.concatenate([r[n] for r in reads]) for n in names}
     parts = tuple((s.path, s.seed, len(r["task_index"])) for s, r in zip(stores, reads))
     first = stores[0]
     return Dataset(first.path, first.cfg, first.seed, arrays, parts)
@@ -127,6 +148,10 @@ def check_combinable(stores: Sequence[Store]) -> None:
         if s.cfg.fingerprint(IDENTITY_SECTIONS) != first.cfg.fingerprint(IDENTITY_SECTIONS):
             diff = _diff(first.cfg.to_dict(), s.cfg.to_dict())
             raise StoreError(f"{s.path} and {first.path} hold different problems (differ in {diff}); "
+                             "they cannot be read as one dataset")
+        scene = [t for t in stores[:i] if t.is_scenes]
+        if s.is_scenes and scene and s.cfg.obstacles != scene[0].cfg.obstacles:
+            raise StoreError(f"{s.path} and {scene[0].path} are scene stores of different [obstacles] settings; "
                              "they cannot be read as one dataset")
         if (s.cfg.data.split_seed, s.cfg.data.split) != (first.cfg.data.split_seed, first.cfg.data.split):
             raise StoreError(f"{s.path} and {first.path} are split differently (data.split_seed, data.split: "

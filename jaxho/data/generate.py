@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, config_from_dict
-from .store import Store, status_code
+from .store import Store, StoreError, status_code
 
 _PLANNERS: dict[str, Any] = {}
 
@@ -37,15 +37,25 @@ def _planner(cfg_dict: dict):
     return _PLANNERS[key], cfg
 
 
-def solve_attempt(cfg_dict: dict, seed: int, index: int) -> dict[str, Any]:
-    """Solve attempt ``index`` of stream ``seed`` cold; a record of everything the store keeps."""
+def solve_attempt(cfg_dict: dict, seed: int, index: int, scenes: bool = False) -> dict[str, Any]:
+    """Solve attempt ``index`` of stream ``seed`` cold; a record of everything the store keeps.
+
+    ``scenes``: attempt ``index`` is scene ``index`` (:func:`jaxho.sample_scene`), or, with probability
+    ``data.scene_empty_fraction`` (drawn from the stream ``(seed, index, 2)``), task ``index`` in an
+    empty world; the record also holds the obstacles (:func:`scene_fields`)."""
     from ..tasks import sample_task
 
     planner, cfg = _planner(cfg_dict)
-    task = sample_task(seed, index, cfg)
+    obstacles = None
+    if scenes and np.random.default_rng([int(seed), int(index), 2]).uniform() >= cfg.data.scene_empty_fraction:
+        from ..scenes import sample_scene
+
+        task, obstacles = sample_scene(seed, index, cfg, planner)
+    else:
+        task = sample_task(seed, index, cfg)
     t0 = time.perf_counter()
-    sol = planner.solve(task)
-    return {
+    sol = planner.solve(task, obstacles=obstacles)
+    record = {
         "task": task, "task_index": index, "success": sol.success, "status": status_code(sol.status),
         "status_name": sol.status, "iterations": sol.iterations, "solve_time": sol.solve_time,
         "wall_time": time.perf_counter() - t0,
@@ -54,6 +64,38 @@ def solve_attempt(cfg_dict: dict, seed: int, index: int) -> dict[str, Any]:
         "u_ugv": sol.u_ugv, "eps": sol.eps, "kappa": sol.kappa, "nu": sol.nu, "dt": sol.dt,
         "lam_x": sol.lam_x, "lam_g": sol.lam_g,
     }
+    if scenes:
+        record.update(_scene_record(sol, obstacles, planner.layout, cfg))
+    return record
+
+
+def scene_fields(cfg: Config) -> dict[str, tuple[tuple[int, ...], str]]:
+    """A scene store's per-attempt arrays beside :func:`~jaxho.data.store.fields`: the obstacles padded to
+    ``obstacles.max`` rows (``n_obstacles`` of them real, the rest 0), the multipliers of the scene NLP's
+    own rows (node times, obstacle rows; padded) and the plan's dense clearance (m; inf without obstacles)."""
+    import dataclasses
+
+    from ..layout import Layout
+
+    M = cfg.obstacles.max
+    L = Layout(cfg.nlp.horizon, equalities=cfg.nlp.boundary == "equalities")
+    full = dataclasses.replace(L, obstacles=M, elastic=cfg.obstacles.slack_weight > 0)
+    return {"obstacles": ((M, 5), "f8"), "n_obstacles": ((), "i1"),
+            "lam_scene": ((full.n_g - L.n_g,), "f8"), "clearance": ((), "f8")}
+
+
+def _scene_record(sol, obstacles, layout, cfg: Config) -> dict[str, Any]:
+    M = cfg.obstacles.max
+    m = 0 if obstacles is None else len(obstacles)
+    padded = np.zeros((M, 5))
+    padded[:m] = obstacles if m else 0.0
+    n_extra = scene_fields(cfg)["lam_scene"][0][0]
+    own = np.asarray(sol.lam_g[layout.n_g:], dtype=np.float64)
+    lam_scene = np.zeros(n_extra)
+    lam_scene[:own.size] = own
+    worst = np.inf if not m else float(sol.clearance.worst[0])
+    return {"obstacles": padded, "n_obstacles": m, "lam_scene": lam_scene, "clearance": worst,
+            "lam_g": np.asarray(sol.lam_g[:layout.n_g])}
 
 
 def _init_worker(cfg_dict: dict) -> None:
@@ -112,17 +154,23 @@ class _DaskExecutor:
 
 
 def generate(out: str | Path, cfg: Config, n: int | None = None, seed: int | None = None, workers: int = 1,
-             scheduler: Any = None, progress: bool = True, on_commit: Callable[[Store], None] | None = None) -> Store:
+             scheduler: Any = None, progress: bool = True, on_commit: Callable[[Store], None] | None = None,
+             scenes: bool = False) -> Store:
     """Fill the store at ``out`` until it holds ``n`` successes (default ``cfg.data``'s values).
 
     ``scheduler``: a Dask scheduler address (or ``distributed.Client``); default a local process pool
     of ``workers``. Rerunning on the same ``out`` resumes; another config or seed is refused.
+    ``scenes``: a scene store (see :func:`solve_attempt`): obstacles included, the ``[obstacles]``
+    section part of the store's identity; a store of the other kind is refused.
     """
     n = int(cfg.data.n_success if n is None else n)
     seed = int(cfg.data.seed if seed is None else seed)
     if n < 1 or workers < 1:
         raise ValueError("n and workers must be >= 1")
-    store = Store.open(out, cfg, seed, create=True)
+    store = Store.open(out, cfg, seed, create=True, **({"extra": scene_fields(cfg), "scenes": True} if scenes else {}))
+    if store.is_scenes != scenes:
+        raise StoreError(f"{store.path} is {'a scene' if store.is_scenes else 'an obstacle-free'} store; "
+                         f"{'drop' if store.is_scenes else 'add'} --scenes or use a new --out")
     if store.successes >= n:
         return store
     cfg_dict = cfg.to_dict()
@@ -140,7 +188,7 @@ def generate(out: str | Path, cfg: Config, n: int | None = None, seed: int | Non
             # keep every worker busy, with a little queue, but never run past what n could need
             queued_ok = successes + sum(1 for r in pending.values() if r["success"])
             while len(running) < 2 * ex.workers and queued_ok + len(running) < n + 2 * ex.workers:
-                running[ex.submit(cfg_dict, seed, next_index)] = next_index
+                running[ex.submit(cfg_dict, seed, next_index, scenes)] = next_index
                 next_index += 1
             for fut in ex.wait(running):
                 idx = running.pop(fut)

@@ -25,6 +25,13 @@ from ..layout import Layout
 
 FORMAT = "jaxho-expert-store/1"
 IDENTITY_SECTIONS = ("uav", "ugv", "nlp", "ipopt", "tasks")
+#: a scene store (``jaxho generate --scenes``) is also identified by its obstacles' settings
+SCENE_IDENTITY = IDENTITY_SECTIONS + ("obstacles",)
+
+
+def identity(scenes: bool) -> tuple[str, ...]:
+    """The config sections a store of that kind is identified by."""
+    return SCENE_IDENTITY if scenes else IDENTITY_SECTIONS
 
 #: IPOPT's return statuses (CasADi's names); anything else is stored as "Error".
 STATUSES = (
@@ -87,12 +94,14 @@ class Store:
     # ------------------------------------------------------------------ open / create
     @classmethod
     def open(cls, path: str | Path, cfg: Config | None = None, seed: int | None = None, create: bool = False,
-             extra: Mapping[str, tuple[tuple[int, ...], str]] | None = None, attrs: Mapping[str, Any] | None = None) -> Store:
+             extra: Mapping[str, tuple[tuple[int, ...], str]] | None = None, attrs: Mapping[str, Any] | None = None,
+             scenes: bool = False) -> Store:
         """Open a store; with ``create`` make it if absent. A given ``cfg``/``seed`` must match it.
 
         A store made here may hold ``extra`` per-attempt arrays beside :func:`fields` (name -> (shape,
         dtype), recorded in its attributes, so they are checked and written like the others) and
-        further ``attrs`` (e.g. a relabelled store's ``provenance``)."""
+        further ``attrs`` (e.g. a relabelled store's ``provenance``). ``scenes`` makes a scene store
+        (identified by :data:`SCENE_IDENTITY`); opening an existing store, its own kind is used."""
         zarr = _zarr()
         path = Path(path).resolve()
         if not (path / "zarr.json").is_file():
@@ -116,7 +125,8 @@ class Store:
                 group.create_array(name, shape=(chunk,) + shape, chunks=(chunk,) + shape, dtype=dtype,
                                    fill_value=False if dtype == "bool" else 0)
             group.update_attributes({
-                "format": FORMAT, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(IDENTITY_SECTIONS),
+                "format": FORMAT, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(identity(scenes)),
+                **({"scenes": True} if scenes else {}),
                 "seed": int(seed), "statuses": list(STATUSES), "cost_terms": ["time", "kappa", "state"],
                 "committed": 0, "successes": 0,
                 **({"extra_fields": {k: [list(shape), dtype] for k, (shape, dtype) in extra.items()}} if extra else {}),
@@ -141,7 +151,7 @@ class Store:
             stored_cfg = config_from_stored(attrs["config"], source=f"{path} (stored)")
         except (KeyError, ValueError, TypeError) as e:
             raise StoreError(f"the config stored in {path} is unreadable: {e}") from e
-        if cfg is not None and cfg.fingerprint(IDENTITY_SECTIONS) != attrs["fingerprint"]:
+        if cfg is not None and cfg.fingerprint(identity(bool(attrs.get("scenes")))) != attrs["fingerprint"]:
             diff = _diff(stored_cfg.to_dict(), cfg.to_dict())
             raise StoreError(f"{path} was made with another config (differs in {diff}); "
                              "use a new --out or the store's own config")
@@ -156,6 +166,11 @@ class Store:
         """Every per-attempt array: :func:`fields` and the store's extra ones."""
         extra = self.group.attrs.get("extra_fields", {})
         return {**fields(self.cfg), **{k: (tuple(shape), dtype) for k, (shape, dtype) in extra.items()}}
+
+    @property
+    def is_scenes(self) -> bool:
+        """Whether this is a scene store (obstacles per attempt; ``jaxho generate --scenes``)."""
+        return bool(self.group.attrs.get("scenes", False))
 
     @property
     def attrs(self) -> dict[str, Any]:

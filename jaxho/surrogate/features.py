@@ -3,7 +3,8 @@
 Anchor ``a = [x_uav(0), y_uav(0)]``; the x and y of both robots in every state are shifted by
 ``-a``, altitudes stay absolute. Inputs are the relative tasks ``tau_rel (32)``, followed by the anchor itself
 (34) where the objective is not translation-invariant (:func:`jaxho.cost.translation_invariant`: the
-paper's literal ``Q = I`` weights the UAV's absolute position); targets ``Y (N, 17)`` with
+paper's literal ``Q = I`` weights the UAV's absolute position), followed, for a scenes model
+(``[surrogate] obstacle_slots = M > 0``), by ``M`` obstacle slots of 6 (:func:`obstacle_features`); targets ``Y (N, 17)`` with
 ``y_k = [x_uav,k rel (12), x_ugv,k rel (4), dt_k]``, ``k = 0 .. N-1``.
 """
 
@@ -42,16 +43,73 @@ def tasks_to_relative(tasks: np.ndarray) -> np.ndarray:
     return _shift(tasks, TASK_XY, anchor(tasks), -1.0)
 
 
-def input_dim(nlp: NLPConfig) -> int:
-    """The width of the networks' input for the objective of ``nlp``: 32, or 34 with the anchor."""
-    return TASK_DIM + (0 if translation_invariant(nlp) else ANCHOR.stop - ANCHOR.start)
+#: per obstacle slot: [x - a_x, y - a_y, radius, vx, vy, present]
+SLOT = 6
 
 
-def encoder_input(tasks: np.ndarray, nlp: NLPConfig) -> np.ndarray:
-    """``(n, 32) -> (n, input_dim(nlp))``: the relative tasks, and the anchor where the objective of
-    ``nlp`` depends on where in the world the mission is (:func:`jaxho.cost.translation_invariant`)."""
+def input_dim(nlp: NLPConfig, slots: int = 0) -> int:
+    """The width of the networks' input for the objective of ``nlp``: 32, or 34 with the anchor, plus
+    ``SLOT`` per obstacle slot."""
+    return TASK_DIM + (0 if translation_invariant(nlp) else ANCHOR.stop - ANCHOR.start) + SLOT * slots
+
+
+def obstacle_features(tasks: np.ndarray, obstacles, slots: int) -> np.ndarray:
+    """``(n, slots * 6)``: each task's obstacles in its relative frame, nearest to the anchor first.
+
+    A fixed list of padded slots rather than a set encoder: a scene has at most ``obstacles.max`` (4)
+    obstacles, so ``slots`` rows of ``[x - a_x, y - a_y, radius, vx, vy, 1]`` (zeros for an empty slot,
+    whose last entry says it is empty) give the encoder every obstacle at a small fixed width, and the
+    order (by distance from the UAV's start at t = 0) makes the input independent of the order the user
+    lists them in. ``obstacles``: ``None`` (empty worlds), one ``(m, 5)`` array for every task, an
+    ``(n, m, 5)`` array, or a sequence of ``n`` arrays ``(m_i, 5)``; rows of zeros radius are padding.
+    More obstacles than slots is a ``ValueError``."""
+    tasks = np.asarray(tasks, dtype=np.float64)
+    n = len(tasks)
+    out = np.zeros((n, slots, SLOT))
+    if obstacles is None or slots == 0:
+        if obstacles is not None and _count(obstacles, n).max(initial=0) > 0:
+            raise ValueError("this model sees no obstacles (obstacle_slots = 0); predict without them")
+        return out.reshape(n, slots * SLOT)
+    per = _per_task(obstacles, n)
+    a = anchor(tasks)
+    for i, ob in enumerate(per):
+        ob = ob[ob[:, 2] > 0]  # padding rows (radius 0) are no obstacles
+        if len(ob) > slots:
+            raise ValueError(f"task {i} has {len(ob)} obstacles, more than this model's {slots} slots")
+        rel = ob.copy()
+        rel[:, :2] -= a[i]
+        rel = rel[np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")]
+        out[i, :len(rel), :5] = rel
+        out[i, :len(rel), 5] = 1.0
+    return out.reshape(n, slots * SLOT)
+
+
+def _per_task(obstacles, n: int) -> list[np.ndarray]:
+    if isinstance(obstacles, np.ndarray) and obstacles.ndim == 2 or (
+            not isinstance(obstacles, np.ndarray) and len(obstacles) and np.ndim(obstacles[0]) == 1):
+        ob = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
+        return [ob] * n
+    per = [np.asarray(o, dtype=np.float64).reshape(-1, 5) for o in obstacles]
+    if len(per) != n:
+        raise ValueError(f"obstacles for {len(per)} tasks, but {n} tasks")
+    return per
+
+
+def _count(obstacles, n: int) -> np.ndarray:
+    return np.array([int(np.sum(o[:, 2] > 0)) for o in _per_task(obstacles, n)])
+
+
+def encoder_input(tasks: np.ndarray, nlp: NLPConfig, obstacles=None, slots: int = 0) -> np.ndarray:
+    """``(n, 32) -> (n, input_dim(nlp, slots))``: the relative tasks, the anchor where the objective of
+    ``nlp`` depends on where in the world the mission is (:func:`jaxho.cost.translation_invariant`),
+    and ``slots`` obstacle slots (:func:`obstacle_features`)."""
     rel = tasks_to_relative(tasks)
-    return rel if translation_invariant(nlp) else np.concatenate([rel, anchor(tasks)], axis=-1)
+    parts = [rel] if translation_invariant(nlp) else [rel, anchor(tasks)]
+    if slots:
+        parts.append(obstacle_features(tasks, obstacles, slots))
+    elif obstacles is not None:
+        obstacle_features(tasks, obstacles, 0)  # raises where there are obstacles
+    return np.concatenate(parts, axis=-1)
 
 
 def tasks_from_relative(tasks_rel: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -144,6 +202,18 @@ def reflect(tasks: np.ndarray, x_uav: np.ndarray | None = None, x_ugv: np.ndarra
     if x_uav is None and x_ugv is None:
         return t
     return t, flip(x_uav, s_uav, c[:, None]), flip(x_ugv, s_ugv, c[:, None])
+
+
+def reflect_obstacles(tasks: np.ndarray, obstacles: np.ndarray, axis: str = "y") -> np.ndarray:
+    """Obstacles ``(n, m, 5)`` of ``tasks`` reflected like :func:`reflect` reflects the tasks (about the
+    anchor's line): the coordinate and its velocity change sign about it; padding rows stay padding."""
+    i = MIRRORS[axis][0]
+    c = anchor(tasks)[:, i]
+    out = np.array(obstacles, dtype=np.float64, copy=True)
+    real = out[..., 2] > 0
+    out[..., i] = np.where(real, 2.0 * c[:, None] - out[..., i], 0.0)
+    out[..., 3 + i] = -out[..., 3 + i]
+    return out
 
 
 def target_signs(axis: str) -> np.ndarray:

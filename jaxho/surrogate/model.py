@@ -100,6 +100,19 @@ class SubNet(nnx.Module):
         return jnp.swapaxes(ys, 0, 1)
 
 
+def widen_inputs(weights: dict, extra: int) -> dict:
+    """One network's weights (a pure dict) with ``extra`` more encoder inputs, their weights zero: the
+    widened network computes exactly what the original did while the new inputs are what they are
+    trained to add (an obstacle-free model starting a scenes model, ``jaxho train --init``)."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in weights.items()}
+    for enc in ("enc_h", "enc_c"):
+        l1 = dict(out[enc]["l1"])
+        k = np.asarray(l1["kernel"])
+        l1["kernel"] = np.concatenate([k, np.zeros((extra, k.shape[1]), k.dtype)])
+        out[enc] = {**out[enc], "l1": l1}
+    return out
+
+
 def abstract_models(cfg: Config, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
     """The networks of :func:`build_models` with shapes and dtypes but no values (``nnx.eval_shape``):
     what a checkpoint is loaded into, without paying for a random initialisation."""
@@ -108,7 +121,8 @@ def abstract_models(cfg: Config, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
 
 def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubNet]:
     """Freshly initialised networks of ``robots`` with ``[surrogate]``'s sizes and the input width the
-    objective of ``cfg.nlp`` needs; robot ``i`` of :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""
+    objective of ``cfg.nlp`` and the obstacle slots need; robot ``i`` of :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""
     s = cfg.surrogate
-    return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i), d_in=input_dim(cfg.nlp))
+    d_in = input_dim(cfg.nlp, s.obstacle_slots)
+    return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i), d_in=d_in)
             for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}

@@ -19,7 +19,18 @@ from ..runtime import enable_compilation_cache, resolve_matmul
 from ..states import COLUMNS, D_Y, DT_COL, position_rmse, rms
 from ..tasks import SLICES, validate_tasks
 from .checkpoint import CheckpointError, assign, load_model, weights_fingerprint
-from .features import Normalizer, anchor, encoder_input, first_token, input_dim, reflect, reflection_group, split_targets, target_signs
+from .features import (
+    Normalizer,
+    anchor,
+    encoder_input,
+    first_token,
+    input_dim,
+    reflect,
+    reflect_obstacles,
+    reflection_group,
+    split_targets,
+    target_signs,
+)
 from .fuse import fuse_positions
 from .model import ROBOTS, abstract_models, use_matmul
 
@@ -115,7 +126,7 @@ class Surrogate:
             norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
-        d_in = input_dim(cfg.nlp)
+        d_in = input_dim(cfg.nlp, cfg.surrogate.obstacle_slots)
         if norm_tau.mean.shape != (d_in,) or norm_y.mean.shape != (D_Y,):
             raise CheckpointError(f"{path}: normalisation statistics have shapes {norm_tau.mean.shape}, "
                                   f"{norm_y.mean.shape}; expected {(d_in,)}, {(D_Y,)} for its objective")
@@ -138,13 +149,22 @@ class Surrogate:
         return int(self.meta.get("relabel_round", 0))
 
     @property
+    def obstacle_slots(self) -> int:
+        """How many obstacles the networks see (``[surrogate] obstacle_slots``): 0 for an obstacle-free model."""
+        return int(self.cfg.surrogate.obstacle_slots)
+
+    @property
     def reflections(self) -> dict[str, tuple[str, ...]]:
         """The mirror images each network averages by default: ``[inference] reflections``, cut to the
         axes the model's objective is symmetric about (:func:`jaxho.cost.symmetric_axes`)."""
         return self._reflections(None)
 
-    def predict(self, tasks, reflections=None, matmul: str | None = None, fuse=None) -> Prediction:
+    def predict(self, tasks, reflections=None, matmul: str | None = None, fuse=None, obstacles=None) -> Prediction:
         """Predict ``(n, 32)`` (or one ``(32,)``) tasks; tasks are validated against the state boxes.
+
+        ``obstacles`` (a scenes model, :attr:`obstacle_slots` > 0): one ``(m, 5)`` array of rows
+        ``[x, y, radius, vx, vy]`` for every task, an ``(n, m, 5)`` array or a sequence of ``n`` arrays;
+        ``None`` is an empty world. An obstacle-free model given obstacles raises ``ValueError``.
 
         ``reflections`` (default ``[inference] reflections``): the mirror images of each task that
         are predicted too, reflected back and averaged with its own prediction (see
@@ -167,9 +187,14 @@ class Surrogate:
         groups = {r: reflection_group(axes) for r, axes in self._reflections(reflections).items()}
         n = len(tasks)
         N = self.cfg.nlp.horizon
+        slots = self.obstacle_slots
+        obs = self._obstacles(obstacles, tasks)
         size = 1 << max(0, (n - 1).bit_length())  # pad to a power of two: few compiled shapes
         pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
+        if obs is not None:
+            obs = np.concatenate([obs, np.repeat(obs[-1:], size - n, axis=0)]) if size > n else obs
         images = {(): pad}  # the mirror images share the anchor, so the relative frame is common
+        ob_images = {(): obs}
         std, mean = self.norm_y.std, self.norm_y.mean
         Y = np.zeros((size, N, D_Y))
         dts = {}
@@ -178,8 +203,11 @@ class Surrogate:
             for axes in group:
                 if axes not in images:
                     images[axes] = reflect(images[axes[:-1]], axis=axes[-1])
+                    ob_images[axes] = (None if obs is None else
+                                       reflect_obstacles(images[axes[:-1]], ob_images[axes[:-1]], axes[-1]))
             stacked = np.concatenate([images[axes] for axes in group])
-            tau = self.norm_tau(encoder_input(stacked, self.cfg.nlp)).astype(np.float32)
+            ob_stacked = None if obs is None else np.concatenate([ob_images[axes] for axes in group])
+            tau = self.norm_tau(encoder_input(stacked, self.cfg.nlp, ob_stacked, slots)).astype(np.float32)
             in0 = first_token(stacked, self.norm_y)[:, cols].astype(np.float32)
             chunk = min(len(stacked), self.cfg.inference.chunk)  # both powers of two (or fewer rows than one chunk)
             o = np.concatenate([np.asarray(self._run(r, self._states[r], tau[i:i + chunk], in0[i:i + chunk], matmul))
@@ -191,6 +219,32 @@ class Surrogate:
             Y[..., cols[:-1]] = ((o[..., :-1] * std[cols[:-1]] + mean[cols[:-1]]) * signs[:, None, None, :]).mean(0)
             dts[r] = (o[..., -1] * std[DT_COL] + mean[DT_COL]).mean(0)
         return prediction_from_targets(tasks, Y[:n], dts["uav"][:n], dts["ugv"][:n], self.cfg, fuse=fuse)
+
+    def _obstacles(self, obstacles, tasks: np.ndarray) -> np.ndarray | None:
+        """``predict``'s ``obstacles`` -> ``(n, slots, 5)`` padded rows (``None``: no obstacles), each
+        task's checked by :func:`jaxho.obstacles.validate_obstacles`."""
+        if obstacles is None:
+            return None
+        from ..obstacles import validate_obstacles
+        from .features import _per_task
+
+        n = len(tasks)
+        try:
+            per = _per_task(obstacles, n)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"obstacles must be one (m, 5) array, an (n, m, 5) array or n arrays (m_i, 5): {e}") from None
+        per = [p[~np.all(p == 0, axis=1)] for p in per]  # all-zero rows: padding
+        if not any(len(p) for p in per):
+            return None
+        if not self.obstacle_slots:
+            raise ValueError("this model was trained without obstacles ([surrogate] obstacle_slots = 0): it cannot "
+                             "take them; load a scenes model (Surrogate.load('scenes')) or predict without obstacles")
+        out = np.zeros((n, self.obstacle_slots, 5))
+        for i, p in enumerate(per):
+            if len(p) > self.obstacle_slots:
+                raise ValueError(f"task {i} has {len(p)} obstacles, more than this model's {self.obstacle_slots} slots")
+            out[i, :len(p)] = validate_obstacles(p, tasks[i], self.cfg) if len(p) else p
+        return out
 
     def _fuse(self, fuse) -> dict[str, float]:
         """``predict``'s ``fuse`` -> ``{robot: lam}``."""

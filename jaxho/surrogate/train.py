@@ -10,6 +10,7 @@ every epoch, resumed from the last one.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ from ..data.store import StoreError
 from ..errors import ConfigError
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y
+from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
 from .model import ROBOTS, SubNet, build_models
 
 # ------------------------------------------------------------------ small parts
@@ -117,15 +118,18 @@ class Prepared:
         return len(self.g)
 
 
-def fit_normalizers(tasks, x_uav, x_ugv, dt, floor: float, nlp: NLPConfig) -> tuple[Normalizer, Normalizer]:
+def fit_normalizers(tasks, x_uav, x_ugv, dt, floor: float, nlp: NLPConfig, obstacles=None,
+                    slots: int = 0) -> tuple[Normalizer, Normalizer]:
     a = anchor(tasks)
-    return Normalizer.fit(encoder_input(tasks, nlp), floor), Normalizer.fit(make_targets(x_uav, x_ugv, dt, a), floor)
+    return (Normalizer.fit(encoder_input(tasks, nlp, obstacles, slots), floor),
+            Normalizer.fit(make_targets(x_uav, x_ugv, dt, a), floor))
 
 
-def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer, nlp: NLPConfig) -> Prepared:
+def prepare(tasks, x_uav, x_ugv, dt, g, norm_tau: Normalizer, norm_y: Normalizer, nlp: NLPConfig, obstacles=None,
+            slots: int = 0) -> Prepared:
     a = anchor(tasks)
     return Prepared(
-        tau=norm_tau(encoder_input(tasks, nlp)).astype(np.float32),
+        tau=norm_tau(encoder_input(tasks, nlp, obstacles, slots)).astype(np.float32),
         y=norm_y(make_targets(x_uav, x_ugv, dt, a)).astype(np.float32),
         in0=first_token(tasks, norm_y).astype(np.float32),
         g=np.asarray(g, dtype=np.int64),
@@ -192,23 +196,41 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         raise ConfigError(f"{data}: the store's optima are of another objective than this training run's "
                           "(nlp.w_time, w_kappa, w_state, state_weight): a model trained on them would claim the wrong one; "
                           "train with the store's own config (the default when --config is left out)")
+    slots = cfg.surrogate.obstacle_slots
+    if ds.has_obstacles and not slots:
+        raise ConfigError(f"{data} holds scenes, but [surrogate] obstacle_slots = 0: a model that does not see the "
+                          "obstacles would learn the average of their plans; train with configs/scenes.toml")
+    if slots and slots < cfg.obstacles.max and ds.has_obstacles and int(ds.n_obstacles.max(initial=0)) > slots:
+        raise ConfigError(f"{data} holds scenes of up to {int(ds.n_obstacles.max())} obstacles, more than "
+                          f"[surrogate] obstacle_slots = {slots}")
+    obstacles = ds.obstacles if ds.has_obstacles else None
     sp = ds.split()
     tr, va = sp["train"], sp["val"]
     if len(tr) == 0 or len(va) == 0:
         raise StoreError(f"{data}: need at least one training and one validation mission, have {len(tr)} and {len(va)}")
     start = _initial(init, cfg) if init is not None else None
+    ob_tr = None if obstacles is None else obstacles[tr]
+    fitted = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor, cfg.nlp,
+                             ob_tr, slots)
     if start is None:
-        norm_tau, norm_y = fit_normalizers(ds.tasks[tr], ds.x_uav[tr], ds.x_ugv[tr], ds.dt[tr], cfg.surrogate.std_floor, cfg.nlp)
-    else:
+        norm_tau, norm_y = fitted
+    else:  # the start model's statistics; inputs it did not have (obstacle slots) standardised on this data
         norm_tau, norm_y = start["norm_tau"], start["norm_y"]
+        k = norm_tau.mean.size
+        if k < fitted[0].mean.size:
+            norm_tau = Normalizer(np.concatenate([norm_tau.mean, fitted[0].mean[k:]]),
+                                  np.concatenate([norm_tau.std, fitted[0].std[k:]]))
 
     def part(idx, mirror=False):
         tasks, xa, xg, dt, g = ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.handover_index[idx]
+        ob = None if obstacles is None else obstacles[idx]
         if mirror:  # the training split and its mirror images (validation stays real)
             mt, ma, mg = mirror_y(tasks, xa, xg)
+            if ob is not None:
+                ob = np.concatenate([ob, reflect_obstacles(tasks, ob, "y")])
             tasks, xa, xg = np.concatenate([tasks, mt]), np.concatenate([xa, ma]), np.concatenate([xg, mg])
             dt, g = np.concatenate([dt, dt]), np.concatenate([g, g])
-        return prepare(tasks, xa, xg, dt, g, norm_tau, norm_y, cfg.nlp)
+        return prepare(tasks, xa, xg, dt, g, norm_tau, norm_y, cfg.nlp, ob, slots)
 
     train_d, val_d = part(tr, t.mirror_y), part(va)
     fingerprint = ds.fingerprint()
@@ -265,13 +287,21 @@ def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
         norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
-    if theirs != cfg.surrogate:
-        raise CheckpointError(f"{path} has other [surrogate] settings than this training run; it cannot start it")
+    widen = cfg.surrogate.obstacle_slots - theirs.obstacle_slots
+    if dataclasses.replace(theirs, obstacle_slots=cfg.surrogate.obstacle_slots) != cfg.surrogate or (
+            widen and theirs.obstacle_slots):
+        raise CheckpointError(f"{path} has other [surrogate] settings than this training run; it cannot start it "
+                              "(only an obstacle-free model may start a scenes model, its other settings the same)")
     if objective(stored.nlp) != objective(cfg.nlp):
         raise CheckpointError(f"{path} was trained for another objective than this training run's; it cannot start it")
     missing = set(ROBOTS) - set(weights)
     if missing:
         raise CheckpointError(f"{path}: weights of the {sorted(missing)} network(s) are missing")
+    if widen:  # the obstacle slots' inputs start with zero weights: the start model's predictions, unchanged
+        from .features import SLOT
+        from .model import widen_inputs
+
+        weights = {r: widen_inputs(w, SLOT * widen) for r, w in weights.items()}
     return {"path": str(path), "weights": weights, "norm_tau": norm_tau, "norm_y": norm_y,
             "fingerprint": weights_fingerprint(weights), "relabel_round": int(meta.get("relabel_round", 0))}
 

@@ -1,0 +1,95 @@
+"""Scene stores (``jaxho generate --scenes``) and the scenes model trained on them."""
+
+import numpy as np
+import pytest
+
+import jaxho
+from jaxho.data import Store, StoreError, generate, load
+from jaxho.errors import ConfigError
+
+SCENE_CFG = {"data": {"scene_empty_fraction": 0.34, "split": [0.5, 0.25, 0.25]}}
+
+
+@pytest.fixture(scope="module")
+def ds(scene_store):
+    return load(scene_store)
+
+
+def test_a_scene_store_holds_the_sampled_scenes_and_clear_feasible_plans(ds, cfg, planner):
+    assert ds.has_obstacles and ds.n_success >= 4
+    scene_cfg = cfg.replace(**SCENE_CFG)
+    kinds = set()
+    for i in range(len(ds)):
+        m = int(ds.n_obstacles[i])
+        kinds.add(m > 0)
+        if m:
+            task, rows = jaxho.sample_scene(13, int(ds.task_index[i]), scene_cfg, planner)
+            np.testing.assert_array_equal(ds.task[i], task)
+            np.testing.assert_array_equal(ds.obstacles[i, :m], rows)
+        else:
+            np.testing.assert_array_equal(ds.task[i], jaxho.sample_task(13, int(ds.task_index[i]), scene_cfg))
+            assert np.isinf(ds.clearance[i])
+        np.testing.assert_array_equal(ds.obstacles[i, m:], 0.0)
+    ok = ds.success.astype(bool)
+    assert np.all(ds.clearance[ok] >= -0.01)
+    # the stored clearance is the plan's own, recomputed densely
+    sc = ok & (ds.n_obstacles > 0)
+    mask = np.arange(cfg.obstacles.max)[None] < ds.n_obstacles[sc][:, None]
+    c = jaxho.feasibility.clearance(ds.x_uav[sc], ds.x_ugv[sc], ds.u_uav[sc], ds.u_ugv[sc], ds.dt[sc],
+                                    ds.obstacles[sc], mask, cfg=cfg)
+    np.testing.assert_allclose(c.worst, ds.clearance[sc], atol=1e-9)
+    ua, ug = jaxho.discrete_steps(cfg)
+    assert float(np.abs(jaxho.batch_defects(ua)(ds.x_uav[ok], ds.u_uav[ok], ds.dt[ok])).max()) < 1e-6
+    assert float(np.abs(jaxho.batch_defects(ug)(ds.x_ugv[ok], ds.u_ugv[ok], ds.dt[ok])).max()) < 1e-6
+
+
+def test_a_scene_store_refuses_the_other_kind_and_other_obstacle_settings(scene_store, cfg, small_store, tmp_path):
+    scene_cfg = cfg.replace(**SCENE_CFG)
+    with pytest.raises(StoreError, match="is a scene store; drop --scenes"):
+        generate(scene_store, scene_cfg, n=4, seed=13, progress=False)
+    with pytest.raises(StoreError, match="an obstacle-free store; add --scenes"):
+        generate(small_store, cfg, n=16, seed=11, progress=False, scenes=True)
+    with pytest.raises(StoreError, match="another config .*obstacles.margin"):
+        Store.open(scene_store, scene_cfg.replace(obstacles={"margin": 0.2}), 13)
+    free = generate(tmp_path / "free", scene_cfg, n=1, seed=14, progress=False).path
+    both = load([scene_store, free])  # an obstacle-free store reads as empty worlds
+    n_free = len(load(free))
+    assert both.has_obstacles and np.all(both.n_obstacles[-n_free:] == 0)
+    assert np.all(both.obstacles[-n_free:] == 0) and np.all(np.isinf(both.clearance[-n_free:]))
+
+
+def test_the_scenes_model_starts_from_the_obstacle_free_one_and_sees_the_obstacles(scene_store, cfg, tmp_path, monkeypatch):
+    from jaxho.surrogate import Surrogate, train
+    from jaxho.surrogate.features import SLOT
+
+    with pytest.raises(ConfigError, match="obstacle_slots = 0"):
+        train(scene_store, tmp_path / "blind", cfg=cfg.replace(**SCENE_CFG), progress=False)
+    scfg = cfg.replace(surrogate={"obstacle_slots": cfg.obstacles.max}, training={"epochs": 1, "batch_size": 4}, **SCENE_CFG)
+    res = train(scene_store, tmp_path / "run", cfg=scfg, progress=False, init="default")
+    assert res["finished"]
+    sur, free = Surrogate.load(res["model"]), Surrogate.load()
+    assert sur.obstacle_slots == cfg.obstacles.max
+    assert sur.norm_tau.mean.size == 32 + SLOT * cfg.obstacles.max
+    np.testing.assert_array_equal(sur.norm_tau.mean[:32], free.norm_tau.mean)  # the start's statistics kept
+    ds = load(scene_store)
+    i = int(np.flatnonzero(ds.n_obstacles > 0)[0])
+    task, rows = ds.task[i], ds.obstacles[i, :ds.n_obstacles[i]]
+    seen = sur.predict(task, obstacles=rows)
+    assert not np.allclose(seen.x_uav, sur.predict(task).x_uav)  # the obstacles change the prediction
+    with pytest.raises(ValueError, match="holds the UAV's start"):
+        sur.predict(task, obstacles=[[*task[4:6], 0.3, 0.0, 0.0]])
+    # the planner hands the scene's obstacles to a scenes model, and not to an obstacle-free one
+    calls = []
+    for model in (sur, free):
+        real = model.predict
+        monkeypatch.setattr(model, "predict", lambda t, _real=real, **kw: calls.append(kw) or _real(t, **kw))
+    planner = jaxho.HandoverPlanner(cfg)
+    g = planner.guess(task, sur, rows)
+    planner.guess(task, free, rows)
+    assert calls[0]["obstacles"] is rows and "obstacles" not in calls[1]
+    # and moves the prediction's nodes out of the obstacles
+    f = planner.layout.unpack(g.w0)
+    t = jaxho.obstacles.node_times(f["dt"])
+    for x, y, r, vx, vy in rows:
+        d = np.hypot(f["x_uav"][1:-1, 0] - x - vx * t[1:-1], f["x_uav"][1:-1, 1] - y - vy * t[1:-1])
+        assert np.all(d >= r + cfg.obstacles.uav_radius + cfg.obstacles.margin - 1e-9)
