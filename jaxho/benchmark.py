@@ -45,6 +45,9 @@ class Run:
     # m, position RMSE from the solver's start to the solution it reached (NaN for a failed solve or a cold fallback)
     start_uav: float = float("nan")
     start_ugv: float = float("nan")
+    # a scene's: its obstacle count, and the plan's worst dense clearance of both robots (m; NaN unless solved)
+    obstacles: int = 0
+    clearance: float = float("nan")
 
     @property
     def total_time(self) -> float:
@@ -76,6 +79,10 @@ def record(i, sol, failed: bool = False, cfg=None) -> Run:
         f = sol.fidelity
         run.fidelity_uav, run.fidelity_ugv = float(f.max_step_uav[0]), float(f.max_step_ugv[0])
         run.open_loop_uav, run.open_loop_ugv = float(f.open_loop_uav[0]), float(f.open_loop_ugv[0])
+    if sol.obstacles is not None:
+        run.obstacles = len(sol.obstacles)
+        if sol.success:
+            run.clearance = float(sol.clearance.worst[0])
     return run
 
 
@@ -148,6 +155,7 @@ def summary(runs: list[Run]) -> dict[str, Any]:
         "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
         "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
         "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
+        "clearance_min": float(min((r.clearance for r in ok), default=float("nan"))),
         **fidelity_summary(ok), **start_summary(ok),
     }
 
@@ -347,5 +355,124 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
     data["cold_runs"] = [asdict(r) for r in res["cold"]]
     data["warm_runs"] = [asdict(r) for r in res["warm"]]
     data["runs"] = {label: [asdict(r) for r in runs] for label, runs in res.get("variants", {}).items()}
+    (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
+    return out / f"{name}.md"
+
+
+# ------------------------------------------------------------------ scenes (docs/formulation.md §2.1)
+
+def scene_sources(scenes_model, free_model, nearest=None) -> list[tuple[str, Any, str]]:
+    """The warm starts of the scenes Table: ``(label, init, preset)`` as :func:`sources` gives them."""
+    out = [("scenes model", scenes_model, "primal"), ("scenes model, cold options", scenes_model, "cold"),
+           ("obstacle-free model", free_model, "primal")]
+    if nearest is not None:
+        out.append(("nearest scene", nearest.primal_only(), "primal"))
+    return out
+
+
+def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, nearest=None,
+                        progress: bool = True) -> dict[str, Any]:
+    """Scenes ``indices`` of stream ``seed`` (:func:`jaxho.sample_scene`, drawn before any timing) solved
+    cold and from every source of :func:`scene_sources`, interleaved scene by scene in one process; the
+    result has :func:`run_benchmark`'s keys and ``obstacles`` (one ``(m, 5)`` array per scene)."""
+    from .config import load_config
+    from .planner import HandoverPlanner
+    from .scenes import sample_scene
+
+    cfg = cfg or load_config()
+    planner = HandoverPlanner(cfg)
+    indices = list(indices)
+    scenes = [sample_scene(seed, i, cfg, planner) for i in indices]
+    tasks = np.stack([t for t, _ in scenes])
+    srcs = scene_sources(scenes_model, free_model, nearest)
+    presets = {"cold": "cold", "primal": cfg.warm.preset, "dual": cfg.warm.dual_preset}
+    for m in sorted({len(o) for _, o in scenes}):  # the scene NLPs and solvers used, built outside the timings
+        for which in {"cold", *(w for _, _, w in srcs)}:
+            planner.solver_for(presets[which], m)
+    for _, init, _ in srcs:  # inference compiled outside the timings
+        planner.guess(tasks[0], init, scenes[0][1])
+    variants: dict[str, list[Run]] = {"cold": [], **{label: [] for label, _, _ in srcs}}
+    solutions = []
+    it = zip(indices, scenes)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(list(it), desc=f"scenes: cold and {len(srcs)} warm starts", unit="scene")
+    for i, (task, obs) in it:
+        c = planner.solve(task, obstacles=obs)
+        variants["cold"].append(record(i, c, cfg=cfg))
+        first = None
+        for label, init, which in srcs:
+            w = planner.solve(task, init=init, preset=presets[which], obstacles=obs)
+            variants[label].append(record(i, w, cfg=cfg))
+            first = w if first is None else first
+        solutions.append((c, first))
+        if progress:
+            w = variants[srcs[0][0]][-1]
+            it.set_postfix_str(f"cold {c.iterations} it {c.solve_time:.2f}s | warm {w.iterations} it {w.total_time:.2f}s")
+    cold, warm = variants["cold"], variants[srcs[0][0]]
+    return {"n": len(indices), "seed": seed, "indices": indices, "tasks": tasks, "obstacles": [o for _, o in scenes],
+            "cold": cold, "warm": warm, "solutions": solutions, "variants": variants, "presets": presets,
+            "source_presets": {label: which for label, _, which in srcs}, "table": table(cold, warm),
+            "sources": {label: table(cold, runs) for label, runs in variants.items() if label != "cold"}}
+
+
+def merge_scene_results(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One result of several :func:`run_scene_benchmark` runs over disjoint scenes (e.g. one per core)."""
+    first = parts[0]
+    variants = {label: [r for p in parts for r in p["variants"][label]] for label in first["variants"]}
+    labels = [label for label in variants if label != "cold"]
+    cold, warm = variants["cold"], variants[labels[0]]
+    return {**first, "n": sum(p["n"] for p in parts), "indices": [i for p in parts for i in p["indices"]],
+            "tasks": np.concatenate([p["tasks"] for p in parts]), "obstacles": [o for p in parts for o in p["obstacles"]],
+            "cold": cold, "warm": warm, "solutions": [s for p in parts for s in p["solutions"]], "variants": variants,
+            "table": table(cold, warm), "sources": {label: table(cold, variants[label]) for label in labels}}
+
+
+def scene_markdown(res: dict[str, Any], machine: str = "") -> str:
+    """The scenes Table: every start against cold on the same scenes, with the plans' dense clearance."""
+    pre = res["presets"]
+    lines = ["# Table 1 for scenes with obstacles\n",
+             f"{res['n']} scenes of seed {res['seed']} (`jaxho.sample_scene`, 1 to 4 obstacles, some moving), unseen in "
+             f"training; cold and every warm start interleaved scene by scene in one process per core, one thread each"
+             f"{'; ' + machine if machine else ''}. Times include inference and guess construction; a failed warm "
+             "solve is retried cold (counted in its time and iterations).\n",
+             "| start | options | success | cold fallbacks | mean iterations | mean time [s] | speedup (ratio of means) "
+             "| median per-task speedup | median cost change | worst dense clearance [m] | worst violation |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    C = res["table"]["cold"]
+    lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
+                 f"| 1.00x | 1.00x | - | {C['clearance_min']:+.3f} | {C['max_violation']:.1e} |")
+    for label, T in res["sources"].items():
+        W = T["warm"]
+        which = res["source_presets"][label]
+        lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
+                     f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
+                     f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
+                     f"{W['clearance_min']:+.3f} | {W['max_violation']:.1e} |")
+    cold = res["variants"]["cold"]
+    by_m = {}
+    for r in cold:
+        by_m.setdefault(r.obstacles, []).append(r)
+    lines += ["", "| obstacles | scenes | cold success | cold mean iterations | "
+              + " | ".join(f"{label} success" for label in res["sources"]) + " |",
+              "|---" * (4 + len(res["sources"])) + "|"]
+    for m in sorted(by_m):
+        pos = [k for k, r in enumerate(cold) if r.obstacles == m]
+        cells = [f"{100 * np.mean([res['variants'][label][k].success for k in pos]):.0f} %" for label in res["sources"]]
+        lines.append(f"| {m} | {len(pos)} | {100 * np.mean([cold[k].success for k in pos]):.0f} % | "
+                     f"{np.mean([cold[k].iterations for k in pos]):.1f} | " + " | ".join(cells) + " |")
+    failed = [(res["indices"][k], r.status) for k, r in enumerate(cold) if not r.success]
+    lines += ["", f"- cold failures (scene, status): {failed or 'none'}"]
+    return "\n".join(lines)
+
+
+def save_scenes(res: dict[str, Any], out_dir: str | Path, name: str = "table1_scenes", machine: str = "") -> Path:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.md").write_text(scene_markdown(res, machine) + "\n")
+    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants", "obstacles")}
+    data["obstacles"] = [np.asarray(o).tolist() for o in res["obstacles"]]
+    data["runs"] = {label: [asdict(r) for r in runs] for label, runs in res["variants"].items()}
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     return out / f"{name}.md"

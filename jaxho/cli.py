@@ -238,6 +238,12 @@ def cmd_benchmark(args) -> int:
     from .plots import plot_mission, raincloud, sources_figure
 
     cfg = load_config(args.config)
+    if args.scenes:
+        return _benchmark_scenes(args, cfg)
+    if args.workers != 1 or args.free_model is not None:
+        from .errors import ConfigError
+
+        raise ConfigError("--workers and --free-model go with --scenes")
     sur = _load_surrogate(args.model)
     n = args.n if args.n is not None else cfg.benchmark.n
     nearest = None
@@ -269,6 +275,64 @@ def cmd_benchmark(args) -> int:
                  title=f"task {i} of seed {seed}", height=cfg.nlp.handover_height)
     print(md.read_text())
     print(f"written: {md}, {out / (args.name + '_iterations.png')}, {out / (args.name + '_mission.png')}")
+    return 0
+
+
+def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, data, progress: bool):
+    """One worker's share of ``jaxho benchmark --scenes`` (a spawned process, one thread)."""
+    _one_thread()
+    from . import benchmark as bm
+    from .config import config_from_dict
+    from .surrogate import Surrogate
+
+    nearest = None
+    if data:
+        from .retrieval import NearestMission
+
+        nearest = NearestMission.from_store(data, split="train")
+    res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model), Surrogate.load(free_model),
+                                 config_from_dict(cfg_dict), nearest=nearest, progress=progress)
+    for c, w in res["solutions"]:  # the figures need the plans only
+        for s in (c, w):
+            s.cfg = None
+    return res
+
+
+def _benchmark_scenes(args, cfg) -> int:
+    import numpy as np
+
+    from . import benchmark as bm
+    from .plots import plot_mission
+
+    n = args.n if args.n is not None else cfg.benchmark.n
+    seed = args.seed if args.seed is not None else cfg.benchmark.scene_seed
+    model = args.model or "scenes"
+    free = args.free_model or "default"
+    name = args.name if args.name != "table1" else "table1_scenes"
+    parts_idx = [list(range(w, n, args.workers)) for w in range(args.workers)]
+    if args.workers == 1:
+        parts = [_scene_part(cfg.to_dict(), parts_idx[0], seed, model, free, args.data, True)]
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+            futs = [pool.submit(_scene_part, cfg.to_dict(), idx, seed, model, free, args.data, w == 0)
+                    for w, idx in enumerate(parts_idx)]
+            parts = [f.result() for f in futs]
+    res = bm.merge_scene_results(parts)
+    res["workers"] = args.workers
+    out = Path(args.out)
+    md = bm.save_scenes(res, out, name=name)
+    cold_it = [r.iterations for r in res["cold"]]
+    ok = [k for k, r in enumerate(res["cold"]) if r.success and r.obstacles >= 2] or list(range(len(cold_it)))
+    k = min(ok, key=lambda j: abs(cold_it[j] - np.median(cold_it)))
+    cold, warm = res["solutions"][k]
+    plot_mission([warm, cold], out / f"{name}_mission.png", labels=["warm", "cold"],
+                 title=f"scene {res['indices'][k]} of seed {seed}", height=cfg.nlp.handover_height,
+                 obstacles=res["obstacles"][k])
+    print(md.read_text())
+    print(f"written: {md}, {out / (name + '_mission.png')}")
     return 0
 
 
@@ -400,7 +464,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
     b.add_argument("--out", default=BENCHMARK_OUT, help=f"where the table and figures go (default ./{BENCHMARK_OUT}/; "
                    "the tracked tables: --out benchmarks/results)")
-    b.add_argument("--name", default="table1", help="file name stem of the outputs")
+    b.add_argument("--name", default="table1", help="file name stem of the outputs (default table1, or table1_scenes)")
+    b.add_argument("--scenes", action="store_true",
+                   help="Table 1 for scenes with obstacles ([benchmark] scene_seed): cold, the scenes model (--model, "
+                        "default 'scenes'), the obstacle-free model (--free-model, default 'default'), and with --data "
+                        "(a scene store) the nearest stored scene")
+    b.add_argument("--free-model", default=None, help="with --scenes: the obstacle-free model (default: the shipped one)")
+    b.add_argument("--workers", type=_count, default=1,
+                   help="with --scenes: processes, each solving its share of the scenes on one thread (default 1)")
     b.add_argument("--config", help=CONFIG_HELP)
     b.set_defaults(func=cmd_benchmark)
 

@@ -325,6 +325,7 @@ class ObstaclesConfig:
     margin: float  # m added to every inflated radius in the NLP (not in the dense check)
     slack_weight: float  # > 0: each obstacle row gets a slack weighted so in the cost (elastic rows); 0: hard rows
     slack_tol: float  # m^2: an elastic solve whose largest slack exceeds this is no success
+    retry_slack_weight: float  # > 0: a failed scene solve is retried from the cold start in the elastic NLP of this weight
     radius: tuple[float, float]  # m: a sampled scene's obstacle radii (jaxho.scenes)
     speed_max: float  # m/s: a sampled moving obstacle's largest speed
     moving_fraction: float  # the chance that a sampled obstacle moves
@@ -337,6 +338,8 @@ class ObstaclesConfig:
               f"radius = {list(self.radius)} must be [lo, hi] with 0 < lo <= hi")
         _need(self.speed_max >= 0 and 0 <= self.moving_fraction <= 1, "obstacles",
               "speed_max must be >= 0 and moving_fraction in [0, 1]")
+        _need(self.retry_slack_weight >= 0 and self.slack_weight >= 0, "obstacles",
+              "slack_weight and retry_slack_weight must be >= 0")
         _need(self.uav_radius >= 0 and self.ugv_radius >= 0 and self.margin >= 0, "obstacles",
               "uav_radius, ugv_radius and margin must be >= 0")
 
@@ -521,10 +524,12 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 #: keys added after results were first stored, with the value that reproduces the older behaviour
 _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False},
                                         "nlp": {"substeps": 1}, "data": {"scene_empty_fraction": 0.2},
-                                        "surrogate": {"obstacle_slots": 0}}
+                                        "surrogate": {"obstacle_slots": 0},
+                                        "obstacles": {"retry_slack_weight": 0.0}}
 #: of those, the keys a fingerprint leaves out at that value (stores made before ``nlp.substeps`` keep theirs)
 _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",), "data": ("scene_empty_fraction",),
-                                                      "surrogate": ("obstacle_slots",)}
+                                                      "surrogate": ("obstacle_slots",),
+                                                      "obstacles": ("retry_slack_weight",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
 RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel")

@@ -161,30 +161,33 @@ class HandoverPlanner:
         self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
         self._solvers: dict[str, Any] = {"cold": self.solver}
         self.backend = backend
-        self._scenes: dict[int, NLP] = {}  # scene NLPs by obstacle count, built on first use
+        self._scenes: dict[tuple[int, bool], NLP] = {}  # scene NLPs by obstacle count and elasticity, built on first use
         if backend == "callback":
             self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
 
-    def solver_for(self, preset: str, obstacles: int = 0):
+    def solver_for(self, preset: str, obstacles: int = 0, retry: bool = False):
         """The IPOPT solver with the warm-start preset ``preset`` laid over the cold options (built once);
-        ``obstacles = m > 0``: that of the scene NLP of ``m`` obstacles (:meth:`scene_nlp`)."""
-        key = preset if not obstacles else (preset, obstacles)
+        ``obstacles = m > 0``: that of the scene NLP of ``m`` obstacles (:meth:`scene_nlp`; ``retry``: its
+        elastic retry NLP)."""
+        key = preset if not obstacles else (preset, obstacles, retry)
         if key not in self._solvers:
-            nlp = self.scene_nlp(obstacles) if obstacles else self.nlp
+            nlp = self.scene_nlp(obstacles, retry) if obstacles else self.nlp
             extra = _prefixed(self.cfg.warm.options(preset))
-            name = f"handover_{preset}" + (f"_{obstacles}obstacles" if obstacles else "")
+            name = f"handover_{preset}" + (f"_{obstacles}obstacles" if obstacles else "") + ("_elastic" if retry else "")
             self._solvers[key] = ca.nlpsol(name, "ipopt", nlp.problem(), {**self.options, **extra})
         return self._solvers[key]
 
-    def scene_nlp(self, m: int) -> NLP:
+    def scene_nlp(self, m: int, retry: bool = False) -> NLP:
         """The NLP of a scene with ``1 <= m <= obstacles.max`` obstacles (docs/formulation.md §2.1),
-        built on first use (seconds) and reused for every scene of that many: the obstacles are parameters."""
+        built on first use (seconds) and reused for every scene of that many: the obstacles are parameters.
+        ``retry``: the elastic NLP of a failed scene's retry (slacks weighted ``obstacles.retry_slack_weight``)."""
         if not 1 <= m <= self.cfg.obstacles.max:
             raise ValueError(f"a scene NLP has 1 to obstacles.max = {self.cfg.obstacles.max} obstacles, got {m}")
-        if m not in self._scenes:
-            self._scenes[m] = build_nlp(self.cfg, self.backend, obstacles=m)
-        return self._scenes[m]
+        if (m, retry) not in self._scenes:
+            cfg = self.cfg.replace(obstacles={"slack_weight": self.cfg.obstacles.retry_slack_weight}) if retry else self.cfg
+            self._scenes[(m, retry)] = build_nlp(cfg, self.backend, obstacles=m)
+        return self._scenes[(m, retry)]
 
     def preset_for(self, guess: Guess) -> str:
         """``"cold"`` for the cold start, else ``warm.dual_preset`` or ``warm.preset`` by whether the
@@ -276,8 +279,12 @@ class HandoverPlanner:
         overrides it for a warm start.
         If a warm-started solve fails and ``fallback`` (default ``warm.fallback_cold``), the task is
         solved again from the cold start; the result then reports both attempts' iterations and time
-        and ``info["fallback"]`` holds the warm attempt's status. Bad input raises ``ValueError``; a
-        failed solve returns ``success=False`` with IPOPT's status.
+        and ``info["fallback"]`` holds the warm attempt's status. A scene that still fails is retried
+        from the cold start in the elastic NLP (``obstacles.retry_slack_weight > 0``; IPOPT often stops a
+        hard-row scene in a local infeasibility that the slacks lead it out of): a success there has every
+        slack <= ``obstacles.slack_tol``, ``init_source`` ends in ``+elastic`` and ``info["elastic_retry"]``
+        holds the failed attempt's status. Bad input raises ``ValueError``; a failed solve returns
+        ``success=False`` with IPOPT's status.
         """
         task = validate_task(task, self.cfg)
         if obstacles is not None:
@@ -298,13 +305,25 @@ class HandoverPlanner:
             cold.solve_time += sol.solve_time
             cold.init_time = guess.init_time
             cold.init_source = f"{guess.source}+cold"
-            return cold
+            sol = cold
+        if not sol.success and obstacles is not None and self.cfg.obstacles.retry_slack_weight > 0:
+            again = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, retry=True)
+            again.info["elastic_retry"] = {"status": sol.status, "iterations": sol.iterations,
+                                           "solve_time": sol.solve_time, "init_source": sol.init_source}
+            again.iterations += sol.iterations
+            again.solve_time += sol.solve_time
+            again.init_time = sol.init_time
+            again.init_source = f"{sol.init_source}+elastic"
+            if "fallback" in sol.info:
+                again.info["fallback"] = sol.info["fallback"]
+            sol = again
         return sol
 
-    def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None) -> Solution:
+    def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None,
+               retry: bool = False) -> Solution:
         m = 0 if obstacles is None else len(obstacles)  # no obstacles: the obstacle-free NLP itself
-        nlp = self.scene_nlp(m) if m else self.nlp
-        solver = self.solver_for(preset, m)
+        nlp = self.scene_nlp(m, retry) if m else self.nlp
+        solver = self.solver_for(preset, m, retry)
         lbw, ubw = variable_bounds(task, self.cfg, nlp.layout)
         guess = _fit_duals(guess, nlp.layout, self.cfg.obstacles.max).check(self.layout, n_g=nlp.layout.n_g)
         w0, lam_x0, lam_g0, p = guess.w0, guess.lam_x0, guess.lam_g0, task

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.patches
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -32,15 +33,21 @@ def _finish(fig: Figure, path: str | Path | None, dpi: int) -> Figure:
 
 
 def plot_mission(solutions: Sequence | object, path: str | Path | None = None, labels: Sequence[str] | None = None,
-                 title: str | None = None, height: float = 0.5) -> Figure:
+                 title: str | None = None, height: float = 0.5, obstacles=None) -> Figure:
     """Draw one or more solutions of the same task in 3-D; returns the figure, saves it if ``path``.
 
-    Each item needs ``x_uav (N+1, 12)``, ``x_ugv (N+1, 4)`` and ``handover_index``.
+    Each item needs ``x_uav (N+1, 12)``, ``x_ugv (N+1, 4)`` and ``handover_index``. ``obstacles``
+    (``(m, 5)`` rows ``[x, y, radius, vx, vy]``; default the first solution's ``obstacles``): drawn as
+    cylinders where they are at the first solution's handover time, beside a view from above that also
+    shows each moving obstacle's path over the mission (a line from its start to its end, a circle at the handover).
     """
     sols = list(solutions) if isinstance(solutions, (list, tuple)) else [solutions]
     labels = list(labels) if labels else [getattr(s, "init_source", f"plan {i}") for i, s in enumerate(sols)]
-    fig = Figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
+    if obstacles is None:
+        obstacles = getattr(sols[0], "obstacles", None)
+    obstacles = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=float).reshape(-1, 5)
+    fig = Figure(figsize=(13, 6) if obstacles is not None else (7, 6))
+    ax = fig.add_subplot(1, 2 if obstacles is not None else 1, 1, projection="3d")
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
 
     def positions(s):  # (N+1, 3) UAV and (N+1, 2) UGV positions
@@ -67,8 +74,55 @@ def plot_mission(solutions: Sequence | object, path: str | Path | None = None, l
     if title:
         ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left")
+    if obstacles is not None:
+        _obstacles(fig, ax, sols, labels, obstacles, positions, colors)
     fig.tight_layout()
     return _finish(fig, path, 120)
+
+
+def _obstacles(fig: Figure, ax, sols, labels, obstacles: np.ndarray, positions, colors) -> None:
+    """The obstacles of :func:`plot_mission`: cylinders at the handover time in the 3-D axes ``ax``, and a
+    view from above with every plan, the obstacles at the handover and the moving ones' paths."""
+    s0 = sols[0]
+    dt = np.asarray(s0.dt, dtype=float)
+    g = int(s0.handover_index)
+    t_h, t_end = float(dt[:g].sum()), float(dt.sum())
+    top = max(float(np.max(positions(s)[0][:, 2])) for s in sols) + 0.3
+    theta = np.linspace(0, 2 * np.pi, 40)
+    for x, y, r, vx, vy in obstacles:
+        cx, cy = x + vx * t_h, y + vy * t_h
+        zz, tt = np.meshgrid([0.0, top], theta)
+        ax.plot_surface(cx + r * np.cos(tt), cy + r * np.sin(tt), zz, color="tab:red", alpha=0.25, linewidth=0)
+    top_ax = fig.add_subplot(1, 2, 2)
+    for i, (s, label) in enumerate(zip(sols, labels)):
+        c = colors[i % len(colors)]
+        ls = STYLES.get(label, "-")
+        pa, pg = positions(s)
+        top_ax.plot(pa[:, 0], pa[:, 1], ls, color=c, marker=".", ms=3, label=f"UAV ({label})")
+        top_ax.plot(pg[:, 0], pg[:, 1], ls, color=c, alpha=0.6, lw=3, label=f"UGV ({label})")
+        k = int(s.handover_index)
+        top_ax.plot(pa[k, 0], pa[k, 1], "*", color=c, ms=14, mec="k")
+    for j, (x, y, r, vx, vy) in enumerate(obstacles):
+        moving = vx != 0 or vy != 0
+        cx, cy = x + vx * t_h, y + vy * t_h
+        top_ax.add_patch(matplotlib.patches.Circle((cx, cy), r, color="tab:red", alpha=0.35,
+                                                   label="obstacle at the handover" if j == 0 else None))
+        if moving:
+            top_ax.plot([x, x + vx * t_end], [y, y + vy * t_end], "-", color="tab:red", lw=1, alpha=0.7)
+            top_ax.annotate("", xy=(x + vx * t_end, y + vy * t_end), xytext=(x + vx * (0.9 * t_end), y + vy * (0.9 * t_end)),
+                            arrowprops={"arrowstyle": "->", "color": "tab:red"})
+            top_ax.add_patch(matplotlib.patches.Circle((x, y), r, fill=False, ls=":", color="tab:red"))
+    pa, pg = positions(s0)
+    top_ax.plot(*pa[0, :2], "ko")
+    top_ax.plot(*pa[-1, :2], "kX")
+    top_ax.plot(*pg[0], "o", color="gray")
+    top_ax.plot(*pg[-1], "X", color="gray")
+    top_ax.set_aspect("equal", adjustable="datalim")
+    top_ax.set_xlabel("x [m]")
+    top_ax.set_ylabel("y [m]")
+    top_ax.set_title(f"from above: obstacles at the handover (t = {t_h:.2f} s); moving ones' paths to t = {t_end:.1f} s "
+                     "(dotted: at t = 0)", fontsize=8)
+    top_ax.legend(fontsize=7, loc="best")
 
 
 def raincloud(res: dict[str, Any], path: str | Path | None = None) -> Figure:

@@ -30,8 +30,12 @@ class NearestMission:
 
     source = "nearest"
 
-    def __init__(self, tasks, x_uav, x_ugv, dt, lam_x, lam_g, cfg: Config, indices=None):
+    def __init__(self, tasks, x_uav, x_ugv, dt, lam_x, lam_g, cfg: Config, indices=None, obstacles=None):
+        """``obstacles (n, max, 5)``: the missions' scenes (zero rows pad); then the bank's keys hold
+        ``obstacles.max`` obstacle slots (:func:`~jaxho.surrogate.features.obstacle_features`: metres and
+        m/s, like the task's) and a query is a scene."""
         self.cfg = cfg
+        self.obstacle_slots = 0 if obstacles is None else int(cfg.obstacles.max)
         self.tasks = np.asarray(tasks, dtype=np.float64)
         n, N = len(self.tasks), cfg.nlp.horizon
         if n == 0:
@@ -43,7 +47,7 @@ class NearestMission:
         self.Y = make_targets(np.asarray(x_uav), np.asarray(x_ugv), np.asarray(dt), anchor(self.tasks))
         self.lam_x = None if lam_x is None else np.asarray(lam_x, dtype=np.float64)
         self.lam_g = None if lam_g is None else np.asarray(lam_g, dtype=np.float64)
-        self.keys = encoder_input(self.tasks, cfg.nlp)
+        self.keys = encoder_input(self.tasks, cfg.nlp, obstacles, self.obstacle_slots)
         self._keys_sq = np.sum(self.keys ** 2, axis=1)
         self.indices = np.arange(n) if indices is None else np.asarray(indices)
 
@@ -66,7 +70,7 @@ class NearestMission:
         else:
             raise ValueError(f"split must be one of {sorted(sp)} or 'all', got {split!r}")
         return cls(ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.lam_x[idx], ds.lam_g[idx],
-                   ds.config, indices=idx)
+                   ds.config, indices=idx, obstacles=ds.obstacles[idx] if ds.has_obstacles else None)
 
     def primal_only(self) -> NearestMission:
         """The same bank without multipliers: primal warm starts only."""
@@ -79,15 +83,17 @@ class NearestMission:
     def __len__(self) -> int:
         return len(self.tasks)
 
-    def query(self, tasks) -> tuple[np.ndarray, np.ndarray]:
-        """Bank positions and relative-frame distances (m) of the nearest mission to each task."""
-        return self._nearest(self._validated(tasks))
+    def query(self, tasks, obstacles=None) -> tuple[np.ndarray, np.ndarray]:
+        """Bank positions and relative-frame distances (m) of the nearest mission to each task (scene)."""
+        return self._nearest(self._validated(tasks), obstacles)
 
     def _validated(self, tasks) -> np.ndarray:
         return validate_tasks(np.atleast_2d(np.asarray(tasks, dtype=np.float64)), self.cfg)
 
-    def _nearest(self, tasks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q = encoder_input(tasks, self.cfg.nlp)
+    def _nearest(self, tasks: np.ndarray, obstacles=None) -> tuple[np.ndarray, np.ndarray]:
+        if obstacles is not None and not self.obstacle_slots:
+            raise ValueError("this bank holds obstacle-free missions; query it without obstacles")
+        q = encoder_input(tasks, self.cfg.nlp, obstacles, self.obstacle_slots)
         # |q - k|^2 = |q|^2 - 2 q.k + |k|^2 finds the nearest, in blocks so that 10^4 x 10^4 queries stay
         # small; its distance is then computed directly (the expansion cancels: ~1e-7 for an exact match)
         kk = self._keys_sq
@@ -98,10 +104,11 @@ class NearestMission:
             best[s:s + 1024] = np.argmin(d2, axis=1)
         return best, np.linalg.norm(q - self.keys[best], axis=1)
 
-    def predict(self, tasks) -> Prediction:
-        """The nearest missions' trajectories moved to ``tasks``, with their multipliers."""
+    def predict(self, tasks, obstacles=None) -> Prediction:
+        """The nearest missions' trajectories moved to ``tasks`` (with ``obstacles``, to the scenes), with
+        their multipliers (those of the obstacle-free NLP's rows)."""
         tasks = self._validated(tasks)
-        best, _ = self._nearest(tasks)
+        best, _ = self._nearest(tasks, obstacles)
         Y = self.Y[best]
         lam_x = None if self.lam_x is None else self.lam_x[best]
         lam_g = None if self.lam_g is None else self.lam_g[best]

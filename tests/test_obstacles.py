@@ -205,7 +205,7 @@ def test_elastic_rows_keep_a_feasible_plan_and_report_a_blocked_goal_as_no_succe
     from jaxho.tasks import SLICES
 
     free, obs, sol = scene
-    elastic = HandoverPlanner(cfg.replace(obstacles={"slack_weight": 1000.0}))
+    elastic = HandoverPlanner(cfg.replace(obstacles={"slack_weight": 1000.0, "retry_slack_weight": 0.0}))
     assert elastic.scene_nlp(2).layout.n_w == planner_n_w(cfg, 2) + 2 * 2 * 2 * 2 * cfg.nlp.horizon  # a slack per row
     same = elastic.solve(sol.task, init=sol, obstacles=obs)
     assert same.success and same.info["obstacle_slack"] <= cfg.obstacles.slack_tol
@@ -222,3 +222,24 @@ def planner_n_w(cfg, m):
     from jaxho.layout import Layout
 
     return Layout(cfg.nlp.horizon, obstacles=m).n_w
+
+
+def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg, planner):
+    """Scene 49 of seed 0: the hard rows stop IPOPT in a local infeasibility from the cold start (and from
+    the obstacle-free optimum); the elastic retry from the cold start finds a plan that keeps every row."""
+    from jaxho.feasibility import check
+    from jaxho.planner import HandoverPlanner
+    from jaxho.scenes import sample_scene
+
+    task, obs = sample_scene(0, 49, cfg, planner)
+    hard = HandoverPlanner(cfg.replace(obstacles={"retry_slack_weight": 0.0})).solve(task, obstacles=obs)
+    assert not hard.success and hard.status == "Infeasible_Problem_Detected"  # a result, not an exception
+    sol = planner.solve(task, obstacles=obs)
+    assert sol.success and sol.init_source == "cold+elastic"
+    assert sol.info["elastic_retry"]["status"] == hard.status
+    # the failed hard attempt is the same deterministic solve, and its iterations count in the total
+    assert sol.info["elastic_retry"]["iterations"] == hard.iterations < sol.iterations
+    assert sol.info["obstacle_slack"] <= cfg.obstacles.slack_tol
+    assert sol.clearance.worst[0] >= -0.01
+    rep = check(task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
+    assert rep.worst[0] < 1e-6

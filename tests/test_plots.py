@@ -60,3 +60,27 @@ def test_every_figure_returns_its_figure_and_saves_it(tmp_path, cfg):
         assert isinstance(draw(None), Figure), name
         path = tmp_path / f"{name}.png"
         assert isinstance(draw(path), Figure) and path.stat().st_size > 10_000, name
+
+
+def test_a_scene_figure_draws_every_obstacle_from_above_at_the_handover(tmp_path, cfg):
+    from types import SimpleNamespace
+
+    import matplotlib.patches
+    import numpy as np
+
+    import jaxho
+
+    task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
+    layout = jaxho.Layout(cfg.nlp.horizon)
+    w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+    obs = np.array([[1.0, 1.0, 0.3, 0.0, 0.0], [2.0, 0.0, 0.2, 0.1, 0.2]])
+    plan = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], dt=w["dt"], handover_index=10, obstacles=obs)
+    fig = jaxho.plot_mission(plan, tmp_path / "scene.png", labels=["cold"])
+    assert len(fig.axes) == 2 and (tmp_path / "scene.png").stat().st_size > 10_000
+    circles = [p for p in fig.axes[1].patches if isinstance(p, matplotlib.patches.Circle)]
+    t_h = w["dt"][:10].sum()
+    filled = sorted((c.center, c.radius) for c in circles if c.get_fill())
+    expected = sorted(((o[0] + o[3] * t_h, o[1] + o[4] * t_h), o[2]) for o in obs)
+    np.testing.assert_allclose([c for c, _ in filled], [c for c, _ in expected])
+    assert len(circles) == 3  # and the moving one where it starts
+    assert len(jaxho.plot_mission(SimpleNamespace(**{**vars(plan), "obstacles": None})).axes) == 1
