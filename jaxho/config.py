@@ -345,6 +345,37 @@ class ObstaclesConfig:
 
 
 @dataclass(frozen=True)
+class ClosedLoopConfig:
+    """The simulated flight of a plan (docs/formulation.md §10, :mod:`jaxho.plant`, :mod:`jaxho.tracking`):
+    the plant's integration, its disturbances and the feedback that follows a plan between replans."""
+
+    rate: float  # Hz: the plant's RK4 step (the planner's RK2 model is the model, not the plant)
+    replan_period: float  # s
+    wind_std: tuple[float, float, float]  # N: stationary standard deviation of each wind force component on the UAV
+    wind_tau: float  # s: the wind's correlation time (an Ornstein-Uhlenbeck process)
+    ugv_force_noise: float  # N: standard deviation of each component of the noise force on the UGV, per plant step
+    obstacle_change_rate: float  # 1/s: a moving obstacle turns or changes speed at the events of a Poisson process
+    obstacle_turn_max: float  # rad: the largest heading change at an event (uniform)
+    uav_q: tuple[float, ...]  # LQR state weights of the UAV's tracking feedback (12, about hover)
+    uav_r: float  # LQR input weight (per rotor, N^-2)
+    ugv_kp: float  # 1/s^2: the UGV's position gain
+    ugv_kd: float  # 1/s: its velocity gain
+    reference_substeps: int  # RK4 sub-steps that fly the plan from its last node to the current time
+
+    def __post_init__(self):
+        _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
+        _need(self.replan_period > 0, "closed_loop", "replan_period must be positive")
+        _need(len(self.wind_std) == 3 and min(self.wind_std) >= 0 and self.wind_tau > 0, "closed_loop",
+              "wind_std needs three values >= 0 and wind_tau must be positive")
+        _need(self.ugv_force_noise >= 0 and self.obstacle_change_rate >= 0 and self.obstacle_turn_max >= 0,
+              "closed_loop", "ugv_force_noise, obstacle_change_rate and obstacle_turn_max must be >= 0")
+        _need(len(self.uav_q) == 12 and min(self.uav_q) >= 0 and self.uav_r > 0, "closed_loop",
+              "uav_q needs 12 weights >= 0 and uav_r must be positive")
+        _need(self.ugv_kp >= 0 and self.ugv_kd >= 0 and self.reference_substeps >= 1, "closed_loop",
+              "ugv_kp, ugv_kd must be >= 0 and reference_substeps >= 1")
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -360,6 +391,7 @@ class Config:
     fidelity: FidelityConfig
     relabel: RelabelConfig
     obstacles: ObstaclesConfig
+    closed_loop: ClosedLoopConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -395,7 +427,8 @@ class Config:
 _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": IpoptConfig, "tasks": TaskConfig,
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
              "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
-             "fidelity": FidelityConfig, "relabel": RelabelConfig, "obstacles": ObstaclesConfig}
+             "fidelity": FidelityConfig, "relabel": RelabelConfig, "obstacles": ObstaclesConfig,
+             "closed_loop": ClosedLoopConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -532,7 +565,7 @@ _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",), "data"
                                                       "obstacles": ("retry_slack_weight",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:

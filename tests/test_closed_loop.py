@@ -1,0 +1,95 @@
+"""The simulated world (jaxho.plant) and the feedback that follows a plan (jaxho.tracking, jaxho.closed_loop.fly)."""
+
+import numpy as np
+import pytest
+
+from jaxho.closed_loop import _grid, fly
+from jaxho.plant import ObstacleWorld, Wind
+from jaxho.tracking import Plan, Tracker, hover_lqr
+
+
+@pytest.fixture(scope="module")
+def plan(solved):
+    return solved[0][1]
+
+
+def test_without_feedback_or_disturbance_the_plant_flies_the_plans_inputs_like_the_fidelity_check(cfg, plan):
+    f = fly(plan, cfg, feedback=False, disturbances=False)
+    fid = plan.fidelity  # the plan's inputs integrated from its start by an independent fine RK4 (§6)
+    end_uav = np.linalg.norm(f.x_uav[-1, :3] - plan.x_uav[-1, :3])
+    assert end_uav == pytest.approx(float(fid.open_loop_uav[0]), abs=2e-3)
+    np.testing.assert_allclose(f.x_ugv[-1, :2], plan.x_ugv[-1, :2], atol=1e-6)  # RK2 is exact for the UGV
+    assert np.all(np.diff(f.t) <= 1 / cfg.closed_loop.rate + 1e-12)
+    assert set(np.round(Plan.of(plan).times, 9)) <= set(np.round(f.t, 9))  # inputs switch at the plan's nodes
+
+
+def test_with_feedback_and_no_disturbance_the_flight_keeps_to_the_plan_within_the_models_own_error(cfg, plan):
+    f = fly(plan, cfg, disturbances=False)
+    xa, xg = f.at(Plan.of(plan).times)
+    step = float(plan.fidelity.max_step_uav[0])  # the RK2 model's largest one-step error on this plan
+    err = np.linalg.norm(xa[:, :3] - plan.x_uav[:, :3], axis=1)
+    assert err.max() <= 2.0 * step and err[-1] <= step
+    np.testing.assert_allclose(xg[:, :2], plan.x_ugv[:, :2], atol=1e-3)
+    assert np.all((f.u_uav >= cfg.uav.thrust_min - 1e-12) & (f.u_uav <= cfg.uav.thrust_max + 1e-12))
+
+
+def test_feedback_pulls_an_offset_start_back_and_wind_pushes_the_flight_off(cfg, plan):
+    x0 = plan.x_uav[0].copy()
+    x0[:2] += 0.15
+    f = fly(plan, cfg, disturbances=False, x_uav0=x0)
+    xa, _ = f.at(Plan.of(plan).times)
+    err = np.linalg.norm(xa[:, :3] - plan.x_uav[:, :3], axis=1)
+    assert err[-1] < 0.5 * err[0]
+    calm = fly(plan, cfg, disturbances=False)
+    windy = fly(plan, cfg.replace(closed_loop={"wind_std": [2.0, 2.0, 0.5]}), seed=3)
+    assert np.abs(windy.wind).max() > 0.5 and np.all(calm.wind == 0)
+    assert np.abs(windy.x_uav - calm.x_uav).max() > 0.01
+
+
+def test_the_hover_lqr_stabilises_the_linearised_quadrotor(cfg):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxho.dynamics import uav_ode
+
+    K = hover_lqr(cfg)
+    u0 = jnp.full(4, cfg.uav.mass * cfg.uav.g / 4)
+    A = np.asarray(jax.jacfwd(lambda x: uav_ode(x, u0, cfg.uav))(jnp.zeros(12)))
+    B = np.asarray(jax.jacfwd(lambda u: uav_ode(jnp.zeros(12), u, cfg.uav))(u0))
+    assert np.max(np.linalg.eigvals(A).real) >= -1e-12  # hover is not stable on its own
+    assert np.max(np.linalg.eigvals(A - B @ K).real) < -1e-3
+    assert Tracker(cfg).K.shape == (4, 12)
+
+
+def test_the_wind_is_an_ornstein_uhlenbeck_process_of_the_configured_level():
+    rng = np.random.default_rng(0)
+    w = Wind(np.array([0.5, 0.5, 0.2]), 1.0, rng)
+    h = 0.01
+    xs = np.array([w.advance(h).copy() for _ in range(100_000)])  # 1000 correlation times
+    np.testing.assert_allclose(xs.std(0), [0.5, 0.5, 0.2], rtol=0.1)
+    lag = np.mean(xs[1:, 0] * xs[:-1, 0]) / np.mean(xs[:, 0] ** 2)
+    assert lag == pytest.approx(np.exp(-h / 1.0), abs=2e-3)
+    assert np.all(Wind(np.zeros(3), 1.0, rng).advance(h) == 0)
+
+
+def test_obstacles_turn_at_random_times_continuously_and_standing_ones_stay(cfg):
+    rows = np.array([[1.0, 2.0, 0.3, 0.4, 0.0], [3.0, 1.0, 0.2, 0.0, 0.0]])
+    still = ObstacleWorld(rows, cfg.replace(closed_loop={"obstacle_change_rate": 0.0}), np.random.default_rng(0), 20.0)
+    c, v = still.state(5.0)
+    np.testing.assert_allclose(c, [[3.0, 2.0], [3.0, 1.0]])
+    np.testing.assert_allclose(still.observe(5.0), [[3.0, 2.0, 0.3, 0.4, 0.0], [3.0, 1.0, 0.2, 0.0, 0.0]])
+    world = ObstacleWorld(rows, cfg.replace(closed_loop={"obstacle_change_rate": 2.0}), np.random.default_rng(1), 20.0)
+    times, vels, _ = world.segments[0]
+    assert len(times) > 10 and np.all(np.hypot(*vels[1:].T) <= cfg.obstacles.speed_max + 1e-12)
+    for t in times[1:4]:  # the path is continuous at every event
+        np.testing.assert_allclose(world.state(t - 1e-9)[0], world.state(t)[0], atol=1e-8)
+    assert len(world.segments[1][0]) == 1 and np.all(world.state(17.0)[0][1] == [3.0, 1.0])
+    np.testing.assert_allclose(world.observe(0.0), rows)
+
+
+def test_the_plants_grid_has_every_node_and_no_long_step(plan, cfg):
+    p = Plan.of(plan, t0=1.5)
+    ts = _grid(p, p.end - p.t0, cfg.closed_loop.rate)
+    assert ts[0] == 1.5 and ts[-1] == pytest.approx(p.end)
+    assert np.all(np.diff(ts) > 0) and np.max(np.diff(ts)) <= 1 / cfg.closed_loop.rate + 1e-12
+    assert np.all(np.min(np.abs(ts[None] - p.times[:, None]), axis=1) < 1e-12)
