@@ -145,9 +145,11 @@ def build_nlp(cfg: Config, backend: str = "translate", obstacles: int = 0) -> NL
     return NLP(layout, cfg, backend, w, p, f, g, lbg, ubg, keep)
 
 
-def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout, handed_over: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """``lbw, ubw`` for a task: the boxes of docs/formulation.md §1, ``kappa_0 = 1``, ``kappa_N = 0`` and,
-    with ``boundary = "bounds"``, the task's start and goal states as fixed variables."""
+    with ``boundary = "bounds"``, the task's start and goal states as fixed variables. ``handed_over``:
+    the parcel is already on the UAV (a replan after the handover, §10), so ``kappa_0 = 0``: no handover
+    is left, every ``eps`` is 0 and each robot flies to its goal alone, in the same NLP."""
     task = validate_task(task, cfg)
     N, u, g, nlp = layout.N, cfg.uav, cfg.ugv, cfg.nlp
     lo: dict[str, np.ndarray] = {
@@ -170,7 +172,7 @@ def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout) -> tuple[np.n
         "nu": np.full(N, nlp.nu_max),
         "dt": np.full(N, nlp.dt_max),
     }
-    lo["kappa"][0] = hi["kappa"][0] = 1.0
+    lo["kappa"][0] = hi["kappa"][0] = 0.0 if handed_over else 1.0
     lo["kappa"][N] = hi["kappa"][N] = 0.0
     if not layout.equalities:
         for arrs in (lo, hi):

@@ -265,7 +265,8 @@ class HandoverPlanner:
             raise ConfigError(f"the surrogate{f' at {where}' if where else ''} was trained for another objective "
                               f"({differ}); load the model trained for this planner's objective")
 
-    def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None) -> Solution:
+    def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None,
+              handed_over: bool = False) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).
 
         ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
@@ -283,8 +284,10 @@ class HandoverPlanner:
         from the cold start in the elastic NLP (``obstacles.retry_slack_weight > 0``; IPOPT often stops a
         hard-row scene in a local infeasibility that the slacks lead it out of): a success there has every
         slack <= ``obstacles.slack_tol``, ``init_source`` ends in ``+elastic`` and ``info["elastic_retry"]``
-        holds the failed attempt's status. Bad input raises ``ValueError``; a failed solve returns
-        ``success=False`` with IPOPT's status.
+        holds the failed attempt's status. ``handed_over``: the parcel is already on the UAV (a replan
+        after the handover): no handover is left in the plan (:func:`jaxho.ocp.variable_bounds`), any
+        start's ``kappa``, ``eps`` and ``nu`` are set to 0. Bad input raises ``ValueError``; a failed
+        solve returns ``success=False`` with IPOPT's status.
         """
         task = validate_task(task, self.cfg)
         if obstacles is not None:
@@ -295,10 +298,10 @@ class HandoverPlanner:
         if preset is not None:
             self.cfg.warm.options(preset)  # a KeyError naming the known presets
         chosen = preset if preset is not None and guess.source != "cold" else self.preset_for(guess)
-        sol = self._solve(task, guess, chosen, obstacles)
+        sol = self._solve(task, guess, chosen, obstacles, handed_over=handed_over)
         fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
         if not sol.success and fallback and guess.source != "cold":
-            cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles)
+            cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, handed_over=handed_over)
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
             cold.iterations += sol.iterations
@@ -307,7 +310,8 @@ class HandoverPlanner:
             cold.init_source = f"{guess.source}+cold"
             sol = cold
         if not sol.success and obstacles is not None and self.cfg.obstacles.retry_slack_weight > 0:
-            again = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, retry=True)
+            again = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, retry=True,
+                                handed_over=handed_over)
             again.info["elastic_retry"] = {"status": sol.status, "iterations": sol.iterations,
                                            "solve_time": sol.solve_time, "init_source": sol.init_source}
             again.iterations += sol.iterations
@@ -320,12 +324,16 @@ class HandoverPlanner:
         return sol
 
     def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None,
-               retry: bool = False) -> Solution:
+               retry: bool = False, handed_over: bool = False) -> Solution:
         m = 0 if obstacles is None else len(obstacles)  # no obstacles: the obstacle-free NLP itself
         nlp = self.scene_nlp(m, retry) if m else self.nlp
         solver = self.solver_for(preset, m, retry)
-        lbw, ubw = variable_bounds(task, self.cfg, nlp.layout)
+        lbw, ubw = variable_bounds(task, self.cfg, nlp.layout, handed_over)
         guess = _fit_duals(guess, nlp.layout, self.cfg.obstacles.max).check(self.layout, n_g=nlp.layout.n_g)
+        if handed_over:  # no handover left: the start's handover variables at their only values
+            f = self.layout.unpack(guess.w0)
+            f["kappa"], f["eps"], f["nu"] = np.zeros_like(f["kappa"]), np.zeros_like(f["eps"]), np.zeros_like(f["nu"])
+            guess = dataclasses.replace(guess, w0=self.layout.pack(f))
         w0, lam_x0, lam_g0, p = guess.w0, guess.lam_x0, guess.lam_g0, task
         if m:  # the node times follow from the guess's steps (their bounds' multipliers start at 0)
             from .obstacles import node_times

@@ -93,3 +93,16 @@ def test_the_plants_grid_has_every_node_and_no_long_step(plan, cfg):
     assert ts[0] == 1.5 and ts[-1] == pytest.approx(p.end)
     assert np.all(np.diff(ts) > 0) and np.max(np.diff(ts)) <= 1 / cfg.closed_loop.rate + 1e-12
     assert np.all(np.min(np.abs(ts[None] - p.times[:, None]), axis=1) < 1e-12)
+
+
+def test_after_the_handover_the_uav_flies_to_its_goal_without_one(planner, solved):
+    task, full = solved[0]
+    alone = planner.solve(task, handed_over=True)
+    assert alone.success and np.all(np.abs(alone.kappa) < 1e-6) and np.all(np.abs(alone.eps) < 1e-6)
+    assert alone.cost["kappa"] == pytest.approx(0.0, abs=1e-5)
+    length = np.sum(np.linalg.norm(np.diff(alone.x_uav[:, :3], axis=0), axis=1))
+    straight = np.linalg.norm(task[20:23] - task[4:7])
+    assert length < 1.3 * straight < np.sum(np.linalg.norm(np.diff(full.x_uav[:, :3], axis=0), axis=1))
+    assert alone.mission_time < full.mission_time
+    again = planner.solve(task, init=full, handed_over=True)  # a start with a handover in it is cleared of it
+    assert again.success and again.cost["total"] == pytest.approx(alone.cost["total"], rel=0.02)  # an optimum like it
