@@ -361,8 +361,13 @@ class ClosedLoopConfig:
     ugv_kp: float  # 1/s^2: the UGV's position gain
     ugv_kd: float  # 1/s: its velocity gain
     reference_substeps: int  # RK4 sub-steps that fly the plan from its last node to the current time
+    handover_tolerance: float  # m: the handover happens when the UAV comes this close to the point above the UGV
+    goal_tolerance: float  # m: a mission succeeds with the UAV this close to its goal at the end
+    settle_time: float  # s: how long the last plan's goal is held before the goal error is measured
 
     def __post_init__(self):
+        _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",
+              "handover_tolerance and goal_tolerance must be positive, settle_time >= 0")
         _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
         _need(self.replan_period > 0, "closed_loop", "replan_period must be positive")
         _need(len(self.wind_std) == 3 and min(self.wind_std) >= 0 and self.wind_tau > 0, "closed_loop",

@@ -63,6 +63,26 @@ class Plan:
     def end(self) -> float:
         return float(self.times[-1])
 
+    def shifted(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rest of the plan from time ``t`` on, resampled to as many steps as it has: ``x_uav (N+1,
+        12)``, ``x_ugv (N+1, 4)``, ``dt (N,)``, a replan's warm start (node 0 is replaced by the measured
+        states). The new nodes sit at fractional node indices ``s(t) + j (N - s(t)) / N`` of the old plan,
+        so the steps keep their relative lengths (short ones stay short); states are interpolated linearly
+        in the node index and the steps follow from the interpolated times."""
+        N, times = len(self.dt), self.times
+        t = float(np.clip(t, times[0], times[-1]))
+        k = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, N - 1))
+        s0 = k + (t - times[k]) / self.dt[k]
+        s = s0 + np.arange(N + 1) * (N - s0) / N
+        lo = np.clip(np.floor(s).astype(int), 0, N - 1)
+        frac = (s - lo)[:, None]
+
+        def at(x):
+            return (1 - frac) * x[lo] + frac * x[lo + 1]
+
+        new_times = at(times[:, None])[:, 0]
+        return at(self.x_uav), at(self.x_ugv), np.diff(new_times)
+
 
 class Tracker:
     """The feedback of the module's docstring, for one config; :meth:`control` for one plan and time."""
