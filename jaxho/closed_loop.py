@@ -7,7 +7,6 @@ reproduces a plan); closed-loop replanning around moving obstacles is issue 18's
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
