@@ -194,7 +194,8 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
                  ([("surrogate", surrogate)] if surrogate is not None else []) + [("cold", None)]
         sol = None
         for name, init in starts:
-            sol = planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False)
+            preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
+            sol = planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset)
             tries.append((name, sol.status, sol.iterations, sol.total_time))
             if sol.success:
                 return sol, name, tries
@@ -203,7 +204,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     sol, source, tries = solve(task, rows0, False, None)
     if not sol.success:
         raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
-    plan = Plan.of(sol, 0.0)
+    plan, last = Plan.of(sol, 0.0), sol
     plans = [plan]
     replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False, tries))
     xa, xg = task[SLICES["uav_start"]].copy(), task[SLICES["ugv_start"]].copy()
@@ -241,7 +242,9 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
             continue
         xs_a, xs_g, dts = plan.shifted(t)
         guess = from_trajectories(task_now, xs_a, xs_g, dts, cfg, planner.layout, source="shifted", obstacles=obs)
-        guess = Guess(guess.w0, source="shifted")
+        duals = c.shift_duals and last.lam_g.size and np.all(np.isfinite(last.lam_g))
+        guess = Guess(guess.w0, source="shifted", lam_x0=last.lam_x.copy() if duals else None,
+                      lam_g0=last.lam_g.copy() if duals else None)
         new, source, tries = solve(task_now, obs, handed, guess)
         rec = Replan(t, source, sum(x[2] for x in tries), sum(x[3] for x in tries), new.status, handed, tries,
                      note="states clipped to the boxes" if clipped else "")
@@ -250,7 +253,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
             rec.cold_solve_time, rec.cold_iterations, rec.cold_status = cold.solve_time, cold.iterations, cold.status
         replans.append(rec)
         if new.success:
-            plan = Plan.of(new, t)
+            plan, last = Plan.of(new, t), new
             plans.append(plan)
     t_all, xa_all, xg_all = np.concatenate(T), np.concatenate(XA), np.concatenate(XG)
     if len(world):  # the whole flight against the true obstacles

@@ -364,6 +364,8 @@ class ClosedLoopConfig:
     handover_tolerance: float  # m: the handover happens when the UAV comes this close to the point above the UGV
     goal_tolerance: float  # m: a mission succeeds with the UAV this close to its goal at the end
     settle_time: float  # s: how long the last plan's goal is held before the goal error is measured
+    shift_duals: bool  # a replan's shifted start carries the previous solution's multipliers
+    preset: str  # the [warm.presets] options of a replan from the shifted plan
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",

@@ -106,3 +106,65 @@ def test_after_the_handover_the_uav_flies_to_its_goal_without_one(planner, solve
     assert alone.mission_time < full.mission_time
     again = planner.solve(task, init=full, handed_over=True)  # a start with a handover in it is cleared of it
     assert again.success and again.cost["total"] == pytest.approx(alone.cost["total"], rel=0.02)  # an optimum like it
+
+
+CALM = {"wind_std": [0.0, 0.0, 0.0], "ugv_force_noise": 0.0, "obstacle_change_rate": 0.0}
+
+
+@pytest.fixture(scope="module")
+def calm_flight(cfg, planner, solved):
+    from jaxho.closed_loop import simulate
+
+    task = solved[0][0]
+    return task, simulate(task, planner=planner, compare_cold=True, max_time=1.0, **CALM)
+
+
+def test_a_calm_mission_flown_closed_loop_hands_over_and_reaches_its_goal(cfg, calm_flight):
+    task, r = calm_flight
+    assert r.success and not r.collision and np.isinf(r.clearance)
+    assert r.handover_error <= cfg.closed_loop.handover_tolerance and r.goal_error <= 0.02
+    ts = [p.t for p in r.replans]
+    np.testing.assert_allclose(ts, np.arange(len(ts)) * cfg.closed_loop.replan_period, atol=1e-9)
+    assert r.replans[0].source == "surrogate" and all(p.source == "shifted" for p in r.replans[1:])
+    assert all(np.isfinite(p.cold_solve_time) and p.cold_status == "Solve_Succeeded" for p in r.replans[1:])
+    assert np.all(np.diff(r.t) > 0) and r.t[-1] >= r.plans[-1].end + cfg.closed_loop.settle_time - 1e-9
+    np.testing.assert_allclose(r.x_uav[0], task[4:16])
+
+
+class _Failing:
+    """A planner whose solves from the named starts fail at once, after the mission's first plan (a
+    failure is a result, as a real one is)."""
+
+    def __init__(self, planner, fail, failed):
+        self.planner, self.fail, self.failed, self.layout = planner, set(fail), failed, planner.layout
+        self.calls = 0
+
+    def solve(self, task, init=None, **kw):
+        import dataclasses
+
+        self.calls += 1
+        name = "cold" if init is None else ("surrogate" if hasattr(init, "predict") else init.source)
+        if self.calls > 1 and name in self.fail:
+            return dataclasses.replace(self.failed, task=task)
+        return self.planner.solve(task, init=init, **kw)
+
+
+@pytest.mark.parametrize("fail, expect", [({"shifted"}, "surrogate"), ({"shifted", "surrogate"}, "cold"),
+                                          ({"shifted", "surrogate", "cold"}, "none")])
+def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, solved, fail, expect):
+    import dataclasses
+
+    from jaxho.closed_loop import simulate
+
+    task, sol = solved[0]
+    failed = dataclasses.replace(sol, success=False, status="Forced_Failure", iterations=7)
+    r = simulate(task, planner=_Failing(planner, fail, failed), max_time=0.45, **CALM)
+    later = r.replans[1:]
+    assert later and all(p.source == expect for p in later)
+    tried = [s for s in ("shifted", "surrogate", "cold") if s in fail or s == expect]
+    assert all([a[0] for a in p.attempts] == tried for p in later)
+    assert all(p.iterations >= 7 * len(fail) for p in later)  # the failed attempts count
+    if expect == "none":  # every start failed: the first plan is kept and flown to its end
+        assert len(r.plans) == 1 and r.success
+    else:
+        assert len(r.plans) == len(r.replans)
