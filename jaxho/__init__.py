@@ -52,13 +52,14 @@ _API = {
     "RacingPlanner": "race",
     "ObstacleError": "obstacles", "validate_obstacles": "obstacles",
     "sample_scene": "scenes",
+    "simulate": "closed_loop", "ClosedLoop": "closed_loop",
     "Prediction": "surrogate", "Surrogate": "surrogate",
     "make_task": "tasks", "sample_ood_tasks": "tasks", "sample_task": "tasks", "sample_tasks": "tasks", "split_task": "tasks",
     "validate_task": "tasks",
 }
 #: subpackages and modules reached as attributes (``jaxho.feasibility.check``)
-_MODULES = ("benchmark", "data", "dynamics", "feasibility", "obstacles", "plots", "race", "relabel", "runtime", "scenes", "states",
-            "surrogate")
+_MODULES = ("benchmark", "closed_loop", "data", "dynamics", "feasibility", "obstacles", "plant", "plots", "race", "relabel",
+            "runtime", "scenes", "states", "surrogate", "tracking")
 
 __all__ = sorted([*_API, *_MODULES])
 

@@ -336,6 +336,30 @@ def _benchmark_scenes(args, cfg) -> int:
     return 0
 
 
+def cmd_simulate(args) -> int:
+    _one_thread()
+    from .closed_loop import simulate
+    from .config import load_config
+    from .planner import HandoverPlanner
+    from .scenes import sample_scene
+
+    cfg = load_config(args.config)
+    seed = args.scene_seed if args.scene_seed is not None else cfg.benchmark.scene_seed
+    planner = HandoverPlanner(cfg)
+    task, obstacles = sample_scene(seed, args.index, cfg, planner)
+    if args.no_obstacles:
+        obstacles = None
+    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or "default", planner=planner,
+                   compare_cold=args.compare_cold, cfg=cfg)
+    print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
+    print(res.summary())
+    if args.animate:
+        from .plots import animate_flight
+
+        print(f"written: {animate_flight(res, args.animate, title=f'scene {args.index}')}")
+    return 0 if res.success else 1
+
+
 def cmd_demo(args) -> int:
     from .config import load_config
     from .planner import HandoverPlanner
@@ -474,6 +498,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --scenes: processes, each solving its share of the scenes on one thread (default 1)")
     b.add_argument("--config", help=CONFIG_HELP)
     b.set_defaults(func=cmd_benchmark)
+
+    c = sub.add_parser("simulate", help="fly a scene closed loop, replanning every closed_loop.replan_period (issue 18)")
+    c.add_argument("--scene-seed", type=_natural, default=None, help="scene stream (default: config benchmark.scene_seed)")
+    c.add_argument("--index", type=_natural, default=0, help="scene index in the stream")
+    c.add_argument("--seed", type=_natural, default=0, help="the disturbances' random stream")
+    c.add_argument("--model", default=None, help="surrogate for the first plan and the fallback (default: the shipped one)")
+    c.add_argument("--no-obstacles", action="store_true", help="the scene's task in an empty world")
+    c.add_argument("--compare-cold", action="store_true", help="also solve every replan cold on the same states")
+    c.add_argument("--animate", default=None, help="write a GIF of the flight, seen from above, with the plans as they change")
+    c.add_argument("--config", help=CONFIG_HELP)
+    c.set_defaults(func=cmd_simulate)
 
     m = sub.add_parser("demo", help="plan one random mission cold and warm with the shipped model")
     m.add_argument("--seed", type=_natural, default=None, help="task stream (default: config benchmark.demo_seed)")

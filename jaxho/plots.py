@@ -226,3 +226,52 @@ def plot_store_summary(ds, path: str | Path | None = None) -> Figure:
     fig.suptitle(f"{int(ok.sum())} successes of {len(ds)} attempts")
     fig.tight_layout()
     return _finish(fig, path, 110)
+
+
+def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = None) -> Path:
+    """A GIF of a closed-loop flight (:func:`jaxho.closed_loop.simulate`) seen from above: both robots,
+    the path flown so far, the plan in force at each frame (it changes at every replan), and the obstacles
+    where they truly are. Written with matplotlib's Pillow writer (no pyplot)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    t = np.asarray(res.t)
+    frames = np.searchsorted(t, np.arange(t[0], t[-1], 1.0 / fps))
+    starts = np.array([p.t0 for p in res.plans])
+    fig = Figure(figsize=(6, 6))
+    ax = fig.add_subplot()
+    pos = np.concatenate([res.x_uav[:, :2], res.x_ugv[:, :2]])
+    lo, hi = pos.min(0) - 0.7, pos.max(0) + 0.7
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    uav_path, = ax.plot([], [], "-", color="tab:blue", lw=1, label="UAV flown")
+    ugv_path, = ax.plot([], [], "-", color="tab:orange", lw=2, alpha=0.6, label="UGV flown")
+    uav_plan, = ax.plot([], [], "--", color="tab:blue", lw=1, alpha=0.6, label="UAV plan")
+    ugv_plan, = ax.plot([], [], "--", color="tab:orange", lw=1, alpha=0.6, label="UGV plan")
+    uav_dot, = ax.plot([], [], "o", color="tab:blue")
+    ugv_dot, = ax.plot([], [], "s", color="tab:orange")
+    circles = [ax.add_patch(matplotlib.patches.Circle((0, 0), r, color="tab:red", alpha=0.35)) for r in res.radii]
+    ax.plot(*res.x_uav[-1, :2], "kX", label="UAV end")
+    label = ax.set_title("")
+    ax.legend(fontsize=7, loc="upper left")
+
+    def draw(i):
+        k = frames[i]
+        uav_path.set_data(res.x_uav[:k + 1, 0], res.x_uav[:k + 1, 1])
+        ugv_path.set_data(res.x_ugv[:k + 1, 0], res.x_ugv[:k + 1, 1])
+        plan = res.plans[max(0, int(np.searchsorted(starts, t[k], side="right")) - 1)]
+        uav_plan.set_data(plan.x_uav[:, 0], plan.x_uav[:, 1])
+        ugv_plan.set_data(plan.x_ugv[:, 0], plan.x_ugv[:, 1])
+        uav_dot.set_data([res.x_uav[k, 0]], [res.x_uav[k, 1]])
+        ugv_dot.set_data([res.x_ugv[k, 0]], [res.x_ugv[k, 1]])
+        for c, centre in zip(circles, res.obstacles[k]):
+            c.center = tuple(centre)
+        label.set_text(f"{title + ': ' if title else ''}t = {t[k]:.1f} s")
+        return [uav_path, ugv_path, uav_plan, ugv_plan, uav_dot, ugv_dot, *circles, label]
+
+    anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    anim.save(str(path), writer=PillowWriter(fps=fps))
+    return Path(path)

@@ -168,3 +168,20 @@ def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, s
         assert len(r.plans) == 1 and r.success
     else:
         assert len(r.plans) == len(r.replans)
+
+
+def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, tmp_path, capsys):
+    from PIL import Image
+
+    from jaxho.cli import main
+    from jaxho.plots import animate_flight
+
+    _, r = calm_flight
+    gif = animate_flight(r, tmp_path / "calm.gif", fps=5)
+    assert Image.open(gif).n_frames >= int(r.t[-1] * 5) - 1
+    cfg_file = tmp_path / "slow.toml"
+    cfg_file.write_text("[closed_loop]\nreplan_period = 1.0\n")  # few replans: a short test
+    code = main(["simulate", "--scene-seed", "16", "--index", "0", "--config", str(cfg_file), "--animate", str(tmp_path / "s.gif")])
+    out = capsys.readouterr().out
+    assert "scene 0 of seed 16, 1 obstacles" in out and "replans" in out and (tmp_path / "s.gif").is_file()
+    assert code == (0 if out.splitlines()[1].startswith("success") else 1)
