@@ -146,6 +146,22 @@ class ClosedLoop:
         return line
 
 
+def _shifted_duals(sol, s: np.ndarray, layout) -> tuple[np.ndarray, np.ndarray]:
+    """A solution's multipliers moved like its plan (:meth:`~jaxho.tracking.Plan.shifted`): each field's
+    bound multipliers and each stage's row multipliers taken at the fractional node indices ``s``; rows
+    after the stages (a scene's) as they are."""
+    from .layout import CONSTRAINTS_PER_STAGE
+    from .tracking import resample
+
+    N = layout.N
+    fields = layout.unpack(np.asarray(sol.lam_x)[:layout.n_w])
+    lam_x = layout.pack({k: resample(v, s[:len(v)]) for k, v in fields.items()})
+    g = np.asarray(sol.lam_g, dtype=np.float64)
+    n = N * CONSTRAINTS_PER_STAGE
+    stages = resample(g[:n].reshape(N, CONSTRAINTS_PER_STAGE), s[:N]).ravel()
+    return lam_x, np.concatenate([stages, g[n:]])
+
+
 def _clip_task(task: np.ndarray, cfg: Config) -> tuple[np.ndarray, bool]:
     from .tasks import task_box
 
@@ -242,9 +258,9 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
             continue
         xs_a, xs_g, dts = plan.shifted(t)
         guess = from_trajectories(task_now, xs_a, xs_g, dts, cfg, planner.layout, source="shifted", obstacles=obs)
-        duals = c.shift_duals and last.lam_g.size and np.all(np.isfinite(last.lam_g))
-        guess = Guess(guess.w0, source="shifted", lam_x0=last.lam_x.copy() if duals else None,
-                      lam_g0=last.lam_g.copy() if duals else None)
+        duals = c.shift_duals and np.all(np.isfinite(last.lam_g)) and np.all(np.isfinite(last.lam_x))
+        lam_x, lam_g = _shifted_duals(last, plan.node_indices(t), planner.layout) if duals else (None, None)
+        guess = Guess(guess.w0, source="shifted", lam_x0=lam_x, lam_g0=lam_g)
         new, source, tries = solve(task_now, obs, handed, guess)
         rec = Replan(t, source, sum(x[2] for x in tries), sum(x[3] for x in tries), new.status, handed, tries,
                      note="states clipped to the boxes" if clipped else "")

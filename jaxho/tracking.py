@@ -69,19 +69,27 @@ class Plan:
         states). The new nodes sit at fractional node indices ``s(t) + j (N - s(t)) / N`` of the old plan,
         so the steps keep their relative lengths (short ones stay short); states are interpolated linearly
         in the node index and the steps follow from the interpolated times."""
+        s = self.node_indices(t)
+        new_times = resample(self.times, s)
+        return resample(self.x_uav, s), resample(self.x_ugv, s), np.diff(new_times)
+
+    def node_indices(self, t: float) -> np.ndarray:
+        """``(N+1,)``: the fractional node indices of the old plan at which :meth:`shifted` puts its nodes."""
         N, times = len(self.dt), self.times
         t = float(np.clip(t, times[0], times[-1]))
         k = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, N - 1))
         s0 = k + (t - times[k]) / self.dt[k]
-        s = s0 + np.arange(N + 1) * (N - s0) / N
-        lo = np.clip(np.floor(s).astype(int), 0, N - 1)
-        frac = (s - lo)[:, None]
+        return s0 + np.arange(N + 1) * (N - s0) / N
 
-        def at(x):
-            return (1 - frac) * x[lo] + frac * x[lo + 1]
 
-        new_times = at(times[:, None])[:, 0]
-        return at(self.x_uav), at(self.x_ugv), np.diff(new_times)
+def resample(x, s) -> np.ndarray:
+    """``x (n, ...)`` at fractional indices ``s``, linear between entries (indices past the end: the last)."""
+    x = np.asarray(x, dtype=np.float64)
+    s = np.clip(np.asarray(s, dtype=np.float64), 0, len(x) - 1)
+    lo = np.clip(np.floor(s).astype(int), 0, max(len(x) - 2, 0))
+    frac = (s - lo).reshape((-1,) + (1,) * (x.ndim - 1))
+    hi = np.minimum(lo + 1, len(x) - 1)
+    return (1 - frac) * x[lo] + frac * x[hi]
 
 
 class Tracker:
