@@ -156,6 +156,9 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
     if workers < 1:
         raise ValueError("workers must be >= 1")
     sources = [Store.open(p, cfg) for p in paths]
+    scene = [str(s.path) for s in sources if s.is_scenes]
+    if scene:
+        raise StoreError(f"{', '.join(scene)}: relabelling solves without obstacles, so it cannot relabel a scene store")
     check_combinable(sources)
     cfg = cfg or sources[0].cfg
     sur = Surrogate.load(model)

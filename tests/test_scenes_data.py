@@ -52,6 +52,10 @@ def test_a_scene_store_refuses_the_other_kind_and_other_obstacle_settings(scene_
     with pytest.raises(StoreError, match="another config .*obstacles.margin"):
         Store.open(scene_store, scene_cfg.replace(obstacles={"margin": 0.2}), 13)
     free = generate(tmp_path / "free", scene_cfg, n=1, seed=14, progress=False).path
+    from jaxho.relabel import relabel
+
+    with pytest.raises(StoreError, match="cannot relabel a scene store"):
+        relabel(scene_store, "default", tmp_path / "relabelled")
     both = load([scene_store, free])  # an obstacle-free store reads as empty worlds
     n_free = len(load(free))
     assert both.has_obstacles and np.all(both.n_obstacles[-n_free:] == 0)
