@@ -88,3 +88,22 @@ def test_the_obstacle_free_model_refuses_obstacles_and_takes_an_empty_list(cfg, 
     a = sur.predict(tasks[:1])
     b = sur.predict(tasks[:1], obstacles=np.zeros((0, 5)))
     np.testing.assert_array_equal(a.x_uav, b.x_uav)
+
+
+def test_the_shipped_scenes_model_sees_obstacles_and_is_equivariant_under_its_mirror_images(cfg, tasks):
+    from jaxho import Surrogate
+
+    sur = Surrogate.load("scenes")
+    assert sur.obstacle_slots == cfg.obstacles.max and sur.reflections["uav"] == ("x", "y")
+    task = tasks[:1]
+    rows = np.array([[2.2, 1.0, 0.3, 0.0, 0.2]])  # between the starts and goals of task 0 of seed 77
+    seen, blind = sur.predict(task, obstacles=rows), sur.predict(task)
+    assert np.abs(seen.x_uav - blind.x_uav).max() > 1e-3
+    # with both networks averaging their x and y images (the steps are both networks' mean), a reflected
+    # scene gets the reflected prediction
+    mt = reflect(task, axis="y")
+    mr = reflect_obstacles(task, rows[None], "y")[0]
+    back = sur.predict(mt, obstacles=mr, reflections=("x", "y"))
+    own = sur.predict(task, obstacles=rows, reflections=("x", "y"))
+    _, ref_uav, _ = reflect(task, own.x_uav, own.x_ugv, axis="y")
+    np.testing.assert_allclose(back.x_uav[..., :3], ref_uav[..., :3], atol=1e-4)
