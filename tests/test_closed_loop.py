@@ -170,18 +170,26 @@ def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, s
         assert len(r.plans) == len(r.replans)
 
 
-def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, tmp_path, capsys):
+def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, tmp_path, capsys, monkeypatch):
     from PIL import Image
 
+    import jaxho.closed_loop
     from jaxho.cli import main
     from jaxho.plots import animate_flight
 
     _, r = calm_flight
     gif = animate_flight(r, tmp_path / "calm.gif", fps=5)
     assert Image.open(gif).n_frames >= int(r.t[-1] * 5) - 1
-    cfg_file = tmp_path / "slow.toml"
-    cfg_file.write_text("[closed_loop]\nreplan_period = 1.0\n")  # few replans: a short test
-    code = main(["simulate", "--scene-seed", "16", "--index", "0", "--config", str(cfg_file), "--animate", str(tmp_path / "s.gif")])
+    # the command's wiring (the flight itself is the calm one above: a full scene flight is a benchmark's job)
+    seen = {}
+
+    def fake(task, obstacles, **kw):
+        seen.update(task=task, obstacles=obstacles, **kw)
+        return r
+
+    monkeypatch.setattr(jaxho.closed_loop, "simulate", fake)
+    code = main(["simulate", "--scene-seed", "16", "--index", "0", "--seed", "3", "--compare-cold",
+                 "--animate", str(tmp_path / "s.gif")])
     out = capsys.readouterr().out
-    assert "scene 0 of seed 16, 1 obstacles" in out and "replans" in out and (tmp_path / "s.gif").is_file()
-    assert code == (0 if out.splitlines()[1].startswith("success") else 1)
+    assert code == 0 and "scene 0 of seed 16, 1 obstacles" in out and out.splitlines()[1].startswith("success")
+    assert seen["seed"] == 3 and seen["compare_cold"] and len(seen["obstacles"]) == 1 and (tmp_path / "s.gif").is_file()

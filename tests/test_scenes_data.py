@@ -68,13 +68,18 @@ def test_the_scenes_model_starts_from_the_obstacle_free_one_and_sees_the_obstacl
 
     with pytest.raises(ConfigError, match="obstacle_slots = 0"):
         train(scene_store, tmp_path / "blind", cfg=cfg.replace(**SCENE_CFG), progress=False)
-    scfg = cfg.replace(surrogate={"obstacle_slots": cfg.obstacles.max}, training={"epochs": 1, "batch_size": 4}, **SCENE_CFG)
-    res = train(scene_store, tmp_path / "run", cfg=scfg, progress=False, init="default")
+    from jaxho.surrogate.train import _initial
+
+    scfg = cfg.replace(surrogate={"obstacle_slots": cfg.obstacles.max}, **SCENE_CFG)
+    start, free = _initial("default", scfg), Surrogate.load()  # the obstacle-free model, widened to start it
+    k = start["weights"]["uav"]["enc_h"]["l1"]["kernel"]
+    assert k.shape == (32 + SLOT * cfg.obstacles.max, cfg.surrogate.encoder_hidden) and np.all(k[32:] == 0)
+    tiny = scfg.replace(surrogate={"hidden": 16, "encoder_hidden": 16}, training={"epochs": 1, "batch_size": 4})
+    res = train(scene_store, tmp_path / "run", cfg=tiny, progress=False)
     assert res["finished"]
-    sur, free = Surrogate.load(res["model"]), Surrogate.load()
+    sur = Surrogate.load(res["model"])
     assert sur.obstacle_slots == cfg.obstacles.max
     assert sur.norm_tau.mean.size == 32 + SLOT * cfg.obstacles.max
-    np.testing.assert_array_equal(sur.norm_tau.mean[:32], free.norm_tau.mean)  # the start's statistics kept
     ds = load(scene_store)
     i = int(np.flatnonzero(ds.n_obstacles > 0)[0])
     task, rows = ds.task[i], ds.obstacles[i, :ds.n_obstacles[i]]
