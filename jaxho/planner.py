@@ -134,6 +134,15 @@ def _fit_duals(guess: Guess, layout: Layout, max_obstacles: int) -> Guess:
     return dataclasses.replace(guess, lam_g0=lam)
 
 
+def _after(failed: Solution, retry: Solution, source: str, init_time: float) -> Solution:
+    """``retry`` as the result of a solve that first failed with ``failed``: both attempts' iterations and
+    IPOPT time counted, the first start's time, ``source`` naming the chain."""
+    retry.iterations += failed.iterations
+    retry.solve_time += failed.solve_time
+    retry.init_time, retry.init_source = init_time, source
+    return retry
+
+
 def _prefixed(options: Mapping[str, Any]) -> dict[str, Any]:
     return {k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in options.items()}
 
@@ -304,23 +313,15 @@ class HandoverPlanner:
             cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, handed_over=handed_over)
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
-            cold.iterations += sol.iterations
-            cold.solve_time += sol.solve_time
-            cold.init_time = guess.init_time
-            cold.init_source = f"{guess.source}+cold"
-            sol = cold
+            sol = _after(sol, cold, f"{guess.source}+cold", guess.init_time)
         if not sol.success and obstacles is not None and self.cfg.obstacles.retry_slack_weight > 0:
             again = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, retry=True,
                                 handed_over=handed_over)
             again.info["elastic_retry"] = {"status": sol.status, "iterations": sol.iterations,
                                            "solve_time": sol.solve_time, "init_source": sol.init_source}
-            again.iterations += sol.iterations
-            again.solve_time += sol.solve_time
-            again.init_time = sol.init_time
-            again.init_source = f"{sol.init_source}+elastic"
             if "fallback" in sol.info:
                 again.info["fallback"] = sol.info["fallback"]
-            sol = again
+            sol = _after(sol, again, f"{sol.init_source}+elastic", sol.init_time)
         return sol
 
     def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None,
