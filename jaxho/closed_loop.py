@@ -2,7 +2,11 @@
 driven by the feedback of :mod:`jaxho.tracking`.
 
 :func:`fly` follows one plan without replanning (the building block, and the check that the simulator
-reproduces a plan); closed-loop replanning around moving obstacles is issue 18's next part.
+reproduces a plan). :func:`simulate` flies a mission closed loop: every ``replan_period`` the planner of
+:func:`replan_planner` solves again from the measured states and the obstacles' current estimates, from
+the previous plan moved on node for node (:func:`shifted_start`), then the surrogate, then the cold start;
+the plan is kept when every start fails, next to an obstacle, and while a handover that flying the plan
+meets ends the current step. After the handover the UAV flies on to its goal while the UGV brakes to rest.
 """
 
 from __future__ import annotations
@@ -95,9 +99,11 @@ def _grid(plan: Plan, duration: float, rate: float, t0: float | None = None) -> 
 
 @dataclass
 class Replan:
-    """One replan: when, which start succeeded (``"shifted"``, ``"surrogate"``, ``"cold"``; ``"none"``:
-    every start failed or the replan was skipped and the previous plan is kept), the attempts' total
-    iterations and solve time, and with ``compare_cold`` the cold solve's on the same states."""
+    """One replan: when, which start succeeded (``"shifted"``, ``"surrogate"``, ``"cold"``; ``"none"``: the
+    previous plan is kept, ``status`` saying why: ``"committed"`` (its handover ends the current step and
+    flying it meets the tolerance), ``"skipped"`` (a robot within an obstacle's margin) or the last failed
+    start's), the attempts' total iterations and solve time, and with ``compare_cold`` the cold solve's on
+    the same states."""
 
     t: float
     source: str
@@ -146,20 +152,94 @@ class ClosedLoop:
         return line
 
 
-def _shifted_duals(sol, s: np.ndarray, layout) -> tuple[np.ndarray, np.ndarray]:
-    """A solution's multipliers moved like its plan (:meth:`~jaxho.tracking.Plan.shifted`): each field's
-    bound multipliers and each stage's row multipliers taken at the fractional node indices ``s``; rows
-    after the stages (a scene's) as they are."""
-    from .layout import CONSTRAINTS_PER_STAGE
-    from .tracking import resample
+def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, obstacles=None, duals: bool = False,
+                  new_handover: bool = False):
+    """A replan's start: the previous solution ``sol`` moved ``elapsed`` seconds on, node for node.
 
-    N = layout.N
-    fields = layout.unpack(np.asarray(sol.lam_x)[:layout.n_w])
-    lam_x = layout.pack({k: resample(v, s[:len(v)]) for k, v in fields.items()})
-    g = np.asarray(sol.lam_g, dtype=np.float64)
-    n = N * CONSTRAINTS_PER_STAGE
-    stages = resample(g[:n].reshape(N, CONSTRAINTS_PER_STAGE), s[:N]).ravel()
-    return lam_x, np.concatenate([stages, g[n:]])
+    With node ``j`` the last one passed (``t_j <= elapsed < t_j+1``, moved on while the step left is
+    shorter than ``dt_min``), the new plan is the old one's nodes ``j..N`` with node 0 replaced by the
+    measured states of ``task`` and its step shortened to ``t_j+1 - elapsed``, followed by ``j`` steps of
+    ``dt_min`` at rest at the goal (hover thrust, no UGV force: exactly stationary under both models).
+    Every node keeps its inputs, its handover variables and its step, so the start is the old optimum
+    wherever the flight has not moved it. (Resampling the plan at fractional node indices, the first
+    version, mixes the long and the ``dt_min`` steps of a plan and started replans ~3x further from their
+    optimum: docs/formulation.md §10.) A plan whose handover node is passed without a handover detected
+    gets its handover at the node from 2 on closest to it (node 1 is one RK2 step from the measured states,
+    which cannot steer sideways); so does any plan with ``new_handover``. ``obstacles``: nodes inside one at their new times are moved out of it
+    (:func:`jaxho.obstacles.push_out`). ``duals``: the multipliers moved the same way (the rows of
+    obstacles only while no node is dropped)."""
+    from .guess import Guess
+    from .layout import CONSTRAINTS_PER_STAGE
+    from .tasks import SLICES
+
+    N, dt_min = layout.N, cfg.nlp.dt_min
+    f = layout.unpack(np.asarray(sol.w)[:layout.n_w])
+    times = np.concatenate([[0.0], np.cumsum(f["dt"])])
+    j = int(np.clip(np.searchsorted(times, elapsed, side="right") - 1, 0, N - 1))
+    while j + 1 < N and times[j + 1] - elapsed < dt_min:
+        j += 1
+    rest = {"x_uav": f["x_uav"][-1], "x_ugv": f["x_ugv"][-1], "kappa": 0.0, "u_uav": cfg.uav.hover_thrust,
+            "u_ugv": np.array([0.0, f["u_ugv"][-1, 1]]), "eps": 0.0, "nu": 0.0, "dt": dt_min}
+    out = {k: np.concatenate([v[j:], np.broadcast_to(rest[k], (j,) + v.shape[1:])]) for k, v in f.items()}
+    out["dt"][0] = max(times[j + 1] - elapsed, dt_min)
+    out["x_uav"][0], out["x_ugv"][0] = task[SLICES["uav_start"]], task[SLICES["ugv_start"]]
+    out["x_uav"][N], out["x_ugv"][N] = task[SLICES["uav_goal"]], task[SLICES["ugv_goal"]]
+    if new_handover or int(np.argmax(f["eps"])) <= j:  # the plan's handover is behind it (or to be moved): at the closest node from 2 on
+        from .handover import distance_sq
+
+        d = np.asarray(distance_sq(out["x_uav"][:N], out["x_ugv"][:N], cfg.nlp.handover_height))
+        k = 2 + int(np.argmin(d[2:]))
+        out["kappa"], out["eps"], out["nu"] = (np.arange(N + 1) <= k).astype(float), np.zeros(N), np.zeros(N)
+        out["eps"][k], out["nu"][k] = 1.0, min(float(d[k]), cfg.nlp.nu_max)
+    if obstacles is not None and len(obstacles):
+        from .obstacles import node_times, push_out, robot_radius
+
+        t = node_times(out["dt"])
+        for robot in ("uav", "ugv"):
+            x = out[f"x_{robot}"]
+            x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
+    lam_x = lam_g = None
+    if duals and np.all(np.isfinite(sol.lam_x)) and np.all(np.isfinite(sol.lam_g)):
+        lx = layout.unpack(np.asarray(sol.lam_x)[:layout.n_w])
+        lam_x = layout.pack({k: np.concatenate([v[j:], np.zeros((j,) + v.shape[1:])]) for k, v in lx.items()})
+        g = np.asarray(sol.lam_g, dtype=np.float64)
+        n = N * CONSTRAINTS_PER_STAGE
+        stages = np.concatenate([g[:n].reshape(N, CONSTRAINTS_PER_STAGE)[j:], np.zeros((j, CONSTRAINTS_PER_STAGE))])
+        lam_g = np.concatenate([stages.ravel(), g[n:] if j == 0 else np.zeros(g.size - n)])
+    return Guess(layout.pack(out), source="shifted", lam_x0=lam_x, lam_g0=lam_g)
+
+
+def replan_planner(cfg: Config | None = None):
+    """The closed loop's planner: the NLP of ``cfg`` with ``closed_loop.termination`` laid over its IPOPT
+    options, for every replan and its cold comparison alike."""
+    from .planner import HandoverPlanner
+
+    cfg = cfg or load_config()
+    return HandoverPlanner(cfg, ipopt=dict(cfg.closed_loop.termination))
+
+
+def _stop(x_ugv: np.ndarray, decel: float) -> np.ndarray:
+    """Where the UGV comes to rest braking at ``decel`` from its state ``[x, y, vx, vy]`` (its goal after the handover)."""
+    v = np.asarray(x_ugv[2:], dtype=np.float64)
+    return np.concatenate([x_ugv[:2] + v * np.linalg.norm(v) / (2 * decel), [0.0, 0.0]])
+
+
+def _braking(guess, x_ugv: np.ndarray, decel: float, cfg: Config, layout):
+    """``guess`` with the UGV braking at ``decel`` along its velocity to :func:`_stop`'s point, then at rest:
+    exact for its double integrator but where a step straddles the stop."""
+    import dataclasses
+
+    f = layout.unpack(guess.w0)
+    t = np.concatenate([[0.0], np.cumsum(f["dt"])])
+    v = np.asarray(x_ugv[2:], dtype=np.float64)
+    speed = float(np.linalg.norm(v))
+    if speed == 0.0:
+        return guess
+    e, t_stop = v / speed, speed / decel
+    tau = np.minimum(t, t_stop)[:, None]
+    f["x_ugv"] = np.concatenate([x_ugv[:2] + e * (speed * tau - 0.5 * decel * tau ** 2), e * (speed - decel * tau)], axis=1)
+    f["u_ugv"] = np.stack([np.where(t[:-1] < t_stop, cfg.ugv.mass * decel, 0.0), np.full(layout.N, np.arctan2(-e[1], -e[0]))], axis=1)
+    return dataclasses.replace(guess, w0=layout.pack(f))
 
 
 def _clip_task(task: np.ndarray, cfg: Config) -> tuple[np.ndarray, bool]:
@@ -170,20 +250,19 @@ def _clip_task(task: np.ndarray, cfg: Config) -> tuple[np.ndarray, bool]:
     return clipped, bool(np.any(clipped != task))
 
 
-def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=None, compare_cold: bool = False,
+def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=None, compare_cold: bool | int = False,
              cfg: Config | None = None, max_time: float | None = None, **overrides) -> ClosedLoop:
     """Fly the mission ``task`` closed loop among ``obstacles`` (rows at ``t = 0``, moving as
     :class:`~jaxho.plant.ObstacleWorld` says) with the disturbances of ``[closed_loop]`` (``overrides``
     replace its keys, e.g. ``wind_std=[0, 0, 0]``), replanning as the module's docstring says.
 
     ``surrogate``: a model (or its name) for the first plan and the fallback; ``None``: none. ``planner``:
-    a :class:`~jaxho.HandoverPlanner` of ``cfg`` to reuse. ``compare_cold``: also solve every replan cold
-    on the same states (``Replan.cold_solve_time``). ``max_time`` (default ``2 N dt_max``) ends a
+    a :class:`~jaxho.HandoverPlanner` of ``cfg`` to reuse (default :func:`replan_planner`; a given one
+    solves with its own options). ``compare_cold``: also solve every replan cold
+    on the same states (``Replan.cold_solve_time``); an int ``k``: every ``k``-th replan. ``max_time`` (default ``2 N dt_max``) ends a
     mission that has not finished.
     """
-    from .guess import Guess, from_trajectories
     from .obstacles import ObstacleError, robot_radius, validate_obstacles
-    from .planner import HandoverPlanner
     from .tasks import SLICES, validate_task
 
     cfg = cfg or load_config()
@@ -191,7 +270,10 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         cfg = cfg.replace(closed_loop=overrides)
     c, N = cfg.closed_loop, cfg.nlp.horizon
     task = validate_task(task, cfg)
-    planner = planner or HandoverPlanner(cfg)
+    every = int(compare_cold)
+    if every < 0:
+        raise ValueError(f"compare_cold must be a bool or a positive int, got {compare_cold!r}")
+    planner = planner or replan_planner(cfg)
     if isinstance(surrogate, str):
         from .surrogate import Surrogate
 
@@ -200,6 +282,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
     world = ObstacleWorld(rows0, cfg, np.random.default_rng([seed, 1]), max_time + c.settle_time + 1.0)
     sim = Simulator(cfg, seed)
+    calm = Simulator(cfg, seed, disturbances=False)  # a plan flown ahead without disturbance: does it meet the handover?
     goal_uav = task[SLICES["uav_goal"]]
     replans: list[Replan] = []
 
@@ -224,7 +307,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     plans = [plan]
     replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False, tries))
     xa, xg = task[SLICES["uav_start"]].copy(), task[SLICES["ugv_start"]].copy()
-    t, handed, h_err, h_time = 0.0, False, float("nan"), float("nan")
+    t, handed, h_err, h_time, ugv_rest = 0.0, False, float("nan"), float("nan"), None
     T, XA, XG = [np.array([0.0])], [xa[None]], [xg[None]]
     min_d = np.inf
     lift = np.array([0.0, 0.0, cfg.nlp.handover_height])
@@ -246,7 +329,10 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         xa, xg, t = seg.x_uav[-1], seg.x_ugv[-1], float(seg.t[-1])
         if final:
             break
-        ugv_goal = np.concatenate([xg[:2], [0.0, 0.0]]) if handed else task[SLICES["ugv_goal"]]
+        fresh = handed and ugv_rest is None  # the first replan after the handover: the UGV's goal is where it can stop
+        if fresh:
+            ugv_rest = _stop(xg, c.ugv_stop_decel)
+        ugv_goal = ugv_rest if handed else task[SLICES["ugv_goal"]]
         raw = np.concatenate([xg, xa, ugv_goal, goal_uav])
         task_now, clipped = _clip_task(raw, cfg)
         obs = world.observe(t) if len(world) else None
@@ -256,15 +342,24 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         except ObstacleError as e:  # a robot within an obstacle's margin: the NLP's rows fail at its start
             replans.append(Replan(t, "none", 0, 0.0, "skipped", handed, [], note=f"kept the plan: {e}"))
             continue
-        xs_a, xs_g, dts = plan.shifted(t)
-        guess = from_trajectories(task_now, xs_a, xs_g, dts, cfg, planner.layout, source="shifted", obstacles=obs)
-        duals = c.shift_duals and np.all(np.isfinite(last.lam_g)) and np.all(np.isfinite(last.lam_x))
-        lam_x, lam_g = _shifted_duals(last, plan.node_indices(t), planner.layout) if duals else (None, None)
-        guess = Guess(guess.w0, source="shifted", lam_x0=lam_x, lam_g0=lam_g)
+        guess = shifted_start(last, t - plan.t0, task_now, cfg, planner.layout, obs, c.shift_duals)
+        if not handed and int(np.argmax(planner.layout.unpack(guess.w0)["eps"])) == 1:
+            # the handover ends the current step: one RK2 step from the measured states cannot steer sideways, so
+            # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
+            t_h = float(plan.times[int(np.argmax(last.eps))])
+            ahead = calm.advance(plan, t, max(t_h - t, 0.0) + 0.5 * c.replan_period, xa, xg)
+            miss = float(np.min(np.linalg.norm(ahead.x_uav[:, :3] - (np.pad(ahead.x_ugv[:, :2], ((0, 0), (0, 1))) + lift), axis=1)))
+            if miss <= c.handover_tolerance:
+                replans.append(Replan(t, "none", 0, 0.0, "committed", handed, [],
+                                      note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm"))
+                continue
+            guess = shifted_start(last, t - plan.t0, task_now, cfg, planner.layout, obs, c.shift_duals, new_handover=True)
+        if fresh:
+            guess = _braking(guess, xg, c.ugv_stop_decel, cfg, planner.layout)
         new, source, tries = solve(task_now, obs, handed, guess)
         rec = Replan(t, source, sum(x[2] for x in tries), sum(x[3] for x in tries), new.status, handed, tries,
                      note="states clipped to the boxes" if clipped else "")
-        if compare_cold:
+        if every and len(replans) % every == 0:
             cold = planner.solve(task_now, obstacles=obs, handed_over=handed, fallback=False)
             rec.cold_solve_time, rec.cold_iterations, rec.cold_status = cold.solve_time, cold.iterations, cold.status
         replans.append(rec)
@@ -283,4 +378,4 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
                       centres, world.rows[:, 2].copy())
 
 
-__all__ = ["ClosedLoop", "Flight", "ObstacleWorld", "Replan", "Simulator", "fly", "simulate"]
+__all__ = ["ClosedLoop", "Flight", "ObstacleWorld", "Replan", "Simulator", "fly", "replan_planner", "shifted_start", "simulate"]

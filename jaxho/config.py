@@ -14,7 +14,7 @@ import hashlib
 import json
 import numbers
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -366,10 +366,13 @@ class ClosedLoopConfig:
     settle_time: float  # s: how long the last plan's goal is held before the goal error is measured
     shift_duals: bool  # a replan's shifted start carries the previous solution's multipliers
     preset: str  # the [warm.presets] options of a replan from the shifted plan
+    termination: tuple  # IPOPT options laid over [ipopt] for every replan, warm and cold (sorted pairs)
+    ugv_stop_decel: float  # m/s^2: after the handover the UGV brakes at this rate to rest (its new goal)
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",
               "handover_tolerance and goal_tolerance must be positive, settle_time >= 0")
+        _need(self.ugv_stop_decel > 0, "closed_loop", "ugv_stop_decel must be positive")
         _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
         _need(self.replan_period > 0, "closed_loop", "replan_period must be positive")
         _need(len(self.wind_std) == 3 and min(self.wind_std) >= 0 and self.wind_tau > 0, "closed_loop",
@@ -459,6 +462,12 @@ def _build(cls, raw: Mapping[str, Any], section: str):
             if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
                 raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
             vals[name] = tuple(tuple(str(a) for a in axes) for axes in v)
+            continue
+        if cls is ClosedLoopConfig and name == "termination":
+            items = v.items() if isinstance(v, Mapping) else v
+            if not isinstance(items, (Iterable,)) or not all(isinstance(i, (list, tuple)) and len(i) == 2 for i in items):
+                raise ConfigError(f"config [{section}]: termination = {v!r} must be a table of IPOPT options")
+            vals[name] = tuple(sorted((str(k), val) for k, val in items))
             continue
         if cls is InferenceConfig and name == "reflections":
             vals[name] = per_robot_reflections(v, f"config [{section}]")

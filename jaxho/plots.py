@@ -228,6 +228,54 @@ def plot_store_summary(ds, path: str | Path | None = None) -> Figure:
     return _finish(fig, path, 110)
 
 
+def plot_replans(res, path: str | Path | None = None, period: float | None = None) -> Figure:
+    """A closed-loop flight (:func:`jaxho.closed_loop.simulate`) in two panels: from above, the paths flown
+    and every plan made on the way (thin; the obstacles where they started and ended); and each replan's
+    solve time by its start, with the cold solve on the same states where it was made and the replan period
+    ``period`` (a horizontal line, if given)."""
+    fig = Figure(figsize=(12, 5))
+    ax = fig.subplots(1, 2)
+    for plan in res.plans:
+        ax[0].plot(plan.x_uav[:, 0], plan.x_uav[:, 1], "-", color="tab:blue", lw=0.5, alpha=0.35)
+        ax[0].plot(plan.x_ugv[:, 0], plan.x_ugv[:, 1], "-", color="tab:orange", lw=0.5, alpha=0.35)
+    ax[0].plot(res.x_uav[:, 0], res.x_uav[:, 1], "-", color="tab:blue", lw=2, label="UAV flown")
+    ax[0].plot(res.x_ugv[:, 0], res.x_ugv[:, 1], "-", color="tab:orange", lw=2, label="UGV flown")
+    if np.isfinite(res.handover_time):
+        k = int(np.searchsorted(res.t, res.handover_time))
+        ax[0].plot(*res.x_uav[k, :2], "k*", ms=12, label=f"handover ({res.handover_error * 100:.0f} cm)")
+    for j, r in enumerate(res.radii):
+        for k, alpha in ((0, 0.15), (-1, 0.4)):
+            ax[0].add_patch(matplotlib.patches.Circle(tuple(res.obstacles[k, j]), r, color="tab:red", alpha=alpha))
+    ax[0].set_aspect("equal")
+    ax[0].set_xlabel("x [m]")
+    ax[0].set_ylabel("y [m]")
+    ax[0].legend(fontsize=8)
+    ax[0].set_title(f"{'success' if res.success else 'FAILED'}: goal error {res.goal_error * 100:.1f} cm, "
+                    f"{len(res.plans)} plans")
+    reps = res.replans[1:]
+    t = np.array([r.t for r in reps])
+    for source, color in (("shifted", "tab:green"), ("surrogate", "tab:purple"), ("cold", "tab:gray")):
+        sel = [r.source == source for r in reps]
+        if any(sel):
+            ax[1].plot(t[sel], [r.solve_time for r, s in zip(reps, sel) if s], "o", color=color, label=f"warm: {source}")
+    kept = [r.t for r in reps if r.source == "none"]
+    if kept:
+        ax[1].plot(kept, np.full(len(kept), 1e-3), "x", color="k", label="plan kept (nothing solved)")
+    cold = [(r.t, r.cold_solve_time) for r in reps if np.isfinite(r.cold_solve_time)]
+    if cold:
+        ax[1].plot(*zip(*cold), "s", mfc="none", color="tab:red", label="cold on the same states")
+    if period is not None:
+        ax[1].axhline(period, color="k", ls=":", lw=1, label="replan period")
+    if np.isfinite(res.handover_time):
+        ax[1].axvline(res.handover_time, color="k", lw=0.5)
+    ax[1].set_yscale("log")
+    ax[1].set_xlabel("replan time [s]")
+    ax[1].set_ylabel("solve time [s]")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    return _finish(fig, path, 120)
+
+
 def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = None) -> Path:
     """A GIF of a closed-loop flight (:func:`jaxho.closed_loop.simulate`) seen from above: both robots,
     the path flown so far, the plan in force at each frame (it changes at every replan), and the obstacles

@@ -63,34 +63,6 @@ class Plan:
     def end(self) -> float:
         return float(self.times[-1])
 
-    def shifted(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The rest of the plan from time ``t`` on, resampled to as many steps as it has: ``x_uav (N+1,
-        12)``, ``x_ugv (N+1, 4)``, ``dt (N,)``, a replan's warm start (node 0 is replaced by the measured
-        states). The new nodes sit at fractional node indices ``s(t) + j (N - s(t)) / N`` of the old plan,
-        so the steps keep their relative lengths (short ones stay short); states are interpolated linearly
-        in the node index and the steps follow from the interpolated times."""
-        s = self.node_indices(t)
-        new_times = resample(self.times, s)
-        return resample(self.x_uav, s), resample(self.x_ugv, s), np.diff(new_times)
-
-    def node_indices(self, t: float) -> np.ndarray:
-        """``(N+1,)``: the fractional node indices of the old plan at which :meth:`shifted` puts its nodes."""
-        N, times = len(self.dt), self.times
-        t = float(np.clip(t, times[0], times[-1]))
-        k = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, N - 1))
-        s0 = k + (t - times[k]) / self.dt[k]
-        return s0 + np.arange(N + 1) * (N - s0) / N
-
-
-def resample(x, s) -> np.ndarray:
-    """``x (n, ...)`` at fractional indices ``s``, linear between entries (indices past the end: the last)."""
-    x = np.asarray(x, dtype=np.float64)
-    s = np.clip(np.asarray(s, dtype=np.float64), 0, len(x) - 1)
-    lo = np.clip(np.floor(s).astype(int), 0, max(len(x) - 2, 0))
-    frac = (s - lo).reshape((-1,) + (1,) * (x.ndim - 1))
-    hi = np.minimum(lo + 1, len(x) - 1)
-    return (1 - frac) * x[lo] + frac * x[hi]
-
 
 class Tracker:
     """The feedback of the module's docstring, for one config; :meth:`control` for one plan and time."""

@@ -112,11 +112,11 @@ CALM = {"wind_std": [0.0, 0.0, 0.0], "ugv_force_noise": 0.0, "obstacle_change_ra
 
 
 @pytest.fixture(scope="module")
-def calm_flight(cfg, planner, solved):
-    from jaxho.closed_loop import simulate
+def calm_flight(cfg, solved):
+    from jaxho.closed_loop import replan_planner, simulate
 
     task = solved[0][0]
-    return task, simulate(task, planner=planner, compare_cold=True, max_time=1.0, **CALM)
+    return task, simulate(task, planner=replan_planner(cfg), compare_cold=2, max_time=1.0, **CALM)
 
 
 def test_a_calm_mission_flown_closed_loop_hands_over_and_reaches_its_goal(cfg, calm_flight):
@@ -125,8 +125,12 @@ def test_a_calm_mission_flown_closed_loop_hands_over_and_reaches_its_goal(cfg, c
     assert r.handover_error <= cfg.closed_loop.handover_tolerance and r.goal_error <= 0.02
     ts = [p.t for p in r.replans]
     np.testing.assert_allclose(ts, np.arange(len(ts)) * cfg.closed_loop.replan_period, atol=1e-9)
-    assert r.replans[0].source == "surrogate" and all(p.source == "shifted" for p in r.replans[1:])
-    assert all(np.isfinite(p.cold_solve_time) and p.cold_status == "Solve_Succeeded" for p in r.replans[1:])
+    assert r.replans[0].source == "surrogate" and all(p.source in ("shifted", "none") for p in r.replans[1:])
+    kept = [p for p in r.replans if p.source == "none"]  # committed to a handover within the current step, nothing solved
+    assert all(p.status == "committed" and p.iterations == 0 and p.t < r.handover_time for p in kept)
+    solved_ = [(i, p) for i, p in enumerate(r.replans) if i and p.source != "none"]
+    assert solved_ and all(np.isfinite(p.cold_solve_time) == (i % 2 == 0) for i, p in solved_)  # compare_cold=2
+    assert all(p.cold_status == "Solve_Succeeded" for _, p in solved_ if np.isfinite(p.cold_solve_time))
     assert np.all(np.diff(r.t) > 0) and r.t[-1] >= r.plans[-1].end + cfg.closed_loop.settle_time - 1e-9
     np.testing.assert_allclose(r.x_uav[0], task[4:16])
 
@@ -193,3 +197,70 @@ def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, t
     out = capsys.readouterr().out
     assert code == 0 and "scene 0 of seed 16, 1 obstacles" in out and out.splitlines()[1].startswith("success")
     assert seen["seed"] == 3 and seen["compare_cold"] and len(seen["obstacles"]) == 1 and (tmp_path / "s.gif").is_file()
+
+
+def _step_in_middle(t, dt_min, after=1):
+    """A time in the middle of the first step from node ``after`` on that is longer than 3 dt_min."""
+    k = next(k for k in range(after, len(t) - 1) if t[k + 1] - t[k] > 3 * dt_min)
+    return k, 0.5 * (t[k] + t[k + 1])
+
+
+def test_the_shifted_start_is_the_old_optimum_moved_node_for_node(cfg, planner, solved):
+    from jaxho.closed_loop import shifted_start
+    from jaxho.dynamics import discrete_steps
+
+    task, sol = solved[0]
+    L, N, dt_min = planner.layout, planner.layout.N, cfg.nlp.dt_min
+    np.testing.assert_array_equal(shifted_start(sol, 0.0, task, cfg, L).w0, sol.w)  # nothing elapsed: the optimum itself
+    f = L.unpack(sol.w)
+    t = np.concatenate([[0.0], np.cumsum(f["dt"])])
+    j, e = _step_in_middle(t, dt_min)
+    g = L.unpack(shifted_start(sol, e, task, cfg, L).w0)
+    assert g["dt"][0] == pytest.approx(t[j + 1] - e)  # the step in progress is shortened ...
+    for k in ("x_uav", "x_ugv", "u_uav", "kappa", "eps"):  # ... every later node keeps its values, moved j places
+        np.testing.assert_array_equal(g[k][1:len(g[k]) - j], f[k][j + 1:])
+    np.testing.assert_array_equal(g["dt"][1:N - j], f["dt"][j + 1:])
+    assert np.all(g["dt"][N - j:] == dt_min)
+    if sol.handover_index > j:
+        assert int(np.argmax(g["eps"])) == sol.handover_index - j
+    uav, ugv = discrete_steps(cfg)  # the steps added at the end rest at the goal, exactly, under the NLP's model
+    for k in range(N - j, N):
+        np.testing.assert_allclose(np.asarray(uav(g["x_uav"][k], g["u_uav"][k], dt_min)), task[20:32], atol=1e-12)
+        np.testing.assert_allclose(np.asarray(ugv(g["x_ugv"][k], g["u_ugv"][k], dt_min)), task[16:20], atol=1e-12)
+    h = sol.handover_index  # past the plan's handover with none flown: a handover again, from node 2 on
+    _, e = _step_in_middle(t, dt_min, after=h)
+    g = L.unpack(shifted_start(sol, e, task, cfg, L).w0)
+    k = int(np.argmax(g["eps"]))
+    assert k >= 2 and g["eps"].sum() == 1 and np.all(g["kappa"][:k + 1] == 1) and np.all(g["kappa"][k + 1:] == 0)
+
+
+def test_after_the_handover_the_ugv_is_started_braking_to_where_it_can_stop(cfg, planner, solved):
+    from jaxho.closed_loop import _braking, _stop, shifted_start
+    from jaxho.dynamics import discrete_steps
+
+    task, sol = solved[0]
+    xg = np.array([1.0, 2.0, 0.6, -0.3])
+    a = cfg.closed_loop.ugv_stop_decel
+    v = np.hypot(0.6, 0.3)
+    np.testing.assert_allclose(_stop(xg, a), [1.0 + 0.6 * v / (2 * a), 2.0 - 0.3 * v / (2 * a), 0.0, 0.0])
+    g = _braking(shifted_start(sol, 0.0, task, cfg, planner.layout), xg, a, cfg, planner.layout)
+    f = planner.layout.unpack(g.w0)
+    t = np.concatenate([[0.0], np.cumsum(f["dt"])])
+    _, ugv = discrete_steps(cfg)
+    for k in range(planner.layout.N):  # RK2 is exact for the UGV under a constant force: every step but the stop's
+        if t[k + 1] <= v / a or t[k] >= v / a:
+            np.testing.assert_allclose(np.asarray(ugv(f["x_ugv"][k], f["u_ugv"][k], f["dt"][k])), f["x_ugv"][k + 1], atol=1e-9)
+    if t[-1] >= v / a:
+        np.testing.assert_allclose(f["x_ugv"][-1], _stop(xg, a), atol=1e-12)
+
+
+def test_replans_stop_at_the_closed_loops_termination_and_a_bad_one_is_refused(cfg):
+    from jaxho.closed_loop import replan_planner
+    from jaxho.errors import ConfigError
+
+    p = replan_planner(cfg)
+    for k, v in cfg.closed_loop.termination:
+        assert p.options[f"ipopt.{k}"] == v
+    assert dict(cfg.closed_loop.termination)["constr_viol_tol"] <= 1e-3  # a plan holds to a millimetre
+    with pytest.raises(ConfigError, match="termination"):
+        cfg.replace(closed_loop={"termination": 3})

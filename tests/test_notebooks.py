@@ -9,7 +9,7 @@ MODEL = Path(__file__).resolve().parents[1] / "models" / "default" / "meta.json"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["quickstart", "surrogate", "benchmark", "scenes"])
+@pytest.mark.parametrize("name", ["quickstart", "surrogate", "benchmark", "scenes", "closed_loop"])
 def test_notebook_runs(name, tmp_path):
     import nbformat
     from nbclient import NotebookClient
