@@ -218,6 +218,27 @@ def replan_planner(cfg: Config | None = None):
     return HandoverPlanner(cfg, ipopt=dict(cfg.closed_loop.termination))
 
 
+def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.ndarray, str]:
+    """The obstacle estimates a replan is posed with: where a robot's start lies within an obstacle's NLP margin
+    (radius + robot radius + ``obstacles.margin``; the rows would fail at the fixed node 0), that obstacle's
+    radius is shrunk to leave the robot 1 cm outside it, so the plan leads away instead of the replan being
+    skipped; a robot within 1 cm of the true surface (its own radius included) is left for the validation
+    to refuse (the plan is kept). The collision check always uses the true radii. Returns the rows and a note."""
+    from .obstacles import robot_radius
+    from .tasks import SLICES
+
+    out, notes = np.array(obs, dtype=np.float64, copy=True), []
+    margin = cfg.obstacles.margin
+    for i, row in enumerate(out):
+        for robot, x in (("uav", task[SLICES["uav_start"]]), ("ugv", task[SLICES["ugv_start"]])):
+            d = float(np.hypot(*(x[:2] - row[:2])))
+            room = d - robot_radius(cfg, robot) - margin - 0.01
+            if room < row[2] and room >= row[2] - margin:
+                notes.append(f"obstacles[{i}] radius {row[2]:.3f} -> {room:.3f} m ({robot.upper()} within its margin)")
+                row[2] = room
+    return out, "; ".join(notes)
+
+
 def _stop(x_ugv: np.ndarray, decel: float) -> np.ndarray:
     """Where the UGV comes to rest braking at ``decel`` from its state ``[x, y, vx, vy]`` (its goal after the handover)."""
     v = np.asarray(x_ugv[2:], dtype=np.float64)
@@ -336,10 +357,12 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         raw = np.concatenate([xg, xa, ugv_goal, goal_uav])
         task_now, clipped = _clip_task(raw, cfg)
         obs = world.observe(t) if len(world) else None
+        shrunk = ""
         try:
             if obs is not None:
+                obs, shrunk = _within_margins(obs, task_now, cfg)
                 validate_obstacles(obs, task_now, cfg)
-        except ObstacleError as e:  # a robot within an obstacle's margin: the NLP's rows fail at its start
+        except ObstacleError as e:  # a robot (nearly) inside an obstacle, or a goal held: no NLP to pose
             replans.append(Replan(t, "none", 0, 0.0, "skipped", handed, [], note=f"kept the plan: {e}"))
             continue
         guess = shifted_start(last, t - plan.t0, task_now, cfg, planner.layout, obs, c.shift_duals)
@@ -358,7 +381,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
             guess = _braking(guess, xg, c.ugv_stop_decel, cfg, planner.layout)
         new, source, tries = solve(task_now, obs, handed, guess)
         rec = Replan(t, source, sum(x[2] for x in tries), sum(x[3] for x in tries), new.status, handed, tries,
-                     note="states clipped to the boxes" if clipped else "")
+                     note="; ".join(n for n in ("states clipped to the boxes" if clipped else "", shrunk) if n))
         if every and len(replans) % every == 0:
             cold = planner.solve(task_now, obstacles=obs, handed_over=handed, fallback=False)
             rec.cold_solve_time, rec.cold_iterations, rec.cold_status = cold.solve_time, cold.iterations, cold.status

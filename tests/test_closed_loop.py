@@ -232,6 +232,10 @@ def test_the_shifted_start_is_the_old_optimum_moved_node_for_node(cfg, planner, 
     g = L.unpack(shifted_start(sol, e, task, cfg, L).w0)
     k = int(np.argmax(g["eps"]))
     assert k >= 2 and g["eps"].sum() == 1 and np.all(g["kappa"][:k + 1] == 1) and np.all(g["kappa"][k + 1:] == 0)
+    e = 0.5 * (t[h - 1] + t[h])  # the handover ends the step in progress: node 1, or moved on from node 2 if asked
+    if t[h] - e >= dt_min:
+        assert int(np.argmax(L.unpack(shifted_start(sol, e, task, cfg, L).w0)["eps"])) == 1
+        assert int(np.argmax(L.unpack(shifted_start(sol, e, task, cfg, L, new_handover=True).w0)["eps"])) >= 2
 
 
 def test_after_the_handover_the_ugv_is_started_braking_to_where_it_can_stop(cfg, planner, solved):
@@ -264,3 +268,25 @@ def test_replans_stop_at_the_closed_loops_termination_and_a_bad_one_is_refused(c
     assert dict(cfg.closed_loop.termination)["constr_viol_tol"] <= 1e-3  # a plan holds to a millimetre
     with pytest.raises(ConfigError, match="termination"):
         cfg.replace(closed_loop={"termination": 3})
+
+
+def test_an_obstacle_a_robot_has_come_within_the_margin_of_is_shrunk_for_the_replan_only_so_far(cfg, solved):
+    from jaxho.closed_loop import _within_margins
+    from jaxho.obstacles import ObstacleError, robot_radius, validate_obstacles
+
+    task = solved[0][0].copy()
+    r_uav, margin = robot_radius(cfg, "uav"), cfg.obstacles.margin
+    far = [task[4] + 3.0, task[5] + 3.0, 0.3, 0.0, 0.0]
+    near = [task[4] + 0.3 + r_uav + 0.5 * margin, task[5], 0.3, 0.1, 0.0]  # the UAV within the margin, not touching
+    touching = [task[4] + 0.3 + r_uav - 0.005, task[5], 0.3, 0.0, 0.1]
+    with pytest.raises(ObstacleError):
+        validate_obstacles(np.array([far, near]), task, cfg)
+    rows, note = _within_margins(np.array([far, near]), task, cfg)
+    validate_obstacles(rows, task, cfg)  # the replan can be posed ...
+    np.testing.assert_array_equal(rows[0], far)  # ... with the far one untouched and the near one shrunk just enough
+    assert rows[1, 2] == pytest.approx(0.3 - 0.5 * margin - 0.01) and "obstacles[1]" in note and "UAV" in note
+    np.testing.assert_array_equal(rows[1, [0, 1, 3, 4]], np.array(near)[[0, 1, 3, 4]])
+    rows, note = _within_margins(np.array([touching]), task, cfg)  # touching: nothing to shrink, the replan is refused
+    assert note == "" and rows[0, 2] == 0.3
+    with pytest.raises(ObstacleError):
+        validate_obstacles(rows, task, cfg)
