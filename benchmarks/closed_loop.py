@@ -46,7 +46,7 @@ def run(indices: list[int], seed: int, cold_every: int, log: str, progress: bool
                     "replans": [{"t": p.t, "source": p.source, "iterations": p.iterations, "solve_time": p.solve_time,
                                  "cold_solve_time": p.cold_solve_time, "cold_iterations": p.cold_iterations,
                                  "cold_status": p.cold_status, "handed_over": p.handed_over, "note": p.note,
-                                 "status": "failed" if p.source == "none" and p.status not in ("committed", "skipped") else p.status}
+                                 "status": "failed" if p.source == "none" and p.status not in ("committed", "clear", "skipped") else p.status}
                                 for p in r.replans]}
         with open(log, "a") as fh:  # one line per finished scene, flushed: a kill loses at most the scene in flight
             fh.write(json.dumps(row, default=float) + "\n")
@@ -105,9 +105,9 @@ def main() -> None:
              ["cold on the same states, median / p95 [s]", f"{np.median(cold[ok]):.3f} / {np.percentile(cold[ok], 95):.3f}"],
              ["IPOPT iterations, warm / cold, median", f"{np.median([p['iterations'] for p in reps]):.0f} / "
               f"{np.median([p['cold_iterations'] for p in reps if np.isfinite(p['cold_solve_time'])]):.0f}"],
-             ["replans kept (committed to the handover / skipped near an obstacle / all starts failed)",
+             ["replans kept (committed to the handover / last leg clear / skipped at an obstacle / all starts failed)",
               " / ".join(str(sum(p["source"] == "none" and p.get("status", "") == k for r in rows for p in r["replans"][1:]))
-                         for k in ("committed", "skipped", "failed"))],
+                         for k in ("committed", "clear", "skipped", "failed"))],
              ["speedup, median of per-replan ratios", f"{np.median(cold[ok] / warm[ok]):.2f}x"],
              ["speedup, ratio of medians", f"{np.median(cold[ok]) / np.median(warm):.2f}x"]]
     failed = [(r["index"], round(r["handover_error"], 3), round(r["goal_error"], 3), r["collision"]) for r in rows if not r["success"]]

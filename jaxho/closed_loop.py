@@ -101,9 +101,9 @@ def _grid(plan: Plan, duration: float, rate: float, t0: float | None = None) -> 
 class Replan:
     """One replan: when, which start succeeded (``"shifted"``, ``"surrogate"``, ``"cold"``; ``"none"``: the
     previous plan is kept, ``status`` saying why: ``"committed"`` (its handover ends the current step and
-    flying it meets the tolerance), ``"skipped"`` (a robot within an obstacle's margin) or the last failed
-    start's), the attempts' total iterations and solve time, and with ``compare_cold`` the cold solve's on
-    the same states."""
+    flying it meets the tolerance), ``"clear"`` (the last leg of a scene, and the plan stays clear of the
+    obstacles), ``"skipped"`` (a robot touching an obstacle) or the last failed start's), the attempts'
+    total iterations and solve time, and with ``compare_cold`` the cold solve's on the same states."""
 
     t: float
     source: str
@@ -216,6 +216,22 @@ def replan_planner(cfg: Config | None = None):
 
     cfg = cfg or load_config()
     return HandoverPlanner(cfg, ipopt=dict(cfg.closed_loop.termination))
+
+
+def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.05) -> bool:
+    """Whether both robots' plan from ``t`` to ``until`` (its goal held after its end; nodes joined by straight
+    lines, sampled every ``step`` s) keeps every obstacle's NLP margin, the obstacles ``obs`` (rows at ``t``)
+    moving on at their estimated velocities. A replan in the last leg is made only where it does not."""
+    from .obstacles import robot_radius
+
+    ts = np.append(np.arange(t, until, step), until)
+    centres = obs[None, :, :2] + (ts - t)[:, None, None] * obs[None, :, 3:5]
+    for robot, x in (("uav", plan.x_uav), ("ugv", plan.x_ugv)):
+        p = np.stack([np.interp(ts, plan.times, x[:, i]) for i in (0, 1)], axis=1)
+        d = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1))
+        if np.any(d < obs[None, :, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin):
+            return False
+    return True
 
 
 def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.ndarray, str]:
@@ -332,10 +348,18 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     T, XA, XG = [np.array([0.0])], [xa[None]], [xg[None]]
     min_d = np.inf
     lift = np.array([0.0, 0.0, cfg.nlp.handover_height])
+    settle_until = None  # a scene's last leg: replanning goes on (moving obstacles may cross the goal) until then
     while True:
         remaining = plan.end - t
-        final = remaining <= N * cfg.nlp.dt_min + c.replan_period or t + c.replan_period > max_time
-        seg = sim.advance(plan, t, max(remaining, 0.0) + c.settle_time if final else c.replan_period, xa, xg)
+        near_end = remaining <= N * cfg.nlp.dt_min + c.replan_period
+        if handed and len(world):  # entering the last leg, or a replan in it that had to make the plan longer (a dodge)
+            if (settle_until is None and near_end) or (settle_until is not None and not near_end):
+                settle_until = max(settle_until or 0.0, plan.end + c.settle_time)
+        final = (near_end and settle_until is None) or t + c.replan_period > max_time or \
+            (settle_until is not None and t + c.replan_period > settle_until)
+        if final:
+            duration = max(remaining, 0.0) + c.settle_time if settle_until is None else max(settle_until - t, 0.0)
+        seg = sim.advance(plan, t, duration if final else c.replan_period, xa, xg)
         T.append(seg.t[1:]), XA.append(seg.x_uav[1:]), XG.append(seg.x_ugv[1:])
         if len(world):
             centres = world.centres(seg.t)
@@ -357,6 +381,10 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         raw = np.concatenate([xg, xa, ugv_goal, goal_uav])
         task_now, clipped = _clip_task(raw, cfg)
         obs = world.observe(t) if len(world) else None
+        if settle_until is not None and obs is not None and _clear(plan, t, settle_until, obs, cfg):
+            replans.append(Replan(t, "none", 0, 0.0, "clear", handed, [],
+                                  note="kept the plan: the last leg stays clear of the obstacles as now estimated"))
+            continue
         shrunk = ""
         try:
             if obs is not None:
