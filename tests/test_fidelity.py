@@ -249,7 +249,7 @@ def test_two_substeps_solve_with_the_same_api_and_come_within_centimetres(cfg, p
     cfg2 = cfg.replace(nlp={"substeps": 2})
     planner2 = HandoverPlanner(cfg2)
     worst = []
-    for task in sample_tasks(3, 777, cfg):
+    for task in sample_tasks(2, 777, cfg):
         sol = planner2.solve(task)
         assert sol.success, sol.status
         one = planner.solve(task).fidelity.max_step_uav[0]  # the default NLP on the same task

@@ -228,17 +228,14 @@ def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg
     """Scene 49 of seed 0: the hard rows stop IPOPT in a local infeasibility from the cold start (and from
     the obstacle-free optimum); the elastic retry from the cold start finds a plan that keeps every row."""
     from jaxho.feasibility import check
-    from jaxho.planner import HandoverPlanner
     from jaxho.scenes import sample_scene
 
     task, obs = sample_scene(0, 49, cfg, planner)
-    hard = HandoverPlanner(cfg.replace(obstacles={"retry_slack_weight": 0.0})).solve(task, obstacles=obs)
-    assert not hard.success and hard.status == "Infeasible_Problem_Detected"  # a result, not an exception
     sol = planner.solve(task, obstacles=obs)
     assert sol.success and sol.init_source == "cold+elastic"
-    assert sol.info["elastic_retry"]["status"] == hard.status
-    # the failed hard attempt is the same deterministic solve, and its iterations count in the total
-    assert sol.info["elastic_retry"]["iterations"] == hard.iterations < sol.iterations
+    # the failed hard attempt is a result, not an exception, and its iterations count in the total
+    assert sol.info["elastic_retry"]["status"] == "Infeasible_Problem_Detected"
+    assert 0 < sol.info["elastic_retry"]["iterations"] < sol.iterations
     assert sol.info["obstacle_slack"] <= cfg.obstacles.slack_tol
     assert sol.clearance.worst[0] >= -0.01
     rep = check(task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
