@@ -211,11 +211,13 @@ def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, ob
 
 def replan_planner(cfg: Config | None = None):
     """The closed loop's planner: the NLP of ``cfg`` with ``closed_loop.termination`` laid over its IPOPT
-    options, for every replan and its cold comparison alike."""
+    options, for every replan and its cold comparison alike, and ``closed_loop.obstacle_margin`` as the
+    obstacles' margin (the flight strays from an RK2 plan by its model error, ~9-25 cm a step)."""
     from .planner import HandoverPlanner
 
     cfg = cfg or load_config()
-    return HandoverPlanner(cfg, ipopt=dict(cfg.closed_loop.termination))
+    c = cfg.closed_loop
+    return HandoverPlanner(cfg.replace(obstacles={"margin": c.obstacle_margin}), ipopt=dict(c.termination))
 
 
 def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.05) -> bool:
@@ -316,6 +318,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
 
         surrogate = Surrogate.load(surrogate)
     max_time = 2 * N * cfg.nlp.dt_max if max_time is None else float(max_time)
+    pcfg = planner.cfg  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
     rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
     world = ObstacleWorld(rows0, cfg, np.random.default_rng([seed, 1]), max_time + c.settle_time + 1.0)
     sim = Simulator(cfg, seed)
@@ -337,7 +340,8 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
                 return sol, name, tries
         return sol, "none", tries
 
-    sol, source, tries = solve(task, rows0, False, None)
+    first = None if rows0 is None else _within_margins(rows0, task, pcfg)[0]
+    sol, source, tries = solve(task, first, False, None)
     if not sol.success:
         raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
     plan, last = Plan.of(sol, 0.0), sol
@@ -381,19 +385,19 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         raw = np.concatenate([xg, xa, ugv_goal, goal_uav])
         task_now, clipped = _clip_task(raw, cfg)
         obs = world.observe(t) if len(world) else None
-        if settle_until is not None and obs is not None and _clear(plan, t, settle_until, obs, cfg):
+        if settle_until is not None and obs is not None and _clear(plan, t, settle_until, obs, pcfg):
             replans.append(Replan(t, "none", 0, 0.0, "clear", handed, [],
                                   note="kept the plan: the last leg stays clear of the obstacles as now estimated"))
             continue
         shrunk = ""
         try:
             if obs is not None:
-                obs, shrunk = _within_margins(obs, task_now, cfg)
-                validate_obstacles(obs, task_now, cfg)
+                obs, shrunk = _within_margins(obs, task_now, pcfg)
+                validate_obstacles(obs, task_now, pcfg)
         except ObstacleError as e:  # a robot (nearly) inside an obstacle, or a goal held: no NLP to pose
             replans.append(Replan(t, "none", 0, 0.0, "skipped", handed, [], note=f"kept the plan: {e}"))
             continue
-        guess = shifted_start(last, t - plan.t0, task_now, cfg, planner.layout, obs, c.shift_duals)
+        guess = shifted_start(last, t - plan.t0, task_now, pcfg, planner.layout, obs, c.shift_duals)
         if not handed and int(np.argmax(planner.layout.unpack(guess.w0)["eps"])) == 1:
             # the handover ends the current step: one RK2 step from the measured states cannot steer sideways, so
             # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
@@ -404,7 +408,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
                 replans.append(Replan(t, "none", 0, 0.0, "committed", handed, [],
                                       note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm"))
                 continue
-            guess = shifted_start(last, t - plan.t0, task_now, cfg, planner.layout, obs, c.shift_duals, new_handover=True)
+            guess = shifted_start(last, t - plan.t0, task_now, pcfg, planner.layout, obs, c.shift_duals, new_handover=True)
         if fresh:
             guess = _braking(guess, xg, c.ugv_stop_decel, cfg, planner.layout)
         new, source, tries = solve(task_now, obs, handed, guess)

@@ -368,11 +368,13 @@ class ClosedLoopConfig:
     preset: str  # the [warm.presets] options of a replan from the shifted plan
     termination: tuple  # IPOPT options laid over [ipopt] for every replan, warm and cold (sorted pairs)
     ugv_stop_decel: float  # m/s^2: after the handover the UGV brakes at this rate to rest (its new goal)
+    obstacle_margin: float  # m: the replans' obstacle margin (replan_planner), in place of obstacles.margin
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",
               "handover_tolerance and goal_tolerance must be positive, settle_time >= 0")
         _need(self.ugv_stop_decel > 0, "closed_loop", "ugv_stop_decel must be positive")
+        _need(self.obstacle_margin >= 0, "closed_loop", "obstacle_margin must be >= 0")
         _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
         _need(self.replan_period > 0, "closed_loop", "replan_period must be positive")
         _need(len(self.wind_std) == 3 and min(self.wind_std) >= 0 and self.wind_tau > 0, "closed_loop",
