@@ -318,7 +318,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
 
         surrogate = Surrogate.load(surrogate)
     max_time = 2 * N * cfg.nlp.dt_max if max_time is None else float(max_time)
-    pcfg = planner.cfg  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
+    pcfg = getattr(planner, "cfg", cfg)  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
     rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
     world = ObstacleWorld(rows0, cfg, np.random.default_rng([seed, 1]), max_time + c.settle_time + 1.0)
     sim = Simulator(cfg, seed)
