@@ -39,7 +39,16 @@ def run(indices: list[int], seed: int, cold_every: int, log: str, progress: bool
     scenes = jaxho.HandoverPlanner(cfg)  # sample_scene's obstacle-free solve, with the planner's own options
     for i in indices:
         task, obs = jaxho.sample_scene(seed, i, cfg, scenes)
-        r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, compare_cold=cold_every, cfg=cfg)
+        try:
+            r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, compare_cold=cold_every, cfg=cfg)
+        except Exception as e:  # noqa: BLE001 (no first plan, bad obstacles: a mission not flown is a failed one, recorded)
+            row = {"index": i, "obstacles": len(obs), "success": False, "collision": False, "handover_error": float("nan"),
+                   "goal_error": float("nan"), "clearance": float("nan"), "mission_time": 0.0, "replans": [],
+                   "error": f"{type(e).__name__}: {e}"}
+            with open(log, "a") as fh:
+                fh.write(json.dumps(row, default=float) + "\n")
+            print(f"scene {i}: not flown: {row['error']}", flush=True)
+            continue
         row = {"index": i, "obstacles": len(obs), "success": r.success, "collision": r.collision,
                     "handover_error": r.handover_error, "goal_error": r.goal_error, "clearance": r.clearance,
                     "mission_time": float(r.t[-1]),
@@ -99,7 +108,9 @@ def main() -> None:
              ["collisions", sum(r["collision"] for r in rows)],
              ["handover error, median / max [m]", f"{np.nanmedian([r['handover_error'] for r in rows]):.3f} / "
               f"{np.nanmax([r['handover_error'] for r in rows]):.3f}"],
-             ["goal error, median / max [m]", f"{np.median([r['goal_error'] for r in rows]):.3f} / {np.max([r['goal_error'] for r in rows]):.3f}"],
+             ["goal error, median / max [m]", f"{np.nanmedian([r['goal_error'] for r in rows]):.3f} / "
+              f"{np.nanmax([r['goal_error'] for r in rows]):.3f}"],
+             ["missions not flown (no first plan, bad obstacles)", sum("error" in r for r in rows)],
              ["replans (after the first)", f"{len(reps)} ({src})"],
              ["warm replan solve time, median / p95 / max [s]", f"{np.median(warm):.3f} / {np.percentile(warm, 95):.3f} / {warm.max():.3f}"],
              ["cold on the same states, median / p95 [s]", f"{np.median(cold[ok]):.3f} / {np.percentile(cold[ok], 95):.3f}"],
@@ -108,13 +119,16 @@ def main() -> None:
              ["replans kept (committed to the handover / last leg clear / skipped at an obstacle / all starts failed)",
               " / ".join(str(sum(p["source"] == "none" and p.get("status", "") == k for r in rows for p in r["replans"][1:]))
                          for k in ("committed", "clear", "skipped", "failed"))],
+             ["cold on the same states solved",
+              f"{100 * np.mean([p['cold_status'] == 'Solve_Succeeded' for p in reps if np.isfinite(p['cold_solve_time'])]):.0f} %"],
              ["speedup, median of per-replan ratios", f"{np.median(cold[ok] / warm[ok]):.2f}x"],
              ["speedup, ratio of medians", f"{np.median(cold[ok]) / np.median(warm):.2f}x"]]
-    failed = [(r["index"], round(r["handover_error"], 3), round(r["goal_error"], 3), r["collision"]) for r in rows if not r["success"]]
+    failed = [(r["index"], round(r["handover_error"], 3), round(r["goal_error"], 3), r["collision"], r.get("error", "")[:80])
+              for r in rows if not r["success"]]
     md = [f"# Closed-loop replanning\n\n{args.n} scenes of seed {args.seed}, default disturbances ([closed_loop]), "
           f"{args.workers} processes of one thread, every {args.cold_every}th replan also solved cold on the same states "
           f"with the same [closed_loop] termination; {machine()}.\n", markdown_table(["", "value"], table), "",
-          f"- failed missions (scene, handover error, goal error, collision): {failed or 'none'}"]
+          f"- failed missions (scene, handover error, goal error, collision, error): {failed or 'none'}"]
     write(args.name, "\n".join(md), {"seed": args.seed, "rows": rows})
 
 

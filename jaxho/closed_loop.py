@@ -237,8 +237,9 @@ def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, ste
 
 
 def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.ndarray, str]:
-    """The obstacle estimates a replan is posed with: where a robot's start lies within an obstacle's NLP margin
-    (radius + robot radius + ``obstacles.margin``; the rows would fail at the fixed node 0), that obstacle's
+    """The obstacle estimates a replan is posed with: where a robot's start (or, for a standing obstacle, its
+    goal) lies within an obstacle's NLP margin (radius + robot radius + ``obstacles.margin``; the rows would
+    fail at the fixed node 0 or N), that obstacle's
     radius is shrunk to leave the robot 1 cm outside it, so the plan leads away instead of the replan being
     skipped; a robot within 1 cm of the true surface (its own radius included) is left for the validation
     to refuse (the plan is kept). The collision check always uses the true radii. Returns the rows and a note."""
@@ -248,12 +249,14 @@ def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.
     out, notes = np.array(obs, dtype=np.float64, copy=True), []
     margin = cfg.obstacles.margin
     for i, row in enumerate(out):
-        for robot, x in (("uav", task[SLICES["uav_start"]]), ("ugv", task[SLICES["ugv_start"]])):
-            d = float(np.hypot(*(x[:2] - row[:2])))
-            room = d - robot_radius(cfg, robot) - margin - 0.01
-            if room < row[2] and room >= row[2] - margin:
-                notes.append(f"obstacles[{i}] radius {row[2]:.3f} -> {room:.3f} m ({robot.upper()} within its margin)")
-                row[2] = room
+        standing = row[3] == 0 and row[4] == 0  # a standing obstacle must keep the goals too (validate_obstacles)
+        for robot in ("uav", "ugv"):
+            for where in ("start", "goal") if standing else ("start",):
+                d = float(np.hypot(*(task[SLICES[f"{robot}_{where}"]][:2] - row[:2])))
+                room = d - robot_radius(cfg, robot) - margin - 0.01
+                if room < row[2] and room >= row[2] - margin:
+                    notes.append(f"obstacles[{i}] radius {row[2]:.3f} -> {room:.3f} m ({robot.upper()}'s {where} within its margin)")
+                    row[2] = room
     return out, "; ".join(notes)
 
 
