@@ -290,3 +290,9 @@ def test_an_obstacle_a_robot_has_come_within_the_margin_of_is_shrunk_for_the_rep
     assert note == "" and rows[0, 2] == 0.3
     with pytest.raises(ObstacleError):
         validate_obstacles(rows, task, cfg)
+    r_ugv = robot_radius(cfg, "ugv")  # a standing obstacle must keep the goals too: one near the UGV's is shrunk
+    task[[0, 1, 4, 5, 16, 17, 20, 21]] = [0.0, 0.0, 0.0, 0.5, 3.0, 3.0, 0.5, 3.5]  # starts and goals apart
+    by_goal = [3.0 + 0.3 + r_ugv + 0.5 * margin, 3.0, 0.3, 0.0, 0.0]
+    rows, note = _within_margins(np.array([by_goal]), task, cfg)
+    validate_obstacles(rows, task, cfg)
+    assert rows[0, 2] == pytest.approx(0.3 - 0.5 * margin - 0.01) and "UGV's goal" in note
