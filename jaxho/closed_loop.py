@@ -250,11 +250,12 @@ def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.
     margin = cfg.obstacles.margin
     for i, row in enumerate(out):
         standing = row[3] == 0 and row[4] == 0  # a standing obstacle must keep the goals too (validate_obstacles)
+        r0 = row[2]  # the estimate's own radius: shrunk by at most the margin, whichever robot asks
         for robot in ("uav", "ugv"):
             for where in ("start", "goal") if standing else ("start",):
                 d = float(np.hypot(*(task[SLICES[f"{robot}_{where}"]][:2] - row[:2])))
                 room = d - robot_radius(cfg, robot) - margin - 0.01
-                if room < row[2] and room >= row[2] - margin:
+                if room < row[2] and room >= r0 - margin and room > 0:
                     notes.append(f"obstacles[{i}] radius {row[2]:.3f} -> {room:.3f} m ({robot.upper()}'s {where} within its margin)")
                     row[2] = room
     return out, "; ".join(notes)

@@ -296,3 +296,7 @@ def test_an_obstacle_a_robot_has_come_within_the_margin_of_is_shrunk_for_the_rep
     rows, note = _within_margins(np.array([by_goal]), task, cfg)
     validate_obstacles(rows, task, cfg)
     assert rows[0, 2] == pytest.approx(0.3 - 0.5 * margin - 0.01) and "UGV's goal" in note
+    # both robots within its margin: shrunk for the nearer one's start, never by more than the margin in all
+    task[[0, 1, 4, 5]] = [2.0, 2.0 + 0.1 + r_ugv + margin + 0.01, 2.0 + 0.225 + r_uav + margin + 0.01, 2.0]
+    rows, note = _within_margins(np.array([[2.0, 2.0, 0.3, 0.0, 0.0]]), task, cfg)
+    assert rows[0, 2] == pytest.approx(0.225) and "UGV" not in note  # the UGV would need 0.1 < 0.3 - margin
