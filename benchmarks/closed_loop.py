@@ -70,6 +70,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--cold-every", type=int, default=5, help="solve every k-th replan cold too (1: all)")
     ap.add_argument("--name", default="closed_loop")
+    ap.add_argument("--summary-only", action="store_true", help="fly nothing: the table of the scenes already flown")
     args = ap.parse_args()
     import json
 
@@ -85,7 +86,7 @@ def main() -> None:
             except json.JSONDecodeError:  # a line cut by a kill
                 continue
             done[row["index"]] = row
-    todo = [i for i in range(args.n) if i not in done]
+    todo = [] if args.summary_only else [i for i in range(args.n) if i not in done]
     print(f"{len(done)} scenes done before, {len(todo)} to fly", flush=True)
     parts = [todo[w::args.workers] for w in range(args.workers)]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
@@ -125,7 +126,7 @@ def main() -> None:
              ["speedup, ratio of medians", f"{np.median(cold[ok]) / np.median(warm):.2f}x"]]
     failed = [(r["index"], round(r["handover_error"], 3), round(r["goal_error"], 3), r["collision"], r.get("error", "")[:80])
               for r in rows if not r["success"]]
-    md = [f"# Closed-loop replanning\n\n{args.n} scenes of seed {args.seed}, default disturbances ([closed_loop]), "
+    md = [f"# Closed-loop replanning\n\n{len(rows)} scenes of seed {args.seed}, default disturbances ([closed_loop]), "
           f"{args.workers} processes of one thread, every {args.cold_every}th replan also solved cold on the same states "
           f"with the same [closed_loop] termination; {machine()}.\n", markdown_table(["", "value"], table), "",
           f"- failed missions (scene, handover error, goal error, collision, error): {failed or 'none'}"]
