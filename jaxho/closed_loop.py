@@ -173,8 +173,10 @@ def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, ob
     from .tasks import SLICES
 
     N, dt_min = layout.N, cfg.nlp.dt_min
+    from .obstacles import node_times
+
     f = layout.unpack(np.asarray(sol.w)[:layout.n_w])
-    times = np.concatenate([[0.0], np.cumsum(f["dt"])])
+    times = node_times(f["dt"])
     j = int(np.clip(np.searchsorted(times, elapsed, side="right") - 1, 0, N - 1))
     while j + 1 < N and times[j + 1] - elapsed < dt_min:
         j += 1
@@ -192,7 +194,7 @@ def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, ob
         out["kappa"], out["eps"], out["nu"] = (np.arange(N + 1) <= k).astype(float), np.zeros(N), np.zeros(N)
         out["eps"][k], out["nu"][k] = 1.0, min(float(d[k]), cfg.nlp.nu_max)
     if obstacles is not None and len(obstacles):
-        from .obstacles import node_times, push_out, robot_radius
+        from .obstacles import push_out, robot_radius
 
         t = node_times(out["dt"])
         for robot in ("uav", "ugv"):
@@ -261,6 +263,11 @@ def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.
     return out, "; ".join(notes)
 
 
+def _gap(x_uav: np.ndarray, x_ugv: np.ndarray, lift: np.ndarray) -> np.ndarray:
+    """Per sample, the UAV's distance (m) from the handover point ``lift`` above the UGV."""
+    return np.linalg.norm(x_uav[:, :3] - (np.pad(x_ugv[:, :2], ((0, 0), (0, 1))) + lift), axis=1)
+
+
 def _stop(x_ugv: np.ndarray, decel: float) -> np.ndarray:
     """Where the UGV comes to rest braking at ``decel`` from its state ``[x, y, vx, vy]`` (its goal after the handover)."""
     v = np.asarray(x_ugv[2:], dtype=np.float64)
@@ -272,8 +279,10 @@ def _braking(guess, x_ugv: np.ndarray, decel: float, cfg: Config, layout):
     exact for its double integrator but where a step straddles the stop."""
     import dataclasses
 
+    from .obstacles import node_times
+
     f = layout.unpack(guess.w0)
-    t = np.concatenate([[0.0], np.cumsum(f["dt"])])
+    t = node_times(f["dt"])
     v = np.asarray(x_ugv[2:], dtype=np.float64)
     speed = float(np.linalg.norm(v))
     if speed == 0.0:
@@ -375,7 +384,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
                 d = np.hypot(*(x[:, None, :2] - centres).transpose(2, 0, 1)) - world.rows[:, 2] - robot_radius(cfg, robot)
                 min_d = min(min_d, float(d.min()))
         if not handed:
-            gap = np.linalg.norm(seg.x_uav[:, :3] - (np.pad(seg.x_ugv[:, :2], ((0, 0), (0, 1))) + lift), axis=1)
+            gap = _gap(seg.x_uav, seg.x_ugv, lift)
             i = int(np.argmin(gap))
             if gap[i] <= c.handover_tolerance:
                 handed, h_err, h_time = True, float(gap[i]), float(seg.t[i])
@@ -407,7 +416,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
             # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
             t_h = float(plan.times[int(np.argmax(last.eps))])
             ahead = calm.advance(plan, t, max(t_h - t, 0.0) + 0.5 * c.replan_period, xa, xg)
-            miss = float(np.min(np.linalg.norm(ahead.x_uav[:, :3] - (np.pad(ahead.x_ugv[:, :2], ((0, 0), (0, 1))) + lift), axis=1)))
+            miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, lift)))
             if miss <= c.handover_tolerance:
                 replans.append(Replan(t, "none", 0, 0.0, "committed", handed, [],
                                       note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm"))
