@@ -168,7 +168,7 @@ def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, ob
     which cannot steer sideways); so does any plan with ``new_handover``. ``obstacles``: nodes inside one at their new times are moved out of it
     (:func:`jaxho.obstacles.push_out`). ``duals``: the multipliers moved the same way (the rows of
     obstacles only while no node is dropped)."""
-    from .guess import Guess
+    from .guess import Guess, handover_at, push_clear
     from .layout import CONSTRAINTS_PER_STAGE
     from .tasks import SLICES
 
@@ -187,19 +187,8 @@ def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, ob
     out["x_uav"][0], out["x_ugv"][0] = task[SLICES["uav_start"]], task[SLICES["ugv_start"]]
     out["x_uav"][N], out["x_ugv"][N] = task[SLICES["uav_goal"]], task[SLICES["ugv_goal"]]
     if new_handover or int(np.argmax(f["eps"])) <= j:  # the plan's handover is behind it (or to be moved): at the closest node from 2 on
-        from .handover import distance_sq
-
-        d = np.asarray(distance_sq(out["x_uav"][:N], out["x_ugv"][:N], cfg.nlp.handover_height))
-        k = 2 + int(np.argmin(d[2:]))
-        out["kappa"], out["eps"], out["nu"] = (np.arange(N + 1) <= k).astype(float), np.zeros(N), np.zeros(N)
-        out["eps"][k], out["nu"][k] = 1.0, min(float(d[k]), cfg.nlp.nu_max)
-    if obstacles is not None and len(obstacles):
-        from .obstacles import push_out, robot_radius
-
-        t = node_times(out["dt"])
-        for robot in ("uav", "ugv"):
-            x = out[f"x_{robot}"]
-            x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
+        out.update(handover_at(out["x_uav"], out["x_ugv"], cfg, first=2))
+    push_clear(out["x_uav"], out["x_ugv"], out["dt"], obstacles, cfg)
     lam_x = lam_g = None
     if duals and np.all(np.isfinite(sol.lam_x)) and np.all(np.isfinite(sol.lam_g)):
         lx = layout.unpack(np.asarray(sol.lam_x)[:layout.n_w])
@@ -261,6 +250,23 @@ def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.
                     notes.append(f"obstacles[{i}] radius {row[2]:.3f} -> {room:.3f} m ({robot.upper()}'s {where} within its margin)")
                     row[2] = room
     return out, "; ".join(notes)
+
+
+def _last_leg_end(until: float | None, plan_end: float, near_end: bool, settle_time: float) -> float | None:
+    """When a scene's last leg (after the handover) ends: entered once the plan's end is near, it lasts until
+    the goal has been held ``settle_time`` after the end of the plan in force, and every plan adopted in it
+    (a replan near an obstacle) moves that end on; ``None`` while the leg has not begun."""
+    if until is None:
+        return plan_end + settle_time if near_end else None
+    return max(until, plan_end + settle_time)
+
+
+def _relaxed(obs: np.ndarray, by: float) -> np.ndarray:
+    """The obstacle rows with each radius less ``by`` (kept above 1 cm): the replans' larger margin
+    (``closed_loop.obstacle_margin``) brought back to a plan's (``obstacles.margin``) where it leaves no way through."""
+    out = np.array(obs, dtype=np.float64, copy=True)
+    out[:, 2] = np.maximum(out[:, 2] - by, 0.01)
+    return out
 
 
 def _gap(x_uav: np.ndarray, x_ugv: np.ndarray, lift: np.ndarray) -> np.ndarray:
@@ -355,11 +361,19 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
 
     first = None if rows0 is None else _within_margins(rows0, task, pcfg)[0]
     sol, source, tries = solve(task, first, False, None)
+    relax, note = pcfg.obstacles.margin - cfg.obstacles.margin, ""
+    if not sol.success and first is not None and relax > 0:
+        # no plan keeps the replans' margin (a passage narrower than it): the mission is flown with a plan's own
+        # margin, every replan's obstacle estimates shrunk alike (recorded in the first replan's note)
+        sol, source, more = solve(task, _within_margins(_relaxed(rows0, relax), task, pcfg)[0], False, None)
+        tries, note = tries + more, f"obstacles' margin {cfg.obstacles.margin:g} m for the mission (none keeps {pcfg.obstacles.margin:g} m)"
     if not sol.success:
         raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
+    relax = relax if note else 0.0
     plan, last = Plan.of(sol, 0.0), sol
     plans = [plan]
-    replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False, tries))
+    replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False, tries,
+                          note=note))
     xa, xg = task[SLICES["uav_start"]].copy(), task[SLICES["ugv_start"]].copy()
     t, handed, h_err, h_time, ugv_rest = 0.0, False, float("nan"), float("nan"), None
     T, XA, XG = [np.array([0.0])], [xa[None]], [xg[None]]
@@ -369,9 +383,8 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     while True:
         remaining = plan.end - t
         near_end = remaining <= N * cfg.nlp.dt_min + c.replan_period
-        if handed and len(world):  # entering the last leg, or a replan in it that had to make the plan longer (a dodge)
-            if (settle_until is None and near_end) or (settle_until is not None and not near_end):
-                settle_until = max(settle_until or 0.0, plan.end + c.settle_time)
+        if handed and len(world):  # entering the last leg, or a plan adopted in it (a dodge moves the goal's arrival)
+            settle_until = _last_leg_end(settle_until, plan.end, near_end, c.settle_time)
         final = (near_end and settle_until is None) or t + c.replan_period > max_time or \
             (settle_until is not None and t + c.replan_period > settle_until)
         if final:
@@ -397,15 +410,16 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
         ugv_goal = ugv_rest if handed else task[SLICES["ugv_goal"]]
         raw = np.concatenate([xg, xa, ugv_goal, goal_uav])
         task_now, clipped = _clip_task(raw, cfg)
-        obs = world.observe(t) if len(world) else None
+        obs = (_relaxed(world.observe(t), relax) if relax else world.observe(t)) if len(world) else None
+        shrunk = ""
+        if obs is not None:  # (before the last leg's check too: a goal within a standing obstacle's margin is kept to)
+            obs, shrunk = _within_margins(obs, task_now, pcfg)
         if settle_until is not None and obs is not None and _clear(plan, t, settle_until, obs, pcfg):
             replans.append(Replan(t, "none", 0, 0.0, "clear", handed, [],
                                   note="kept the plan: the last leg stays clear of the obstacles as now estimated"))
             continue
-        shrunk = ""
         try:
             if obs is not None:
-                obs, shrunk = _within_margins(obs, task_now, pcfg)
                 validate_obstacles(obs, task_now, pcfg)
         except ObstacleError as e:  # a robot (nearly) inside an obstacle, or a goal held: no NLP to pose
             replans.append(Replan(t, "none", 0, 0.0, "skipped", handed, [], note=f"kept the plan: {e}"))

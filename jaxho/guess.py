@@ -59,6 +59,32 @@ class Guess:
         return self
 
 
+def push_clear(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, obstacles, cfg: Config) -> None:
+    """Moves both robots' nodes (in place) out of the obstacles they lie in at the nodes' times, inflated by
+    the robot's radius and ``obstacles.margin`` (:func:`jaxho.obstacles.push_out`); nothing without obstacles."""
+    if obstacles is None or not len(obstacles):
+        return
+    from .obstacles import node_times, push_out, robot_radius
+
+    t = node_times(dt)
+    for robot, x in (("uav", x_uav), ("ugv", x_ugv)):
+        x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
+
+
+def handover_at(x_uav: np.ndarray, x_ugv: np.ndarray, cfg: Config, first: int = 0) -> dict:
+    """A start's handover variables (docs/formulation.md §5) for the node ``g >= first`` where the UAV is
+    closest to the point above the UGV: ``kappa = 1`` up to ``g`` and 0 after, ``eps_g = 1``,
+    ``nu_g = clip(d_g, 0, nu_max)`` (``d``: the squared distance)."""
+    from .handover import distance_sq
+
+    N = len(x_uav) - 1
+    d = np.asarray(distance_sq(x_uav[:N], x_ugv[:N], cfg.nlp.handover_height))
+    k = first + int(np.argmin(d[first:]))
+    eps, nu = np.zeros(N), np.zeros(N)
+    eps[k], nu[k] = 1.0, np.clip(d[k], 0.0, cfg.nlp.nu_max)
+    return {"kappa": (np.arange(N + 1) <= k).astype(float), "eps": eps, "nu": nu}
+
+
 def cold_start(task: np.ndarray, cfg: Config, layout: Layout, obstacles: np.ndarray | None = None) -> Guess:
     """docs/formulation.md §2's fixed baseline start.
 
@@ -89,13 +115,7 @@ def cold_start(task: np.ndarray, cfg: Config, layout: Layout, obstacles: np.ndar
         "nu": np.zeros(N),
         "dt": np.full(N, T0 / N),
     }
-    if obstacles is not None and len(obstacles):
-        from .obstacles import node_times, push_out, robot_radius
-
-        t = node_times(fields["dt"])
-        for robot in ("uav", "ugv"):
-            x = fields[f"x_{robot}"]
-            x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
+    push_clear(fields["x_uav"], fields["x_ugv"], fields["dt"], obstacles, cfg)
     return Guess(layout.pack(fields), source="cold")
 
 
@@ -111,7 +131,6 @@ def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt
     ``nu_g = clip(d_g, 0, nu_max)``. With ``obstacles`` (a scene), nodes inside an obstacle at their
     time are first moved out of it, as in :func:`cold_start`, and the inputs fitted to the moved states.
     """
-    from .handover import distance_sq
 
     task = validate_task(task, cfg)
     N, nlp, u, g = layout.N, cfg.nlp, cfg.uav, cfg.ugv
@@ -125,21 +144,10 @@ def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt
     xa = np.clip(xa, u.state_min, u.state_max)
     xg = np.clip(xg, g.state_min, g.state_max)
     dt = np.clip(np.asarray(dt, dtype=np.float64), nlp.dt_min, nlp.dt_max)
-    if obstacles is not None and len(obstacles):
-        from .obstacles import node_times, push_out, robot_radius
-
-        t = node_times(dt)
-        for robot, x in (("uav", xa), ("ugv", xg)):
-            x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)
+    push_clear(xa, xg, dt, obstacles, cfg)
     ua, ug = (np.array(v) for v in _input_fitter(cfg)(xa, xg, dt))
     ua = np.clip(ua, u.thrust_min, u.thrust_max)
     ug[:, 0] = np.clip(ug[:, 0], g.force_min, g.force_max)
     ug[:, 1] = np.clip(ug[:, 1], g.zeta_min, g.zeta_max)
-    d = np.asarray(distance_sq(xa[:N], xg[:N], nlp.handover_height))
-    k = int(np.argmin(d))
-    kappa = (np.arange(N + 1) <= k).astype(float)
-    eps, nu = np.zeros(N), np.zeros(N)
-    eps[k] = 1.0
-    nu[k] = np.clip(d[k], 0.0, nlp.nu_max)
-    fields = {"x_uav": xa, "x_ugv": xg, "kappa": kappa, "u_uav": ua, "u_ugv": ug, "eps": eps, "nu": nu, "dt": dt}
+    fields = {"x_uav": xa, "x_ugv": xg, "u_uav": ua, "u_ugv": ug, "dt": dt, **handover_at(xa, xg, cfg)}
     return Guess(layout.pack(fields), source=source, init_time=init_time)

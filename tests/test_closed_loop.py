@@ -300,3 +300,33 @@ def test_an_obstacle_a_robot_has_come_within_the_margin_of_is_shrunk_for_the_rep
     task[[0, 1, 4, 5]] = [2.0, 2.0 + 0.1 + r_ugv + margin + 0.01, 2.0 + 0.225 + r_uav + margin + 0.01, 2.0]
     rows, note = _within_margins(np.array([[2.0, 2.0, 0.3, 0.0, 0.0]]), task, cfg)
     assert rows[0, 2] == pytest.approx(0.225) and "UGV" not in note  # the UGV would need 0.1 < 0.3 - margin
+
+
+def test_a_scenes_last_leg_lasts_until_the_goal_of_the_plan_in_force_has_been_held(cfg):
+    from jaxho.closed_loop import _last_leg_end
+
+    settle = cfg.closed_loop.settle_time
+    assert _last_leg_end(None, 8.0, False, settle) is None  # the plan's end not near yet: no last leg
+    until = _last_leg_end(None, 6.0, True, settle)
+    assert until == pytest.approx(6.0 + settle)
+    # a replan in the leg that moves the arrival on by less than the leg's look-ahead (the flights of 5 of the
+    # 50 benchmark scenes ended 0.16-0.77 m short when only a longer plan moved the end) moves the end on
+    assert _last_leg_end(until, 6.5, True, settle) == pytest.approx(6.5 + settle)
+    assert _last_leg_end(until, 9.0, False, settle) == pytest.approx(9.0 + settle)
+    assert _last_leg_end(until, 5.5, True, settle) == until  # never earlier than an end already set
+
+
+def test_a_mission_without_a_plan_at_the_replans_margin_is_flown_at_a_plans_own(cfg):
+    from jaxho.closed_loop import _relaxed, replan_planner
+    from jaxho.obstacles import robot_radius
+
+    pcfg = replan_planner(cfg).cfg
+    by = pcfg.obstacles.margin - cfg.obstacles.margin
+    assert by > 0
+    rows = np.array([[1.0, 2.0, 0.5, 0.1, 0.0], [3.0, 0.0, 0.1, 0.0, 0.0]])
+    out = _relaxed(rows, by)
+    for robot in ("uav", "ugv"):  # the replan NLP's inflated radius is then a plan's own
+        inflated = out[0, 2] + robot_radius(cfg, robot) + pcfg.obstacles.margin
+        assert inflated == pytest.approx(rows[0, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin)
+    assert out[1, 2] == 0.01 and rows[1, 2] == 0.1  # a radius stays positive; the rows given are not changed
+    np.testing.assert_array_equal(out[:, [0, 1, 3, 4]], rows[:, [0, 1, 3, 4]])
