@@ -346,14 +346,16 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     replans: list[Replan] = []
 
     def solve(task_now, obs, handed, guess_from):
-        """Shifted plan, then the surrogate, then cold: the first success (or the last failure)."""
+        """Shifted plan, then the surrogate, then cold: the first success (or the last failure). A scene's
+        elastic retry (always from the cold start) is made once, after the cold start's hard rows fail."""
         tries = []
         starts = ([("shifted", guess_from)] if guess_from is not None else []) + \
                  ([("surrogate", surrogate)] if surrogate is not None else []) + [("cold", None)]
         sol = None
         for name, init in starts:
             preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
-            sol = planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset)
+            sol = planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset,
+                                elastic=name == "cold")
             tries.append((name, sol.status, sol.iterations, sol.total_time))
             if sol.success:
                 return sol, name, tries

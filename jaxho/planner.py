@@ -275,7 +275,7 @@ class HandoverPlanner:
                               f"({differ}); load the model trained for this planner's objective")
 
     def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None,
-              handed_over: bool = False) -> Solution:
+              handed_over: bool = False, elastic: bool = True) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).
 
         ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
@@ -293,7 +293,7 @@ class HandoverPlanner:
         from the cold start in the elastic NLP (``obstacles.retry_slack_weight > 0``; IPOPT often stops a
         hard-row scene in a local infeasibility that the slacks lead it out of): a success there has every
         slack <= ``obstacles.slack_tol``, ``init_source`` ends in ``+elastic`` and ``info["elastic_retry"]``
-        holds the failed attempt's status. ``handed_over``: the parcel is already on the UAV (a replan
+        holds the failed attempt's status (``elastic=False``: no such retry). ``handed_over``: the parcel is already on the UAV (a replan
         after the handover): no handover is left in the plan (:func:`jaxho.ocp.variable_bounds`), any
         start's ``kappa``, ``eps`` and ``nu`` are set to 0. Bad input raises ``ValueError``; a failed
         solve returns ``success=False`` with IPOPT's status.
@@ -314,7 +314,7 @@ class HandoverPlanner:
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
             sol = _after(sol, cold, f"{guess.source}+cold", guess.init_time)
-        if not sol.success and obstacles is not None and self.cfg.obstacles.retry_slack_weight > 0:
+        if not sol.success and elastic and obstacles is not None and self.cfg.obstacles.retry_slack_weight > 0:
             again = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, retry=True,
                                 handed_over=handed_over)
             again.info["elastic_retry"] = {"status": sol.status, "iterations": sol.iterations,

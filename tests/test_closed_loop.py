@@ -141,13 +141,14 @@ class _Failing:
 
     def __init__(self, planner, fail, failed):
         self.planner, self.fail, self.failed, self.layout = planner, set(fail), failed, planner.layout
-        self.calls = 0
+        self.calls, self.elastic = 0, {}
 
     def solve(self, task, init=None, **kw):
         import dataclasses
 
         self.calls += 1
         name = "cold" if init is None else ("surrogate" if hasattr(init, "predict") else init.source)
+        self.elastic.setdefault(name, set()).add(kw.get("elastic", True))
         if self.calls > 1 and name in self.fail:
             return dataclasses.replace(self.failed, task=task)
         return self.planner.solve(task, init=init, **kw)
@@ -162,8 +163,11 @@ def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, s
 
     task, sol = solved[0]
     failed = dataclasses.replace(sol, success=False, status="Forced_Failure", iterations=7)
-    r = simulate(task, planner=_Failing(planner, fail, failed), max_time=0.45, **CALM)
+    failing = _Failing(planner, fail, failed)
+    r = simulate(task, planner=failing, max_time=0.45, **CALM)
     later = r.replans[1:]
+    # a scene's elastic retry (from the cold start) is asked for once a replan, with the cold start's solve
+    assert failing.elastic == {name: {name == "cold"} for name in failing.elastic} and "surrogate" in failing.elastic
     assert later and all(p.source == expect for p in later)
     tried = [s for s in ("shifted", "surrogate", "cold") if s in fail or s == expect]
     assert all([a[0] for a in p.attempts] == tried for p in later)

@@ -238,5 +238,8 @@ def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg
     assert 0 < sol.info["elastic_retry"]["iterations"] < sol.iterations
     assert sol.info["obstacle_slack"] <= cfg.obstacles.slack_tol
     assert sol.clearance.worst[0] >= -0.01
+    hard = planner.solve(task, obstacles=obs, elastic=False)  # without the retry: the hard attempt alone
+    assert not hard.success and hard.status == "Infeasible_Problem_Detected" and hard.init_source == "cold"
+    assert hard.iterations == sol.info["elastic_retry"]["iterations"] and "elastic_retry" not in hard.info
     rep = check(task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
     assert rep.worst[0] < 1e-6
