@@ -363,15 +363,15 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
 
     first = None if rows0 is None else _within_margins(rows0, task, pcfg)[0]
     sol, source, tries = solve(task, first, False, None)
-    relax, note = pcfg.obstacles.margin - cfg.obstacles.margin, ""
-    if not sol.success and first is not None and relax > 0:
+    relax, note = 0.0, ""  # m taken off every obstacle estimate's radius for the whole mission
+    if not sol.success and first is not None and pcfg.obstacles.margin > cfg.obstacles.margin:
         # no plan keeps the replans' margin (a passage narrower than it): the mission is flown with a plan's own
         # margin, every replan's obstacle estimates shrunk alike (recorded in the first replan's note)
+        relax = pcfg.obstacles.margin - cfg.obstacles.margin
         sol, source, more = solve(task, _within_margins(_relaxed(rows0, relax), task, pcfg)[0], False, None)
         tries, note = tries + more, f"obstacles' margin {cfg.obstacles.margin:g} m for the mission (none keeps {pcfg.obstacles.margin:g} m)"
     if not sol.success:
         raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
-    relax = relax if note else 0.0
     plan, last = Plan.of(sol, 0.0), sol
     plans = [plan]
     replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False, tries,
