@@ -170,11 +170,10 @@ def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, ob
     obstacles only while no node is dropped)."""
     from .guess import Guess, handover_at, push_clear
     from .layout import CONSTRAINTS_PER_STAGE
+    from .obstacles import node_times
     from .tasks import SLICES
 
     N, dt_min = layout.N, cfg.nlp.dt_min
-    from .obstacles import node_times
-
     f = layout.unpack(np.asarray(sol.w)[:layout.n_w])
     times = node_times(f["dt"])
     j = int(np.clip(np.searchsorted(times, elapsed, side="right") - 1, 0, N - 1))
