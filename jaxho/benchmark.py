@@ -68,7 +68,9 @@ def record(i, sol, failed: bool = False, cfg=None) -> Run:
     """Task ``i``'s solve ``sol`` as a :class:`Run`; ``failed`` marks a source that could not run (an oracle
     without an optimum); with ``cfg``, its worst :func:`violation` and its fidelity (``sol.fidelity``)."""
     if failed:
-        return Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
+        run = Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
+        run.obstacles = len(sol.obstacles) if sol.obstacles is not None else 0
+        return run
     run = Run(i, sol.success, sol.status, sol.iterations, sol.solve_time, sol.init_time, sol.cost["time"],
               sol.cost["kappa"], sol.cost["state"], sol.cost["total"], sol.handover_index, sol.init_source,
               violation(sol, cfg) if cfg is not None else float("nan"))
@@ -361,17 +363,20 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
 
 # ------------------------------------------------------------------ scenes (docs/formulation.md §2.1)
 
-def scene_sources(scenes_model, free_model, nearest=None) -> list[tuple[str, Any, str]]:
-    """The warm starts of the scenes Table: ``(label, init, preset)`` as :func:`sources` gives them."""
+def scene_sources(scenes_model, free_model, nearest=None, oracle: bool = False) -> list[tuple[str, Any, str]]:
+    """The warm starts of the scenes Table: ``(label, init, preset)`` as :func:`sources` gives them; with
+    ``oracle`` the scene's own cold optimum (primal only) under both options: the bound of a primal guess."""
     out = [("scenes model", scenes_model, "primal"), ("scenes model, cold options", scenes_model, "cold"),
            ("obstacle-free model", free_model, "primal")]
     if nearest is not None:
         out.append(("nearest scene", nearest.primal_only(), "primal"))
+    if oracle:
+        out += [("oracle", "oracle", "primal"), ("oracle, cold options", "oracle", "cold")]
     return out
 
 
 def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, nearest=None,
-                        progress: bool = True) -> dict[str, Any]:
+                        progress: bool = True, oracle: bool = False) -> dict[str, Any]:
     """Scenes ``indices`` of stream ``seed`` (:func:`jaxho.sample_scene`, drawn before any timing) solved
     cold and from every source of :func:`scene_sources`, interleaved scene by scene in one process; the
     result has :func:`run_benchmark`'s keys and ``obstacles`` (one ``(m, 5)`` array per scene)."""
@@ -384,13 +389,14 @@ def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, 
     indices = list(indices)
     scenes = [sample_scene(seed, i, cfg, planner) for i in indices]
     tasks = np.stack([t for t, _ in scenes])
-    srcs = scene_sources(scenes_model, free_model, nearest)
+    srcs = scene_sources(scenes_model, free_model, nearest, oracle)
     presets = {"cold": "cold", "primal": cfg.warm.preset, "dual": cfg.warm.dual_preset}
     for m in sorted({len(o) for _, o in scenes}):  # the scene NLPs and solvers used, built outside the timings
         for which in {"cold", *(w for _, _, w in srcs)}:
             planner.solver_for(presets[which], m)
     for _, init, _ in srcs:  # inference compiled outside the timings
-        planner.guess(tasks[0], init, scenes[0][1])
+        if not isinstance(init, str):
+            planner.guess(tasks[0], init, scenes[0][1])
     variants: dict[str, list[Run]] = {"cold": [], **{label: [] for label, _, _ in srcs}}
     solutions = []
     it = zip(indices, scenes)
@@ -403,6 +409,11 @@ def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, 
         variants["cold"].append(record(i, c, cfg=cfg))
         first = None
         for label, init, which in srcs:
+            if isinstance(init, str):
+                init = c.as_guess(with_duals=False) if c.success else None
+                if init is None:  # no oracle without a cold optimum
+                    variants[label].append(record(i, c, failed=True))
+                    continue
             w = planner.solve(task, init=init, preset=presets[which], obstacles=obs)
             variants[label].append(record(i, w, cfg=cfg))
             first = w if first is None else first

@@ -278,7 +278,7 @@ def cmd_benchmark(args) -> int:
     return 0
 
 
-def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, data, progress: bool):
+def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, data, progress: bool, oracle: bool = False):
     """One worker's share of ``jaxho benchmark --scenes`` (a spawned process, one thread)."""
     _one_thread()
     from . import benchmark as bm
@@ -291,7 +291,7 @@ def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, dat
 
         nearest = NearestMission.from_store(data, split="train")
     res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model), Surrogate.load(free_model),
-                                 config_from_dict(cfg_dict), nearest=nearest, progress=progress)
+                                 config_from_dict(cfg_dict), nearest=nearest, progress=progress, oracle=oracle)
     for c, w in res["solutions"]:  # the figures need the plans only
         for s in (c, w):
             s.cfg = None
@@ -311,13 +311,13 @@ def _benchmark_scenes(args, cfg) -> int:
     name = args.name if args.name != "table1" else "table1_scenes"
     parts_idx = [list(range(w, n, args.workers)) for w in range(args.workers)]
     if args.workers == 1:
-        parts = [_scene_part(cfg.to_dict(), parts_idx[0], seed, model, free, args.data, True)]
+        parts = [_scene_part(cfg.to_dict(), parts_idx[0], seed, model, free, args.data, True, args.oracle)]
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-            futs = [pool.submit(_scene_part, cfg.to_dict(), idx, seed, model, free, args.data, w == 0)
+            futs = [pool.submit(_scene_part, cfg.to_dict(), idx, seed, model, free, args.data, w == 0, args.oracle)
                     for w, idx in enumerate(parts_idx)]
             parts = [f.result() for f in futs]
     res = bm.merge_scene_results(parts)

@@ -53,17 +53,23 @@ def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, cap
 def test_the_scenes_benchmark_writes_its_table_with_the_clearance(tmp_path, capsys):
     out = tmp_path / "res"
     # scene 0 of seed 16 has one obstacle; the shipped obstacle-free model stands in for the scenes model
-    assert main(["benchmark", "--scenes", "--n", "1", "--seed", "16", "--model", "default", "--out", str(out)]) == 0
+    assert main(["benchmark", "--scenes", "--n", "1", "--seed", "16", "--model", "default", "--out", str(out), "--oracle"]) == 0
     text = (out / "table1_scenes.md").read_text()
     assert "| scenes model |" in text and "| obstacle-free model |" in text and "worst dense clearance" in text
     data = json.loads((out / "table1_scenes.json").read_text())
     runs = data["runs"]
-    assert set(runs) == {"cold", "scenes model", "scenes model, cold options", "obstacle-free model"}
+    assert set(runs) == {"cold", "scenes model", "scenes model, cold options", "obstacle-free model", "oracle",
+                         "oracle, cold options"}
     assert data["obstacles"][0] and len(data["obstacles"][0]) == runs["cold"][0]["obstacles"] == 1
     for label, rs in runs.items():
         assert rs[0]["success"] and rs[0]["clearance"] >= -0.01, label
     # the same model in both rows: the same start, the same solve
     assert runs["scenes model"][0]["iterations"] == runs["obstacle-free model"][0]["iterations"]
+    # the oracle starts at the scene's cold optimum: it converges sooner; with the warm preset's small mu to
+    # that optimum (the cold options' mu_init = 0.1 leaves it: here for one 1.4 % cheaper)
+    for label in ("oracle", "oracle, cold options"):
+        assert runs[label][0]["iterations"] < runs["cold"][0]["iterations"], label
+    assert abs(runs["oracle"][0]["cost_total"] / runs["cold"][0]["cost_total"] - 1) < 1e-3
     assert (out / "table1_scenes_mission.png").stat().st_size > 10_000
     capsys.readouterr()
     assert main(["benchmark", "--workers", "2"]) == 2
