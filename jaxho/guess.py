@@ -60,12 +60,19 @@ class Guess:
 
 
 def push_clear(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, obstacles, cfg: Config) -> None:
-    """Moves both robots' nodes (in place) out of the obstacles they lie in at the nodes' times, inflated by
-    the robot's radius and ``obstacles.margin`` (:func:`jaxho.obstacles.push_out`); nothing without obstacles."""
+    """Makes a start clear of a scene's obstacles, in place: its steps ``dt`` scaled to the nearest mission
+    duration at which no obstacle holds a goal (:func:`jaxho.obstacles.goal_free_duration`; unchanged where
+    none does at the start's own), then both robots' nodes moved out of the obstacles they lie in at the
+    nodes' times, inflated by the robot's radius and ``obstacles.margin`` (:func:`jaxho.obstacles.push_out`).
+    Nothing without obstacles."""
     if obstacles is None or not len(obstacles):
         return
-    from .obstacles import node_times, push_out, robot_radius
+    from .obstacles import goal_free_duration, node_times, push_out, robot_radius
 
+    T = float(np.sum(dt))
+    T_free = goal_free_duration(T, {"uav": x_uav[-1, :2], "ugv": x_ugv[-1, :2]}, obstacles, cfg)
+    if T_free != T:
+        dt[:] = np.clip(dt * (T_free / T), cfg.nlp.dt_min, cfg.nlp.dt_max)
     t = node_times(dt)
     for robot, x in (("uav", x_uav), ("ugv", x_ugv)):
         x[:, :2] = push_out(x[:, :2], t, obstacles, robot_radius(cfg, robot) + cfg.obstacles.margin)

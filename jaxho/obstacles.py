@@ -103,6 +103,44 @@ def push_out(p: np.ndarray, t: np.ndarray, obstacles: np.ndarray, inflation: flo
     return out
 
 
+def goal_free_duration(T: float, goals: dict[str, np.ndarray], obstacles: np.ndarray, cfg: Config,
+                       grid: float = 0.05, hold: float = 0.25) -> float:
+    """The mission duration nearest ``T`` at which both goals are clear: a plan ends with each robot on its
+    goal (``goals``: robot -> x-y), so no plan can end while an obstacle holds one (inflated by the robot's
+    radius and ``obstacles.margin``, as in the NLP). ``T`` itself where both are clear then; else the
+    nearest duration in ``[N dt_min, N dt_max]`` (on a ``grid``) at least ``hold`` inside a free window
+    (at its edge where the window is shorter); ``T`` where none is free. A start (cold or predicted)
+    timed so that an obstacle sits on a goal at the end makes IPOPT stop in a local infeasibility, as a
+    scene whose goals are free only for a mission three times the usual length showed (docs/formulation.md §2.1)."""
+    obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
+    if not len(obstacles):
+        return float(T)
+    N, nlp = cfg.nlp.horizon, cfg.nlp
+    t = np.arange(N * nlp.dt_min, N * nlp.dt_max + grid / 2, grid)
+    t = np.unique(np.concatenate([t, [T]]))
+
+    def free(times):
+        ok = np.ones(len(times), dtype=bool)
+        for robot, p in goals.items():
+            R = obstacles[:, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin
+            c = obstacles[None, :, :2] + times[:, None, None] * obstacles[None, :, 3:5]
+            ok &= np.all(np.hypot(*(c - np.asarray(p)[:2]).transpose(2, 0, 1)) >= R, axis=1)
+        return ok
+
+    if free(np.array([T]))[0]:
+        return float(T)
+    ok = free(t)
+    if not ok.any():
+        return float(T)
+    k = max(1, int(round(hold / grid)))
+    inner = ok.copy()  # free with `hold` of free time on both sides (within the duration box)
+    for s in range(1, k + 1):
+        inner[s:] &= ok[:-s]
+        inner[:-s] &= ok[s:]
+    pick = inner if inner.any() else ok
+    return float(t[pick][np.argmin(np.abs(t[pick] - T))])
+
+
 def centres(obstacles: Array, t: Array) -> Array:
     """``(m, 5), (...) -> (..., m, 2)``: the obstacles' centres at times ``t``."""
     t = jnp.asarray(t)[..., None, None]

@@ -243,3 +243,40 @@ def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg
     assert hard.iterations == sol.info["elastic_retry"]["iterations"] and "elastic_retry" not in hard.info
     rep = check(task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
     assert rep.worst[0] < 1e-6
+
+
+def test_a_start_is_timed_to_end_when_no_obstacle_holds_a_goal(cfg):
+    """An obstacle passing over the UAV's goal (0.5 m/s along x) holds it for a window of mission times:
+    a start whose duration falls in it is stretched or shortened to the nearest free duration, clear of the
+    window by the hold; a free duration, or a goal held for the whole box, leaves the start as it was."""
+    goal = np.array([1.0, 2.0])
+    R = 0.3 + ob.robot_radius(cfg, "uav") + cfg.obstacles.margin  # 0.75 m
+    row = np.array([[goal[0] - 2.0, goal[1], 0.3, 0.5, 0.0]])  # over the goal from t = (2 - R) / 0.5 to (2 + R) / 0.5
+    lo, hi = (2.0 - R) / 0.5, (2.0 + R) / 0.5
+    goals = {"uav": goal, "ugv": np.array([-1.5, -1.5])}
+    assert ob.goal_free_duration(1.0, goals, row, cfg) == 1.0  # before the obstacle arrives
+    for T, side in ((lo + 0.3, "before"), (hi - 0.2, "after")):
+        got = ob.goal_free_duration(T, goals, row, cfg)
+        assert (got <= lo - 0.25 + 1e-9) if side == "before" else (got >= hi + 0.25 - 1e-9), (T, got)
+        assert abs(got - T) < 1.5
+        centre = np.asarray(ob.centres(row, got))[0]
+        assert np.hypot(*(centre - goal)) >= R  # independently: the goal is clear at the end
+    creeping = np.array([[goal[0], goal[1], 0.3, 0.001, 0.0]])  # on the goal throughout: nothing to gain
+    assert ob.goal_free_duration(3.0, goals, creeping, cfg) == 3.0
+    assert ob.goal_free_duration(3.0, goals, np.zeros((0, 5)), cfg) == 3.0
+
+
+def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(cfg, planner):
+    """Scene 84 of seed 2028: an obstacle holds the UAV's goal until 4.2 s and then the UGV's until 9.1 s, so
+    every plan lasts about 10 s. Timed as usual (4.3 s), the cold start stopped IPOPT in a local infeasibility
+    and the elastic retry too; timed to end when both goals are free, it is solved."""
+    from jaxho.guess import cold_start
+    from jaxho.scenes import sample_scene
+
+    task, obs = sample_scene(2028, 84, cfg, planner)
+    start = planner.layout.unpack(planner.cold_start(task, obs).w0)
+    untimed = planner.layout.unpack(cold_start(task, cfg, planner.layout).w0)
+    assert np.sum(untimed["dt"]) < 5.0 and np.sum(start["dt"]) > 9.1
+    sol = planner.solve(task, obstacles=obs)
+    assert sol.success and sol.init_source == "cold", sol.status
+    assert np.sum(sol.dt) > 9.1 and sol.clearance.worst[0] >= -0.01
