@@ -8,6 +8,11 @@ warm preset (``warm.preset``, no cold fallback), and keeps the new optimum as th
 succeeds and its cost is at most the stored cost ``* (1 + relabel.cost_tolerance)``; otherwise the
 stored label stays. Every attempt's outcome is recorded (:data:`LABELS`, :data:`EXTRA`).
 
+A scene store (``jaxho generate --scenes``) is relabelled scene by scene: the prediction sees the
+obstacles where the model does, the start is pushed clear of them as every scene start is, and the warm
+solve runs without the elastic retry (which starts cold, so its optimum is not the one the prediction
+reaches); the relabelled store is a scene store with the source's obstacles.
+
 The new store has the source's format and attempts (failures copied, so every mission keeps its task
 index and its split), the labels' multipliers, and a ``provenance`` attribute: the source store, the
 model's fingerprint and the round (the model's ``relabel_round`` + 1). It is written with the commit
@@ -25,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .config import Config
-from .data.generate import _DaskExecutor, _LocalExecutor, _planner
+from .data.generate import _DaskExecutor, _LocalExecutor, _planner, _scene_record, scene_fields
 from .data.generate import _init_worker as _init_generate_worker
 from .data.store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
 from .states import position_rmse
@@ -48,6 +53,8 @@ EXTRA: dict[str, tuple[tuple[int, ...], str]] = {
 
 _LABEL_ARRAYS = ("success", "status", "iterations", "solve_time", "cost", "handover_index", "x_uav", "x_ugv",
                  "u_uav", "u_ugv", "eps", "kappa", "nu", "dt", "lam_x", "lam_g")
+#: ... and a scene store's (the obstacles stay the source's)
+_SCENE_LABEL_ARRAYS = ("lam_scene", "clearance")
 _SURROGATES: dict[str, Any] = {}
 
 
@@ -65,15 +72,20 @@ def _init_worker(cfg_dict: dict, model: str) -> None:
     _surrogate(model)
 
 
-def relabel_attempt(cfg_dict: dict, model: str, index: int, task: np.ndarray) -> dict[str, Any]:
+def relabel_attempt(cfg_dict: dict, model: str, index: int, task: np.ndarray, obstacles=None,
+                    scene: bool = False) -> dict[str, Any]:
     """Solve the task of attempt ``index`` from ``model``'s prediction with the warm preset, no cold fallback:
-    the solve's record (the store's label arrays) and ``start_distance``."""
-    planner, _ = _planner(cfg_dict)
+    the solve's record (the store's label arrays) and ``start_distance``. ``scene``: an attempt of a scene
+    store, in the world of ``obstacles`` (``(m, 5)``; ``None`` or no rows: an empty one), solved without
+    the elastic retry; the record then holds the scene store's arrays too."""
+    planner, cfg = _planner(cfg_dict)
     sur = _surrogate(model)
     task = np.asarray(task, dtype=np.float64)
-    pred = sur.predict(task[None])
-    sol = planner.solve(task, init=pred, fallback=False)
-    return {
+    obs = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=np.float64)
+    sees = obs is not None and getattr(sur, "obstacle_slots", 0)
+    pred = sur.predict(task[None], **({"obstacles": [obs]} if sees else {}))
+    sol = planner.solve(task, init=pred, fallback=False, obstacles=obs, elastic=False)
+    rec = {
         "task_index": index, "success": sol.success, "status": status_code(sol.status), "iterations": sol.iterations,
         "solve_time": sol.solve_time, "cost": np.array([sol.cost["time"], sol.cost["kappa"], sol.cost["state"]]),
         "handover_index": sol.handover_index, "x_uav": sol.x_uav, "x_ugv": sol.x_ugv, "u_uav": sol.u_uav,
@@ -82,6 +94,9 @@ def relabel_attempt(cfg_dict: dict, model: str, index: int, task: np.ndarray) ->
         "start_distance": np.array([position_rmse(pred.x_uav[0], sol.x_uav, "uav"),
                                     position_rmse(pred.x_ugv[0], sol.x_ugv, "ugv")], dtype=float),
     }
+    if scene:
+        rec.update(_scene_record(sol, obs, planner.layout, cfg))
+    return rec
 
 
 def merge(source: dict[str, Any], warm: dict[str, Any] | None, tolerance: float) -> dict[str, Any]:
@@ -105,7 +120,7 @@ def merge(source: dict[str, Any], warm: dict[str, Any] | None, tolerance: float)
     if float(np.sum(warm["cost"])) > float(np.sum(source["cost"])) * (1.0 + tolerance):
         rec["label"] = KEPT_COST
         return rec
-    rec.update({k: warm[k] for k in _LABEL_ARRAYS})
+    rec.update({k: warm[k] for k in _LABEL_ARRAYS + _SCENE_LABEL_ARRAYS if k in warm})
     rec["label"] = REPLACED
     return rec
 
@@ -156,9 +171,6 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
     if workers < 1:
         raise ValueError("workers must be >= 1")
     sources = [Store.open(p, cfg) for p in paths]
-    scene = [str(s.path) for s in sources if s.is_scenes]
-    if scene:
-        raise StoreError(f"{', '.join(scene)}: relabelling solves without obstacles, so it cannot relabel a scene store")
     check_combinable(sources)
     cfg = cfg or sources[0].cfg
     sur = Surrogate.load(model)
@@ -169,7 +181,8 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
     stores = []
     for src, target in zip(sources, targets):
         prov = provenance(src, sur, cfg, sources)
-        store = Store.open(target, cfg, src.seed, create=True, extra=EXTRA, attrs={"provenance": prov})
+        kind = {"extra": {**scene_fields(cfg), **EXTRA}, "scenes": True} if src.is_scenes else {"extra": EXTRA}
+        store = Store.open(target, cfg, src.seed, create=True, attrs={"provenance": prov}, **kind)
         old = store.attrs.get("provenance")
         if not isinstance(old, dict) or old.get("kind") != "relabel":
             raise StoreError(f"{target} is an expert store but not a relabelled one; use a new --out")
@@ -198,7 +211,8 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
 def _relabel_one(src: Store, store: Store, ex, cfg: Config, cfg_dict: dict, model_dir: str, bar, on_commit) -> None:
     """Fill ``store`` from ``src``'s attempts ``store.committed .. src.committed``, in attempt order."""
     total = src.committed
-    core = fields(cfg)
+    scene = src.is_scenes
+    core = {**fields(cfg), **(scene_fields(cfg) if scene else {})}
     rows = {name: src.read(name) for name in core}  # read once, not a chunk decode per attempt and array
     success = rows["success"]
     tol = cfg.relabel.cost_tolerance
@@ -213,7 +227,9 @@ def _relabel_one(src: Store, store: Store, ex, cfg: Config, cfg_dict: dict, mode
     while store.committed < total:
         while len(running) < 2 * ex.workers and next_index < total:
             if success[next_index]:
-                running[ex.submit(cfg_dict, model_dir, next_index, np.asarray(rows["task"][next_index]))] = next_index
+                obs = np.asarray(rows["obstacles"][next_index][:int(rows["n_obstacles"][next_index])]) if scene else None
+                running[ex.submit(cfg_dict, model_dir, next_index, np.asarray(rows["task"][next_index]), obs,
+                                  scene)] = next_index
             else:
                 pending[next_index] = None
             next_index += 1

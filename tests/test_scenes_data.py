@@ -52,10 +52,6 @@ def test_a_scene_store_refuses_the_other_kind_and_other_obstacle_settings(scene_
     with pytest.raises(StoreError, match="another config .*obstacles.margin"):
         Store.open(scene_store, scene_cfg.replace(obstacles={"margin": 0.2}), 13)
     free = generate(tmp_path / "free", scene_cfg, n=1, seed=14, progress=False).path
-    from jaxho.relabel import relabel
-
-    with pytest.raises(StoreError, match="cannot relabel a scene store"):
-        relabel(scene_store, "default", tmp_path / "relabelled")
     both = load([scene_store, free])  # an obstacle-free store reads as empty worlds
     n_free = len(load(free))
     assert both.has_obstacles and np.all(both.n_obstacles[-n_free:] == 0)
@@ -102,3 +98,42 @@ def test_the_scenes_model_starts_from_the_obstacle_free_one_and_sees_the_obstacl
     for x, y, r, vx, vy in rows:
         d = np.hypot(f["x_uav"][1:-1, 0] - x - vx * t[1:-1], f["x_uav"][1:-1, 1] - y - vy * t[1:-1])
         assert np.all(d >= r + cfg.obstacles.uav_radius + cfg.obstacles.margin - 1e-9)
+
+
+def test_a_scene_store_is_relabelled_scene_by_scene_keeping_its_obstacles(scene_store, ds, cfg, tmp_path):
+    """``jaxho relabel`` of a scene store with the shipped scenes model: the same attempts, obstacles and
+    split; each success's label the optimum reached from the prediction (seeing the obstacles) where the rule
+    takes it, every stored plan clear and feasible, and an attempt solved again gives the same solve."""
+    from jaxho.relabel import KEPT_COST, NOT_A_SUCCESS, REPLACED, relabel, relabel_attempt
+    from jaxho.surrogate import Surrogate
+
+    (new,) = relabel(scene_store, "scenes", tmp_path / "relabelled", progress=False)
+    b = load(new.path)
+    assert new.is_scenes and b.has_obstacles and new.committed == Store.open(scene_store).committed
+    for name in ("task", "success", "obstacles", "n_obstacles"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(ds, name), err_msg=name)
+    for k in ("train", "val", "test"):
+        np.testing.assert_array_equal(b.split()[k], ds.split()[k])
+    label, tol = new.read("label"), new.cfg.relabel.cost_tolerance
+    ok = ds.success.astype(bool)
+    np.testing.assert_array_equal(label == NOT_A_SUCCESS, ~ok)
+    warm, src = new.read("warm_cost").sum(1), ds.cost.sum(1)
+    for i in np.flatnonzero(ok):
+        if label[i] == REPLACED:
+            assert warm[i] <= src[i] * (1 + tol) and b.iterations[i] == new.read("warm_iterations")[i]
+        else:
+            np.testing.assert_array_equal(b.x_uav[i], ds.x_uav[i])
+            assert label[i] != KEPT_COST or warm[i] > src[i] * (1 + tol)
+    assert np.all(b.clearance[ok] >= -0.01)
+    sc = ok & (b.n_obstacles > 0)
+    mask = np.arange(cfg.obstacles.max)[None] < b.n_obstacles[sc][:, None]
+    c = jaxho.feasibility.clearance(b.x_uav[sc], b.x_ugv[sc], b.u_uav[sc], b.u_ugv[sc], b.dt[sc], b.obstacles[sc],
+                                    mask, cfg=cfg)
+    np.testing.assert_allclose(c.worst, b.clearance[sc], atol=1e-9)  # the stored clearance is the new plan's
+    ua, ug = jaxho.discrete_steps(cfg)
+    assert float(np.abs(jaxho.batch_defects(ua)(b.x_uav[ok], b.u_uav[ok], b.dt[ok])).max()) < 1e-6
+    assert float(np.abs(jaxho.batch_defects(ug)(b.x_ugv[ok], b.u_ugv[ok], b.dt[ok])).max()) < 1e-6
+    i = int(np.flatnonzero(sc)[0])
+    m = int(b.n_obstacles[i])
+    rec = relabel_attempt(new.cfg.to_dict(), str(Surrogate.load("scenes").path), i, b.task[i], b.obstacles[i, :m], True)
+    assert rec["iterations"] == new.read("warm_iterations")[i] and rec["lam_scene"].shape == b.lam_scene[i].shape
