@@ -108,8 +108,11 @@ def goal_free_duration(T: float, goals: dict[str, np.ndarray], obstacles: np.nda
     """The mission duration nearest ``T`` at which both goals are clear: a plan ends with each robot on its
     goal (``goals``: robot -> x-y), so no plan can end while an obstacle holds one (inflated by the robot's
     radius and ``obstacles.margin``, as in the NLP). ``T`` itself where both are clear then; else the
-    nearest duration in ``[N dt_min, N dt_max]`` (on a ``grid``) at least ``hold`` inside a free window
-    (at its edge where the window is shorter); ``T`` where none is free. A start (cold or predicted)
+    shortest longer duration in ``[N dt_min, N dt_max]`` (on a ``grid``) at least ``hold`` inside a free
+    window (at its edge where the window is shorter), or, with none longer, the longest shorter one; ``T``
+    where none is free. Stretched rather than squeezed: from the squeezed start (2.9 s for 3.7 s) of scene
+    57 of seed 2028 IPOPT found a plan of 0.5 s and 0.02 s steps whose RK2 error (0.49 m) took it 1.2 cm
+    into an obstacle. A start (cold or predicted)
     timed so that an obstacle sits on a goal at the end makes IPOPT stop in a local infeasibility, as a
     scene whose goals are free only for a mission three times the usual length showed (docs/formulation.md §2.1)."""
     obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
@@ -138,7 +141,10 @@ def goal_free_duration(T: float, goals: dict[str, np.ndarray], obstacles: np.nda
         inner[s:] &= ok[:-s]
         inner[:-s] &= ok[s:]
     pick = inner if inner.any() else ok
-    return float(t[pick][np.argmin(np.abs(t[pick] - T))])
+    later = pick & (t > T)
+    if later.any():  # stretched, not squeezed: the robots may wait, but not go faster than the start's pace
+        return float(t[later][0])
+    return float(t[pick][-1])
 
 
 def centres(obstacles: Array, t: Array) -> Array:

@@ -247,20 +247,23 @@ def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg
 
 def test_a_start_is_timed_to_end_when_no_obstacle_holds_a_goal(cfg):
     """An obstacle passing over the UAV's goal (0.5 m/s along x) holds it for a window of mission times:
-    a start whose duration falls in it is stretched or shortened to the nearest free duration, clear of the
-    window by the hold; a free duration, or a goal held for the whole box, leaves the start as it was."""
+    a start whose duration falls in it is stretched past the window by the hold (never squeezed while a
+    longer free duration exists); one held to the end of the duration box is shortened to before it; a free
+    duration, or a goal held for the whole box, leaves the start as it was."""
     goal = np.array([1.0, 2.0])
     R = 0.3 + ob.robot_radius(cfg, "uav") + cfg.obstacles.margin  # 0.75 m
     row = np.array([[goal[0] - 2.0, goal[1], 0.3, 0.5, 0.0]])  # over the goal from t = (2 - R) / 0.5 to (2 + R) / 0.5
     lo, hi = (2.0 - R) / 0.5, (2.0 + R) / 0.5
     goals = {"uav": goal, "ugv": np.array([-1.5, -1.5])}
     assert ob.goal_free_duration(1.0, goals, row, cfg) == 1.0  # before the obstacle arrives
-    for T, side in ((lo + 0.3, "before"), (hi - 0.2, "after")):
+    for T in (lo + 0.1, hi - 0.2):
         got = ob.goal_free_duration(T, goals, row, cfg)
-        assert (got <= lo - 0.25 + 1e-9) if side == "before" else (got >= hi + 0.25 - 1e-9), (T, got)
-        assert abs(got - T) < 1.5
+        assert hi + 0.25 - 1e-9 <= got <= hi + 0.25 + 0.05 + 1e-9, (T, got)
         centre = np.asarray(ob.centres(row, got))[0]
         assert np.hypot(*(centre - goal)) >= R  # independently: the goal is clear at the end
+    arriving = np.array([[goal[0] - 1.35, goal[1], 0.3, 0.1, 0.0]])  # holds the goal from 6 s to past N dt_max = 20 s
+    got = ob.goal_free_duration(8.0, goals, arriving, cfg)
+    assert 6.0 - 0.25 - 0.05 - 1e-9 <= got <= 6.0 - 0.25 + 1e-9, got
     creeping = np.array([[goal[0], goal[1], 0.3, 0.001, 0.0]])  # on the goal throughout: nothing to gain
     assert ob.goal_free_duration(3.0, goals, creeping, cfg) == 3.0
     assert ob.goal_free_duration(3.0, goals, np.zeros((0, 5)), cfg) == 3.0
