@@ -201,6 +201,14 @@ def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any
     return out
 
 
+def _oracle(init, cold):
+    """A source's start for one task: ``init`` itself, or for ``"oracle"``/``"oracle+duals"`` the task's cold
+    solution ``cold`` as a guess (``None`` where it failed: no oracle without a cold optimum)."""
+    if not isinstance(init, str):
+        return init
+    return cold.as_guess(with_duals=init == "oracle+duals") if cold.success else None
+
+
 def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True, nearest=None,
                   oracle: bool = False, tasks=None) -> dict[str, Any]:
     """Solve ``n`` tasks of stream ``seed`` (or the given ``tasks``) cold and from every warm-start
@@ -235,11 +243,10 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
         variants["cold"].append(record(i, c, cfg=cfg))
         first = None
         for label, init, which in srcs:
-            if isinstance(init, str):
-                init = c.as_guess(with_duals=init == "oracle+duals") if c.success else None
-                if init is None:  # no oracle without a cold optimum
-                    variants[label].append(record(i, c, failed=True))
-                    continue
+            init = _oracle(init, c)
+            if init is None:  # no oracle without a cold optimum
+                variants[label].append(record(i, c, failed=True))
+                continue
             w = planner.solve(tasks[i], init=init, preset=presets[which])
             variants[label].append(record(i, w, cfg=cfg))
             first = w if first is None else first
@@ -409,11 +416,10 @@ def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, 
         variants["cold"].append(record(i, c, cfg=cfg))
         first = None
         for label, init, which in srcs:
-            if isinstance(init, str):
-                init = c.as_guess(with_duals=False) if c.success else None
-                if init is None:  # no oracle without a cold optimum
-                    variants[label].append(record(i, c, failed=True))
-                    continue
+            init = _oracle(init, c)
+            if init is None:  # no oracle without a cold optimum
+                variants[label].append(record(i, c, failed=True))
+                continue
             w = planner.solve(task, init=init, preset=presets[which], obstacles=obs)
             variants[label].append(record(i, w, cfg=cfg))
             first = w if first is None else first

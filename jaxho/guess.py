@@ -60,9 +60,9 @@ class Guess:
 
 
 def push_clear(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, obstacles, cfg: Config) -> None:
-    """Makes a start clear of a scene's obstacles, in place: its steps ``dt`` scaled to the nearest mission
-    duration at which no obstacle holds a goal (:func:`jaxho.obstacles.goal_free_duration`; unchanged where
-    none does at the start's own), then both robots' nodes moved out of the obstacles they lie in at the
+    """Makes a start clear of a scene's obstacles, in place: its steps ``dt`` scaled to a mission duration at
+    which no obstacle holds a goal (:func:`jaxho.obstacles.goal_free_duration`; unchanged where none does at
+    the start's own), then both robots' nodes moved out of the obstacles they lie in at the
     nodes' times, inflated by the robot's radius and ``obstacles.margin`` (:func:`jaxho.obstacles.push_out`).
     Nothing without obstacles."""
     if obstacles is None or not len(obstacles):

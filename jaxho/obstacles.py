@@ -105,22 +105,21 @@ def push_out(p: np.ndarray, t: np.ndarray, obstacles: np.ndarray, inflation: flo
 
 def goal_free_duration(T: float, goals: dict[str, np.ndarray], obstacles: np.ndarray, cfg: Config,
                        grid: float = 0.05, hold: float = 0.25) -> float:
-    """The mission duration nearest ``T`` at which both goals are clear: a plan ends with each robot on its
-    goal (``goals``: robot -> x-y), so no plan can end while an obstacle holds one (inflated by the robot's
-    radius and ``obstacles.margin``, as in the NLP). ``T`` itself where both are clear then; else the
-    shortest longer duration in ``[N dt_min, N dt_max]`` (on a ``grid``) at least ``hold`` inside a free
-    window (at its edge where the window is shorter), or, with none longer, the longest shorter one; ``T``
-    where none is free. Stretched rather than squeezed: from the squeezed start (2.9 s for 3.7 s) of scene
-    57 of seed 2028 IPOPT found a plan of 0.5 s and 0.02 s steps whose RK2 error (0.49 m) took it 1.2 cm
-    into an obstacle. A start (cold or predicted)
-    timed so that an obstacle sits on a goal at the end makes IPOPT stop in a local infeasibility, as a
-    scene whose goals are free only for a mission three times the usual length showed (docs/formulation.md §2.1)."""
+    """A start's mission duration, ``T`` moved to where no obstacle holds a goal: a plan ends with each robot
+    on its goal (``goals``: robot -> x-y), so none can end while an obstacle (inflated by the robot's radius
+    and ``obstacles.margin``, as in the NLP) holds one, and IPOPT started so stops in a local infeasibility
+    (scene 84 of seed 2028, whose goals are free only for a mission three times the usual length).
+
+    ``T`` itself where both goals are clear then; else the shortest longer duration in ``[N dt_min, N dt_max]``
+    (on a ``grid``) at least ``hold`` inside a free window (at its edge where the window is shorter), or, with
+    none longer, the longest shorter one; ``T`` where none is free. Stretched rather than squeezed: from the
+    squeezed start (2.9 s for 3.7 s) of scene 57 of seed 2028 IPOPT found a plan of 0.5 s and 0.02 s steps
+    whose RK2 error (0.49 m) took it 1.2 cm into an obstacle (docs/formulation.md §2.1)."""
     obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
     if not len(obstacles):
         return float(T)
     N, nlp = cfg.nlp.horizon, cfg.nlp
     t = np.arange(N * nlp.dt_min, N * nlp.dt_max + grid / 2, grid)
-    t = np.unique(np.concatenate([t, [T]]))
 
     def free(times):
         ok = np.ones(len(times), dtype=bool)
