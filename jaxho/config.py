@@ -198,6 +198,7 @@ class TrainingConfig:
     seed: int
     mirror_y: bool  # augment the training split with its mirror images y -> -y (relative frame)
     restore_best: bool  # export the weights of the epoch with the lowest median validation position RMSE (else the last epoch's)
+    refit_statistics: bool  # a run started from a model (--init) standardises on its own data, the weights re-expressed to match
 
     def __post_init__(self):
         _need(self.batch_size >= 1 and self.epochs >= 1, "training", "batch_size and epochs must be >= 1")
@@ -573,7 +574,8 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour
-_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False},
+_OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False,
+                                                     "refit_statistics": False},
                                         "nlp": {"substeps": 1}, "data": {"scene_empty_fraction": 0.2},
                                         "surrogate": {"obstacle_slots": 0},
                                         "obstacles": {"retry_slack_weight": 0.0}}

@@ -123,6 +123,15 @@ def test_fine_tuning_from_a_model_records_the_round_and_its_start(relabelled, tm
     assert Surrogate.load(res["model"]).relabel_round == shipped.relabel_round + 1
     with pytest.raises(CheckpointError, match="started from another model"):
         train(out, tmp_path / "ft", cfg=tune, progress=False)
+    # refit_statistics: this store's own statistics, and (no step taken) still the start model's predictions
+    frozen = tune.replace(training={"refit_statistics": True, "learning_rate": 0.0})
+    refit = Surrogate.load(train(out, tmp_path / "refit", cfg=frozen, progress=False, init="default")["model"])
+    assert refit.meta["norm_y"] != shipped.meta["norm_y"]
+    tasks = jaxho.sample_tasks(3, seed=5)
+    a, b = shipped.predict(tasks), refit.predict(tasks)
+    np.testing.assert_allclose(b.x_uav, a.x_uav, atol=2e-3)
+    np.testing.assert_allclose(b.x_ugv, a.x_ugv, atol=2e-3)
+    np.testing.assert_allclose(b.dt, a.dt, atol=1e-4)
     with pytest.raises(CheckpointError, match=r"\[surrogate\]"):
         train(out, tmp_path / "other", cfg=tune.replace(surrogate={"hidden": 16}), progress=False, init="default")
 

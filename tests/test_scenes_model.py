@@ -78,6 +78,35 @@ def test_a_widened_network_computes_what_the_original_did_whatever_the_new_input
     np.testing.assert_allclose(np.asarray(y1), np.asarray(y0), rtol=1e-6, atol=1e-6)
 
 
+def test_restandardized_weights_compute_the_same_outputs_under_the_new_statistics():
+    import jax
+    from flax import nnx
+
+    from jaxho.surrogate.checkpoint import assign, pure
+    from jaxho.surrogate.features import Normalizer
+    from jaxho.surrogate.model import SubNet, restandardize
+
+    rng = np.random.default_rng(1)
+
+    def stats(n):
+        return Normalizer(rng.normal(size=n), rng.uniform(0.2, 3.0, size=n))
+
+    net, other = SubNet(13, 8, 2, 8, rngs=nnx.Rngs(0), d_in=32), SubNet(13, 8, 2, 8, rngs=nnx.Rngs(1), d_in=32)
+    t_old, t_new, y_old, y_new = stats(32), stats(32), stats(13), stats(13)
+    assign(other, restandardize(pure(nnx.state(net, nnx.Param)), (t_old, t_new), (y_old, y_new)), "re-expressed")
+    tau, first = rng.normal(size=(3, 32)), rng.normal(size=(3, 13))  # raw inputs and first tokens
+    teacher = np.zeros((3, 6, 13), np.float32)
+
+    def raw(m, tn, yn):
+        z = m(tn(tau).astype(np.float32), yn(first).astype(np.float32), teacher, 0.0, jax.random.key(0))
+        return yn.invert(np.asarray(z, np.float64))
+
+    a, b = raw(net, t_old, y_old), raw(other, t_new, y_new)
+    assert np.abs(a).max() > 0.1
+    np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-4)
+    assert not np.allclose(raw(net, t_new, y_new), a, atol=1e-2)  # the statistics matter: not re-expressed, it differs
+
+
 def test_the_obstacle_free_model_refuses_obstacles_and_takes_an_empty_list(cfg, tasks):
     from jaxho import Surrogate
 

@@ -30,7 +30,7 @@ from ..errors import ConfigError
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
-from .model import ROBOTS, SubNet, build_models
+from .model import ROBOTS, SubNet, build_models, restandardize
 
 # ------------------------------------------------------------------ small parts
 
@@ -220,6 +220,10 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         if k < fitted[0].mean.size:
             norm_tau = Normalizer(np.concatenate([norm_tau.mean, fitted[0].mean[k:]]),
                                   np.concatenate([norm_tau.std, fitted[0].std[k:]]))
+        if t.refit_statistics:  # this data's statistics, the start model's weights re-expressed to compute what they did
+            start["weights"] = {r: restandardize(w, (norm_tau, fitted[0]), (_columns(norm_y, r), _columns(fitted[1], r)))
+                                for r, w in start["weights"].items()}
+            norm_tau, norm_y = fitted
 
     def part(idx, mirror=False):
         tasks, xa, xg, dt, g = ds.tasks[idx], ds.x_uav[idx], ds.x_ugv[idx], ds.dt[idx], ds.handover_index[idx]
@@ -271,6 +275,12 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         plot_history({r: h for r, (_, h) in final.items()}, out / "training_curves.png")
         result.update(finished=True, model=str(model_dir), exported_epoch=exported)
     return result
+
+
+def _columns(norm: Normalizer, robot: str) -> Normalizer:
+    """The statistics of ``robot``'s network's target columns."""
+    cols = ROBOTS[robot]
+    return Normalizer(norm.mean[cols], norm.std[cols])
 
 
 def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
