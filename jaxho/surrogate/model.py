@@ -119,39 +119,31 @@ def restandardize(weights: dict, tau: tuple, y: tuple) -> dict:
     ``y = (old, new)`` the pair of the network's own target columns, the new network computes exactly the
     old one's un-standardised outputs (``jaxho train --init`` with ``[training] refit_statistics``).
 
-    Every standardised quantity enters a linear map: an input ``x_old = q x_new + c`` (``q = s_new / s_old``,
-    ``c = (m_new - m_old) / s_old``) scales the kernel rows by ``q`` and adds ``c K`` to the bias (the first
-    LSTM cell's input map has none; its hidden map's bias takes it); the head's output ``y_new = r y_old + d``
-    (``r = s_old / s_new``, ``d = (m_old - m_new) / s_new``) scales its columns and bias. The decoder's input is
-    its previous output, standardised like the targets, so both ends of the decoder change.
+    A standardised input enters a linear map as ``x_old = q x_new + c`` (``q = s_new / s_old``,
+    ``c = (m_new - m_old) / s_old``): the kernel's rows scale by ``q`` and ``c K`` joins the bias (the first
+    LSTM cell's input map has none; its hidden map's bias takes it). The head's output is the same change
+    inverted, ``y_new = (y_old - c) / q``. The decoder's input is its previous output, standardised like the
+    targets, so both ends of the decoder change.
     """
-    def affine_in(old, new):
+    def affine(pair):
+        old, new = pair
         return new.std / old.std, (new.mean - old.mean) / old.std
 
-    def scaled(kernel, q):
-        return (np.asarray(kernel, np.float64) * q[:, None])
+    def f64(v):
+        return np.asarray(v, np.float64)
 
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in weights.items()}
-    (qt, ct), (qy, cy) = affine_in(*tau), affine_in(*y)
+    (qt, ct), (qy, cy) = affine(tau), affine(y)
+    out = {k: dict(v) for k, v in weights.items()}
     for enc in ("enc_h", "enc_c"):
-        l1 = dict(out[enc]["l1"])
-        k = np.asarray(l1["kernel"], np.float64)
-        l1["kernel"], l1["bias"] = scaled(k, qt), np.asarray(l1["bias"], np.float64) + ct @ k
-        out[enc] = {**out[enc], "l1": l1}
-    cells = dict(out["cells"])
-    first = min(cells, key=int)
-    c0 = {k: dict(v) for k, v in cells[first].items()}
-    k = np.asarray(c0["dense_i"]["kernel"], np.float64)
-    c0["dense_i"]["kernel"] = scaled(k, qy)
-    c0["dense_h"]["bias"] = np.asarray(c0["dense_h"]["bias"], np.float64) + cy @ k
-    cells[first] = c0
-    out["cells"] = cells
-    (old_y, new_y) = y
-    r, d = old_y.std / new_y.std, (old_y.mean - new_y.mean) / new_y.std
-    head = dict(out["head"])
-    head["kernel"] = np.asarray(head["kernel"], np.float64) * r[None, :]
-    head["bias"] = np.asarray(head["bias"], np.float64) * r + d
-    out["head"] = head
+        k = f64(out[enc]["l1"]["kernel"])
+        out[enc]["l1"] = {"kernel": k * qt[:, None], "bias": f64(out[enc]["l1"]["bias"]) + ct @ k}
+    first = min(out["cells"], key=int)
+    cell = {name: dict(layer) for name, layer in out["cells"][first].items()}
+    k = f64(cell["dense_i"]["kernel"])
+    cell["dense_i"]["kernel"] = k * qy[:, None]
+    cell["dense_h"]["bias"] = f64(cell["dense_h"]["bias"]) + cy @ k
+    out["cells"] = {**out["cells"], first: cell}
+    out["head"] = {"kernel": f64(out["head"]["kernel"]) / qy[None, :], "bias": (f64(out["head"]["bias"]) - cy) / qy}
     dtype = np.asarray(weights["head"]["kernel"]).dtype
 
     def cast(v):
