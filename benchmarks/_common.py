@@ -54,3 +54,22 @@ def write(name: str, markdown: str, data: dict) -> None:
     (RESULTS / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     print(markdown)
     print(f"\nwritten: {RESULTS / (name + '.md')}, {RESULTS / (name + '.json')}", file=sys.stderr)
+
+
+def moved_scene(task, obstacles, kind: str, d: float, rng):
+    """``(task, obstacles)`` copied, with the UGV's start (``kind = "ugv_start"``) or the first obstacle
+    (``"obstacle"``) moved ``d`` metres in a random direction (one ``rng.normal(size=2)`` draw)."""
+    import numpy as np
+
+    from jaxho.tasks import SLICES
+
+    v = rng.normal(size=2)
+    step = d * v / np.linalg.norm(v)
+    task, obstacles = np.array(task, copy=True), np.array(obstacles, copy=True)
+    if kind == "ugv_start":
+        task[SLICES["ugv_start"].start:SLICES["ugv_start"].start + 2] += step
+    elif kind == "obstacle":
+        obstacles[0, :2] += step
+    else:
+        raise ValueError(f"kind must be 'ugv_start' or 'obstacle', got {kind!r}")
+    return task, obstacles

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import machine, markdown_table, single_thread, write
+from _common import machine, markdown_table, moved_scene, single_thread, write
 
 single_thread()
 
@@ -21,7 +21,6 @@ import jaxho  # noqa: E402
 from jaxho.data import load  # noqa: E402
 from jaxho.obstacles import validate_obstacles  # noqa: E402
 from jaxho.states import position_rmse  # noqa: E402
-from jaxho.tasks import SLICES  # noqa: E402
 
 
 def main() -> None:
@@ -41,15 +40,12 @@ def main() -> None:
               "scenes model": lambda t, o: sc.predict(t[None], obstacles=[o])}
     dist = {k: [] for k in starts}
     its = {k: [] for k in starts}
-    xy = slice(SLICES["ugv_start"].start, SLICES["ugv_start"].start + 2)
     used = []
     for i in (i for i in ds.split()["test"] if ds.success[i] and ds.n_obstacles[i] > 0):
         if len(used) == args.n:
             break
         task, obs = ds.tasks[i], ds.obstacles[i, :ds.n_obstacles[i]]
-        moved = task.copy()
-        d = rng.normal(size=2)
-        moved[xy] += args.step * d / np.linalg.norm(d)
+        moved, _ = moved_scene(task, obs, "ugv_start", args.step, rng)
         try:
             validate_obstacles(obs, moved, cfg)
         except ValueError:

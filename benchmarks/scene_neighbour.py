@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import machine, markdown_table, single_thread, write
+from _common import machine, markdown_table, moved_scene, single_thread, write
 
 single_thread()
 
@@ -24,23 +24,10 @@ import jaxho  # noqa: E402
 from jaxho.data import load  # noqa: E402
 from jaxho.guess import Guess  # noqa: E402
 from jaxho.obstacles import validate_obstacles  # noqa: E402
-from jaxho.tasks import SLICES  # noqa: E402
 
 CHANGES = [("ugv_start", 0.05), ("ugv_start", 0.2), ("ugv_start", 0.5), ("ugv_start", 1.0),
            ("obstacle", 0.2), ("obstacle", 0.5)]
 BLENDS = [0.1, 0.25, 0.5]
-
-
-def changed(task: np.ndarray, obs: np.ndarray, kind: str, d: float, rng: np.random.Generator):
-    """``(task, obstacles)`` with the UGV's start or the first obstacle moved ``d`` in a random direction."""
-    u = rng.normal(size=2)
-    u *= d / np.linalg.norm(u)
-    task, obs = task.copy(), obs.copy()
-    if kind == "ugv_start":
-        task[SLICES["ugv_start"].start:SLICES["ugv_start"].start + 2] += u
-    else:
-        obs[0, :2] += u
-    return task, obs
 
 
 def main() -> None:
@@ -73,7 +60,7 @@ def main() -> None:
             w = A.w + a * (pred.w0 - A.w)
             done[f"blend {a}"] = (planner.solve(task, init=Guess(w, source="blend"), obstacles=obs, **kw), A.iterations)
         for kind, d in CHANGES:
-            t, o = changed(task, obs, kind, d, rng)
+            t, o = moved_scene(task, obs, kind, d, rng)
             try:
                 validate_obstacles(o, t, cfg)
             except ValueError:
