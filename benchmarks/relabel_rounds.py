@@ -87,7 +87,7 @@ def bench_stats(path: str) -> dict[str, float]:
             "cold_iterations": T["cold"]["iter_mean"], "speedup": T["speedup_ratio_of_means"],
             "cost_change": T["median_cost_change"], "start_uav": (W.get("start_uav_median"), W.get("start_uav_p90")),
             "start_ugv": (W.get("start_ugv_median"), W.get("start_ugv_p90")), "time": W["time_mean"],
-            "cold_time": T["cold"]["time_mean"]}
+            "cold_time": T["cold"]["time_mean"], "fallbacks": int(T.get("fallbacks", 0))}
 
 
 def main() -> None:
@@ -99,7 +99,9 @@ def main() -> None:
     nan2 = (float("nan"), float("nan"))
     for r in map(parse_round, args.round):
         sur = jaxho.Surrogate.load(r["model"])
-        rec = {"spec": r, "relabel_round": sur.relabel_round, "rmse": own_label_rmse(sur, r["labels"])}
+        labels_round = int(Store.open(r["labels"].split(",")[0]).attrs.get("provenance", {}).get("round", 0))
+        rec = {"spec": r, "relabel_round": sur.relabel_round, "labels_round": labels_round,
+               "rmse": own_label_rmse(sur, r["labels"])}
         if "relabel" in r:
             rec["relabel"] = relabel_stats(r["relabel"])
         for k in ("bench", "ood"):
@@ -114,24 +116,29 @@ def main() -> None:
         def one(v, fmt):
             return "-" if v is None or v != v else fmt.format(v)
 
-        rows.append([sur.relabel_round, one(R.get("replaced"), "{:.1%}"), one(R.get("shift_uav"), "{:.3f}"),
+        def ok(S):  # success after the cold fallback, and how many warm solves needed it
+            return "-" if "success" not in S else f"{S['success']:.0%}" + (f" ({S['fallbacks']} cold fallback)" if S["fallbacks"] else "")
+
+        rows.append([sur.relabel_round, labels_round, one(R.get("replaced"), "{:.1%}"), one(R.get("shift_uav"), "{:.3f}"),
                      pair(R.get("dist_uav_test")), pair(R.get("dist_ugv_test")), pair(B.get("start_uav", nan2)),
                      f"{rec['rmse']['val']['uav']:.3f} / {rec['rmse']['test']['uav']:.3f}",
                      f"{rec['rmse']['val']['ugv']:.3f} / {rec['rmse']['test']['ugv']:.3f}",
                      one(B.get("iterations"), "{:.1f}"), one(B.get("speedup"), "{:.2f}x"),
-                     one(B.get("success"), "{:.0%}"), one(B.get("cost_change"), "{:+.2%}"),
-                     one(Od.get("iterations"), "{:.1f}"), one(Od.get("speedup"), "{:.2f}x"), one(Od.get("success"), "{:.0%}"),
+                     ok(B), one(B.get("cost_change"), "{:+.2%}"),
+                     one(Od.get("iterations"), "{:.1f}"), one(Od.get("speedup"), "{:.2f}x"), ok(Od),
                      one(Od.get("cost_change"), "{:+.2%}")])
     md = ["# Self-consistent labels, round by round (issue 16)\n",
           f"Machine: {machine()}. Round r's model is trained on round r's labels (0: the cold-start optima); its "
           "relabelling makes round r+1's labels. Distances are position RMSE over the 41 nodes, median / p90: "
           "'prediction to optimum' over the relabelled store's test split (missions no round trained on), 'on benchmark tasks' over the "
           "benchmark's warm solves (`jaxho benchmark --n 100`, seed 2026; OOD seed 2027). RMSE against the round's "
-          "own labels on the first store's val / test split. Warm = the default preset, inference included; cost "
-          "change = median against cold on the same tasks.\n",
-          markdown_table(["round", "labels replaced", "their median UAV shift [m]", "prediction to optimum, test split, UAV [m]",
-                          "UGV [m]", "on benchmark tasks, UAV [m]", "UAV RMSE val / test [m]", "UGV RMSE val / test [m]",
-                          "warm iterations", "speedup", "warm success", "cost change", "OOD iterations",
+          "`labels` on the first store's val / test split. Warm = the default preset, inference included; cost "
+          "change = median against cold on the same tasks. 'RMSE against labels of round' says whose labels the RMSE "
+          "columns use: the row's own round, or another round's for a comparison on the same labels.\n",
+          markdown_table(["round", "RMSE against labels of round", "labels replaced", "their median UAV shift [m]",
+                          "prediction to optimum, test split, UAV [m]", "UGV [m]", "on benchmark tasks, UAV [m]",
+                          "UAV RMSE val / test [m]", "UGV RMSE val / test [m]",
+                          "warm iterations", "speedup", "success", "cost change", "OOD iterations",
                           "OOD speedup", "OOD success", "OOD cost change"], rows)]
     write(args.name, "\n".join(md), {"rounds": data, "machine": machine()})
 
