@@ -152,51 +152,14 @@ class ClosedLoop:
         return line
 
 
-def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout, obstacles=None, duals: bool = False,
+def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout=None, obstacles=None, duals: bool = False,
                   new_handover: bool = False):
-    """A replan's start: the previous solution ``sol`` moved ``elapsed`` seconds on, node for node.
+    """A replan's start: the previous solution ``sol`` moved ``elapsed`` seconds on, by the formulation of
+    ``cfg`` (:meth:`jaxho.formulation.Formulation.shifted`: node for node on the per-node mesh, re-meshed onto
+    the phases that remain on the uniform one). ``layout`` is accepted for older callers."""
+    from .formulation import formulation
 
-    With node ``j`` the last one passed (``t_j <= elapsed < t_j+1``, moved on while the step left is
-    shorter than ``dt_min``), the new plan is the old one's nodes ``j..N`` with node 0 replaced by the
-    measured states of ``task`` and its step shortened to ``t_j+1 - elapsed``, followed by ``j`` steps of
-    ``dt_min`` at rest at the goal (hover thrust, no UGV force: exactly stationary under both models).
-    Every node keeps its inputs, its handover variables and its step, so the start is the old optimum
-    wherever the flight has not moved it. (Resampling the plan at fractional node indices, the first
-    version, mixes the long and the ``dt_min`` steps of a plan and started replans ~3x further from their
-    optimum: docs/formulation.md §10.) A plan whose handover node is passed without a handover detected
-    gets its handover at the node from 2 on closest to it (node 1 is one RK2 step from the measured states,
-    which cannot steer sideways); so does any plan with ``new_handover``. ``obstacles``: nodes inside one at their new times are moved out of it
-    (:func:`jaxho.obstacles.push_out`). ``duals``: the multipliers moved the same way (the rows of
-    obstacles only while no node is dropped)."""
-    from .guess import Guess, handover_at, push_clear
-    from .layout import CONSTRAINTS_PER_STAGE
-    from .obstacles import node_times
-    from .tasks import SLICES
-
-    N, dt_min = layout.N, cfg.nlp.dt_min
-    f = layout.unpack(np.asarray(sol.w)[:layout.n_w])
-    times = node_times(f["dt"])
-    j = int(np.clip(np.searchsorted(times, elapsed, side="right") - 1, 0, N - 1))
-    while j + 1 < N and times[j + 1] - elapsed < dt_min:
-        j += 1
-    rest = {"x_uav": f["x_uav"][-1], "x_ugv": f["x_ugv"][-1], "kappa": 0.0, "u_uav": cfg.uav.hover_thrust,
-            "u_ugv": np.array([0.0, f["u_ugv"][-1, 1]]), "eps": 0.0, "nu": 0.0, "dt": dt_min}
-    out = {k: np.concatenate([v[j:], np.broadcast_to(rest[k], (j,) + v.shape[1:])]) for k, v in f.items()}
-    out["dt"][0] = max(times[j + 1] - elapsed, dt_min)
-    out["x_uav"][0], out["x_ugv"][0] = task[SLICES["uav_start"]], task[SLICES["ugv_start"]]
-    out["x_uav"][N], out["x_ugv"][N] = task[SLICES["uav_goal"]], task[SLICES["ugv_goal"]]
-    if new_handover or int(np.argmax(f["eps"])) <= j:  # the plan's handover is behind it (or to be moved): at the closest node from 2 on
-        out.update(handover_at(out["x_uav"], out["x_ugv"], cfg, first=2))
-    push_clear(out["x_uav"], out["x_ugv"], out["dt"], obstacles, cfg)
-    lam_x = lam_g = None
-    if duals and np.all(np.isfinite(sol.lam_x)) and np.all(np.isfinite(sol.lam_g)):
-        lx = layout.unpack(np.asarray(sol.lam_x)[:layout.n_w])
-        lam_x = layout.pack({k: np.concatenate([v[j:], np.zeros((j,) + v.shape[1:])]) for k, v in lx.items()})
-        g = np.asarray(sol.lam_g, dtype=np.float64)
-        n = N * CONSTRAINTS_PER_STAGE
-        stages = np.concatenate([g[:n].reshape(N, CONSTRAINTS_PER_STAGE)[j:], np.zeros((j, CONSTRAINTS_PER_STAGE))])
-        lam_g = np.concatenate([stages.ravel(), g[n:] if j == 0 else np.zeros(g.size - n)])
-    return Guess(layout.pack(out), source="shifted", lam_x0=lam_x, lam_g0=lam_g)
+    return formulation(cfg).shifted(sol, elapsed, task, obstacles, duals, new_handover)
 
 
 def replan_planner(cfg: Config | None = None):
@@ -284,9 +247,11 @@ def _braking(guess, x_ugv: np.ndarray, decel: float, cfg: Config, layout):
     exact for its double integrator but where a step straddles the stop."""
     import dataclasses
 
+    from .formulation import formulation
     from .obstacles import node_times
 
-    f = layout.unpack(guess.w0)
+    form = formulation(cfg)
+    f = form.trajectories(guess.w0)
     t = node_times(f["dt"])
     v = np.asarray(x_ugv[2:], dtype=np.float64)
     speed = float(np.linalg.norm(v))
@@ -295,8 +260,8 @@ def _braking(guess, x_ugv: np.ndarray, decel: float, cfg: Config, layout):
     e, t_stop = v / speed, speed / decel
     tau = np.minimum(t, t_stop)[:, None]
     f["x_ugv"] = np.concatenate([x_ugv[:2] + e * (speed * tau - 0.5 * decel * tau ** 2), e * (speed - decel * tau)], axis=1)
-    f["u_ugv"] = np.stack([np.where(t[:-1] < t_stop, cfg.ugv.mass * decel, 0.0), np.full(layout.N, np.arctan2(-e[1], -e[0]))], axis=1)
-    return dataclasses.replace(guess, w0=layout.pack(f))
+    f["u_ugv"] = np.stack([np.where(t[:-1] < t_stop, cfg.ugv.mass * decel, 0.0), np.full(form.N, np.arctan2(-e[1], -e[0]))], axis=1)
+    return dataclasses.replace(guess, w0=form.point(f))
 
 
 def _clip_task(task: np.ndarray, cfg: Config) -> tuple[np.ndarray, bool]:
@@ -319,6 +284,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     on the same states (``Replan.cold_solve_time``); an int ``k``: every ``k``-th replan. ``max_time`` (default ``2 N dt_max``) ends a
     mission that has not finished.
     """
+    from .formulation import formulation
     from .obstacles import ObstacleError, robot_radius, validate_obstacles
     from .tasks import SLICES, validate_task
 
@@ -426,7 +392,7 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
             replans.append(Replan(t, "none", 0, 0.0, "skipped", handed, [], note=f"kept the plan: {e}"))
             continue
         guess = shifted_start(last, t - plan.t0, task_now, pcfg, planner.layout, obs, c.shift_duals)
-        if not handed and int(np.argmax(planner.layout.unpack(guess.w0)["eps"])) == 1:
+        if not handed and int(np.argmax(formulation(pcfg).trajectories(guess.w0)["eps"])) == 1:
             # the handover ends the current step: one RK2 step from the measured states cannot steer sideways, so
             # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
             t_h = float(plan.times[int(np.argmax(last.eps))])

@@ -91,6 +91,11 @@ class UGVParams:
         _need(self.mass > 0, "ugv", "mass must be positive")
 
 
+#: the NLP's meshes (``nlp.mesh``) and cost weightings (``nlp.cost_weighting``): docs/formulation.md §2, §2.2
+MESHES = ("per-node", "phases")
+COST_WEIGHTINGS = ("nodes", "time")
+
+
 @dataclass(frozen=True)
 class NLPConfig:
     """The handover NLP (docs/formulation.md §2)."""
@@ -108,6 +113,11 @@ class NLPConfig:
     boundary: str
     cold_speed: float
     substeps: int  # RK2 sub-steps per interval: x_{k+1} = RK2^s(x_k, u_k, dt_k / s); 1 = the paper's
+    mesh: str  # "per-node" (a free step per node, the paper's) or "phases" (uniform steps within phases: jaxho.formulation)
+    handover_node: int  # "phases": the node N1 where the robots meet; the first phase's steps end there
+    phase_breaks: tuple[int, ...]  # "phases": further nodes where the uniform step may change (a third phase and on)
+    cost_weighting: str  # "nodes" (sums over nodes, the paper's) or "time" (each node's term weighted by its time: quadrature)
+    meet_speeds: tuple[float, float]  # "phases" cold start: the UAV's and the UGV's nominal speeds (m/s) to the meeting point
 
     def __post_init__(self):
         _need(self.horizon >= 2, "nlp", f"horizon = {self.horizon} must be >= 2")
@@ -118,6 +128,21 @@ class NLPConfig:
         _need(self.delta_c >= 0 and self.nu_max > 0, "nlp", "need delta_c >= 0 and nu_max > 0")
         _need(self.cold_speed > 0, "nlp", "cold_speed must be positive")
         _need(self.substeps >= 1, "nlp", f"substeps = {self.substeps} must be >= 1")
+        _need(self.mesh in MESHES, "nlp", f"mesh must be one of {list(MESHES)}, got {self.mesh!r}")
+        _need(self.cost_weighting in COST_WEIGHTINGS, "nlp",
+              f"cost_weighting must be one of {list(COST_WEIGHTINGS)}, got {self.cost_weighting!r}")
+        _need(0 < self.handover_node < self.horizon, "nlp",
+              f"handover_node = {self.handover_node} must lie inside the horizon (0 < N1 < {self.horizon})")
+        breaks = sorted({self.handover_node, *self.phase_breaks})
+        _need(all(isinstance(b, int) for b in self.phase_breaks) and len(breaks) == len(self.phase_breaks) + 1
+              and 0 < breaks[0] and breaks[-1] < self.horizon, "nlp",
+              f"phase_breaks = {list(self.phase_breaks)} must be distinct nodes inside the horizon other than handover_node")
+        _need(len(self.meet_speeds) == 2 and min(self.meet_speeds) > 0, "nlp", "meet_speeds needs two positive speeds (UAV, UGV)")
+
+    @property
+    def phase_nodes(self) -> tuple[int, ...]:
+        """``(0, b_1, .., N)``: the nodes where the phases of a ``"phases"`` mesh begin and end."""
+        return (0, *sorted({self.handover_node, *self.phase_breaks}), self.horizon)
 
 
 @dataclass(frozen=True)
@@ -478,6 +503,11 @@ def _build(cls, raw: Mapping[str, Any], section: str):
         if cls is InferenceConfig and name == "fuse":
             vals[name] = per_robot_weights(v, f"config [{section}] fuse")
             continue
+        if cls is NLPConfig and name == "phase_breaks":
+            if not isinstance(v, (list, tuple)) or not all(isinstance(b, numbers.Integral) and not isinstance(b, bool) for b in v):
+                raise ConfigError(f"config [{section}]: phase_breaks = {v!r} must be a list of node indices")
+            vals[name] = tuple(int(b) for b in v)
+            continue
         if isinstance(v, (list, tuple)):
             v = _tuple(v)
         elif f.type == "float":
@@ -576,11 +606,14 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
 #: keys added after results were first stored, with the value that reproduces the older behaviour
 _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore_best": False,
                                                      "refit_statistics": False},
-                                        "nlp": {"substeps": 1}, "data": {"scene_empty_fraction": 0.2},
+                                        "nlp": {"substeps": 1, "mesh": "per-node", "handover_node": 20, "phase_breaks": (),
+                                                "cost_weighting": "nodes", "meet_speeds": (1.0, 0.5)},
+                                        "data": {"scene_empty_fraction": 0.2},
                                         "surrogate": {"obstacle_slots": 0},
                                         "obstacles": {"retry_slack_weight": 0.0}}
 #: of those, the keys a fingerprint leaves out at that value (stores made before ``nlp.substeps`` keep theirs)
-_FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",), "data": ("scene_empty_fraction",),
+_FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps", "mesh", "handover_node", "phase_breaks",
+                                                              "cost_weighting", "meet_speeds"), "data": ("scene_empty_fraction",),
                                                       "surrogate": ("obstacle_slots",),
                                                       "obstacles": ("retry_slack_weight",)}
 

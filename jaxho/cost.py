@@ -1,5 +1,15 @@
-"""The mission cost ``J = w1 sum_{k<N} dt_k + w2 sum_{k<=N} kappa_k + w3 sum_{k<=N} x_uav,k^T Q x_uav,k``.
+"""The mission cost, three terms: mission time, time to the handover, state penalty (docs/formulation.md §2).
 
+``nlp.cost_weighting = "nodes"`` (the paper's) sums over nodes::
+
+    J = w1 sum_{k<N} dt_k + w2 sum_{k<=N} kappa_k + w3 sum_{k<=N} q_k,        q_k = x_uav,k^T Q x_uav,k
+
+``"time"`` makes each term a quadrature over the mission's time (a node is weighted by the time it stands for)::
+
+    J = w1 sum_{k<N} dt_k + w2 sum_{k<N} kappa_{k+1} dt_k + w3 sum_{k<N} dt_k (q_k + q_{k+1}) / 2
+
+the time term is ``T`` either way; ``sum kappa_{k+1} dt_k`` is exactly the handover time ``t_g`` for a
+``kappa`` that is 1 up to node ``g`` and 0 after, and the state term is the trapezoid of ``int x'Qx dt``.
 One ``jax.numpy`` function serves the NLP (translated to CasADi) and every recomputation.
 """
 
@@ -14,7 +24,7 @@ from .config import NLPConfig
 Array = jax.Array
 TERMS = ("time", "kappa", "state")
 #: the [nlp] keys that define the objective: a model trained on optima of one objective is no start for another
-OBJECTIVE_KEYS = ("w_time", "w_kappa", "w_state", "state_weight")
+OBJECTIVE_KEYS = ("w_time", "w_kappa", "w_state", "state_weight", "cost_weighting")
 
 
 def objective(nlp: NLPConfig) -> dict[str, object]:
@@ -41,15 +51,14 @@ def translation_invariant(nlp: NLPConfig) -> bool:
 
 
 def cost_terms(x_uav: Array, kappa: Array, dt: Array, nlp: NLPConfig) -> Array:
-    """Weighted terms ``[time, kappa, state]`` from ``x_uav (N+1, 12)``, ``kappa (N+1,)``, ``dt (N,)``."""
-    q = jnp.asarray(nlp.state_weight)
-    return jnp.stack(
-        [
-            nlp.w_time * jnp.sum(dt),
-            nlp.w_kappa * jnp.sum(kappa),
-            nlp.w_state * jnp.sum(x_uav * x_uav * q),
-        ]
-    )
+    """Weighted terms ``[time, kappa, state]`` from ``x_uav (N+1, 12)``, ``kappa (N+1,)``, ``dt (N,)``, by
+    ``nlp.cost_weighting`` (the module's docstring)."""
+    q = jnp.sum(x_uav * x_uav * jnp.asarray(nlp.state_weight), axis=-1)  # (N+1,)
+    if nlp.cost_weighting == "time":
+        handover, state = jnp.sum(kappa[1:] * dt), jnp.sum(dt * (q[:-1] + q[1:])) / 2
+    else:
+        handover, state = jnp.sum(kappa), jnp.sum(q)
+    return jnp.stack([nlp.w_time * jnp.sum(dt), nlp.w_kappa * handover, nlp.w_state * state])
 
 
 def cost_dict(x_uav, kappa, dt, nlp: NLPConfig) -> dict[str, float]:

@@ -1,8 +1,9 @@
 """Initial guesses: everything IPOPT starts from, as a full point of the NLP.
 
 A :class:`Guess` is a flat primal start ``w0`` in the layout of :mod:`jaxho.layout`, optionally with
-multipliers, and the time it took to make. The cold start of docs/formulation.md §2 lives here; learned
-and retrieved guesses build on the same type.
+multipliers, and the time it took to make. What every start shares lives here (the inputs' fit, the
+timing and push-out around obstacles, the handover's placement); each formulation
+(:mod:`jaxho.formulation`) makes its cold start and its starts from trajectories with them.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from .config import Config
-from .layout import NU_UAV, NU_UGV, NX_UAV, NX_UGV, Layout
-from .tasks import SLICES, validate_task
+from .layout import Layout
 
 
 @lru_cache(maxsize=8)
@@ -92,69 +92,31 @@ def handover_at(x_uav: np.ndarray, x_ugv: np.ndarray, cfg: Config, first: int = 
     return {"kappa": (np.arange(N + 1) <= k).astype(float), "eps": eps, "nu": nu}
 
 
-def cold_start(task: np.ndarray, cfg: Config, layout: Layout, obstacles: np.ndarray | None = None) -> Guess:
-    """docs/formulation.md §2's fixed baseline start.
-
-    States linearly interpolated from start to goal over ``k = 0..N``; rotors at hover thrust,
-    ``f_ugv = zeta = 0``; ``dt_k = T0 / N`` with ``T0 = clip(max(|dp_uav|, |dp_ugv|) / v0,
-    N dt_min, N dt_max)``; ``kappa_k = 1`` for ``k <= N/2`` and 0 after, ``eps_{N/2} = 1``, ``nu = 0``.
-    With ``obstacles`` (a scene, §2.1), the nodes inside an obstacle at their time are moved out of it
-    (:func:`jaxho.obstacles.push_out`).
-    """
-    task = validate_task(task, cfg)
-    N, nlp = layout.N, cfg.nlp
-    s = np.linspace(0.0, 1.0, N + 1)[:, None]
-    a0, aN = task[SLICES["uav_start"]], task[SLICES["uav_goal"]]
-    g0, gN = task[SLICES["ugv_start"]], task[SLICES["ugv_goal"]]
-    dist = max(np.linalg.norm(aN[:3] - a0[:3]), np.linalg.norm(gN[:2] - g0[:2]))
-    T0 = float(np.clip(dist / nlp.cold_speed, N * nlp.dt_min, N * nlp.dt_max))
-    half = N // 2
-    kappa = (np.arange(N + 1) <= half).astype(float)
-    eps = np.zeros(N)
-    eps[half] = 1.0
-    fields = {
-        "x_uav": a0 + s * (aN - a0),
-        "x_ugv": g0 + s * (gN - g0),
-        "kappa": kappa,
-        "u_uav": np.full((N, NU_UAV), cfg.uav.hover_thrust),
-        "u_ugv": np.zeros((N, NU_UGV)),
-        "eps": eps,
-        "nu": np.zeros(N),
-        "dt": np.full(N, T0 / N),
-    }
-    push_clear(fields["x_uav"], fields["x_ugv"], fields["dt"], obstacles, cfg)
-    return Guess(layout.pack(fields), source="cold")
-
-
-def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config,
-                      layout: Layout, source: str = "trajectory", init_time: float = 0.0,
-                      obstacles: np.ndarray | None = None) -> Guess:
-    """A full NLP start from predicted (or retrieved) states and steps, docs/formulation.md §5.
-
-    The task's own start and goal states at ``k = 0`` and ``k = N``; states and ``dt`` clipped to their
-    boxes; inputs by finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step,
-    clipped; the handover at
-    ``g = argmin_k d_k``: ``kappa = 1`` up to ``g`` and 0 after, ``eps_g = 1``,
-    ``nu_g = clip(d_g, 0, nu_max)``. With ``obstacles`` (a scene), nodes inside an obstacle at their
-    time are first moved out of it, as in :func:`cold_start`, and the inputs fitted to the moved states.
-    """
-
-    task = validate_task(task, cfg)
-    N, nlp, u, g = layout.N, cfg.nlp, cfg.uav, cfg.ugv
-    xa = np.array(x_uav, dtype=np.float64, copy=True)
-    xg = np.array(x_ugv, dtype=np.float64, copy=True)
-    if xa.shape != (N + 1, NX_UAV) or xg.shape != (N + 1, NX_UGV) or np.shape(dt) != (N,):
-        raise ValueError(f"trajectories need shapes ({N + 1}, {NX_UAV}), ({N + 1}, {NX_UGV}), ({N},); "
-                         f"got {xa.shape}, {xg.shape}, {np.shape(dt)}")
-    xa[0], xa[N] = task[SLICES["uav_start"]], task[SLICES["uav_goal"]]
-    xg[0], xg[N] = task[SLICES["ugv_start"]], task[SLICES["ugv_goal"]]
-    xa = np.clip(xa, u.state_min, u.state_max)
-    xg = np.clip(xg, g.state_min, g.state_max)
-    dt = np.clip(np.asarray(dt, dtype=np.float64), nlp.dt_min, nlp.dt_max)
-    push_clear(xa, xg, dt, obstacles, cfg)
-    ua, ug = (np.array(v) for v in _input_fitter(cfg)(xa, xg, dt))
+def fit_inputs(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """The inputs of a start (docs/formulation.md §5): finite-difference inverse dynamics refined by
+    Gauss-Newton on each RK2 step (jitted, :func:`_input_fitter`), clipped to their boxes."""
+    u, g = cfg.uav, cfg.ugv
+    ua, ug = (np.array(v) for v in _input_fitter(cfg)(x_uav, x_ugv, dt))
     ua = np.clip(ua, u.thrust_min, u.thrust_max)
     ug[:, 0] = np.clip(ug[:, 0], g.force_min, g.force_max)
     ug[:, 1] = np.clip(ug[:, 1], g.zeta_min, g.zeta_max)
-    fields = {"x_uav": xa, "x_ugv": xg, "u_uav": ua, "u_ugv": ug, "dt": dt, **handover_at(xa, xg, cfg)}
-    return Guess(layout.pack(fields), source=source, init_time=init_time)
+    return ua, ug
+
+
+def cold_start(task: np.ndarray, cfg: Config, layout: Layout | None = None, obstacles: np.ndarray | None = None) -> Guess:
+    """The cold start of the formulation of ``cfg`` (:meth:`jaxho.formulation.Formulation.cold_start`; the
+    per-node mesh's is docs/formulation.md §2's fixed baseline). ``layout`` is accepted for older callers and
+    must be the formulation's."""
+    from .formulation import formulation
+
+    return formulation(cfg).cold_start(task, obstacles)
+
+
+def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config,
+                      layout: Layout | None = None, source: str = "trajectory", init_time: float = 0.0,
+                      obstacles: np.ndarray | None = None) -> Guess:
+    """A full NLP start from predicted (or retrieved) states and steps, docs/formulation.md §5, in the
+    formulation of ``cfg`` (:meth:`jaxho.formulation.Formulation.start`)."""
+    from .formulation import formulation
+
+    return formulation(cfg).start(task, x_uav, x_ugv, dt, source=source, init_time=init_time, obstacles=obstacles)

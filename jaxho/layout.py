@@ -7,8 +7,10 @@ Decision vector, stage by stage, each stage's states first and then its controls
 
 Constraint vector, per stage ``k < N``: the 17 gap constraints ``[uav (12), ugv (4), kappa (1)]``,
 then the complementarity; then the start/goal equalities, if any; then, in a scene NLP, the node-time
-and obstacle rows. The NLP builder, the guesses, the solutions and the dataset all pack and unpack
-through :class:`Layout`.
+and obstacle rows. That is the per-node mesh (docs/formulation.md §2); a formulation
+(:mod:`jaxho.formulation`) names its own stage fields and rows per stage (the uniform phases of §2.2:
+``[x_uav, x_ugv, h | u_uav, u_ugv]``). The NLP builder, the guesses, the solutions and the dataset all
+pack and unpack through :class:`Layout`.
 """
 
 from __future__ import annotations
@@ -22,49 +24,77 @@ from .states import TASK_DIM, UAV_DIM, UGV_DIM
 
 NX_UAV, NX_UGV = UAV_DIM, UGV_DIM
 NU_UAV, NU_UGV = 4, 2  # rotor thrusts; force magnitude and heading
-STATE_BLOCK = NX_UAV + NX_UGV + 1  # x_uav, x_ugv, kappa
+
+#: a stage's fields in order, ``(name, per-node width, nodes relative to N: 1 = N+1 nodes, 0 = N)``; the node
+#: fields (states) come first. The per-node mesh's (docs/formulation.md §2):
+PER_NODE_FIELDS: tuple[tuple[str, int, int], ...] = (
+    ("x_uav", NX_UAV, 1), ("x_ugv", NX_UGV, 1), ("kappa", 1, 1),
+    ("u_uav", NU_UAV, 0), ("u_ugv", NU_UGV, 0), ("eps", 1, 0), ("nu", 1, 0), ("dt", 1, 0),
+)
+#: the uniform phases' (§2.2): the step length ``h_k`` is a state carried from node to node
+PHASES_FIELDS: tuple[tuple[str, int, int], ...] = (
+    ("x_uav", NX_UAV, 1), ("x_ugv", NX_UGV, 1), ("h", 1, 1), ("u_uav", NU_UAV, 0), ("u_ugv", NU_UGV, 0),
+)
+#: field -> (per-node width, nodes relative to N) of the per-node mesh (the trajectories every formulation reports)
+FIELDS: dict[str, tuple[int, int]] = {name: (width, extra) for name, width, extra in PER_NODE_FIELDS}
+SCALAR_FIELDS = ("kappa", "eps", "nu", "dt", "h")
+STATE_BLOCK = NX_UAV + NX_UGV + 1  # the per-node mesh's x_uav, x_ugv, kappa
 CONTROL_BLOCK = NU_UAV + NU_UGV + 3  # u_uav, u_ugv, eps, nu, dt
 STAGE = STATE_BLOCK + CONTROL_BLOCK
 GAPS = NX_UAV + NX_UGV + 1
 CONSTRAINTS_PER_STAGE = GAPS + 1
 
-#: field -> (per-node width, number of nodes relative to N: 1 = N+1 nodes, 0 = N nodes)
-FIELDS: dict[str, tuple[int, int]] = {
-    "x_uav": (NX_UAV, 1),
-    "x_ugv": (NX_UGV, 1),
-    "kappa": (1, 1),
-    "u_uav": (NU_UAV, 0),
-    "u_ugv": (NU_UGV, 0),
-    "eps": (1, 0),
-    "nu": (1, 0),
-    "dt": (1, 0),
-}
-_OFFSET = {
-    "x_uav": 0,
-    "x_ugv": NX_UAV,
-    "kappa": NX_UAV + NX_UGV,
-    "u_uav": STATE_BLOCK,
-    "u_ugv": STATE_BLOCK + NU_UAV,
-    "eps": STATE_BLOCK + NU_UAV + NU_UGV,
-    "nu": STATE_BLOCK + NU_UAV + NU_UGV + 1,
-    "dt": STATE_BLOCK + NU_UAV + NU_UGV + 2,
-}
-SCALAR_FIELDS = ("kappa", "eps", "nu", "dt")
-
 
 @dataclass(frozen=True)
 class Layout:
-    """Index maps of the decision and constraint vectors for horizon ``N``."""
+    """Index maps of the decision and constraint vectors for horizon ``N``.
+
+    ``fields`` is the stage's variables (:data:`PER_NODE_FIELDS` by default), ``stage_rows`` the number of
+    rows of each stage ``k < N`` (``None``: :data:`CONSTRAINTS_PER_STAGE` each, the per-node mesh's)."""
 
     N: int
     equalities: bool = False  # start/goal as TASK_DIM (32) equality rows after the stage constraints
     obstacles: int = 0  # obstacles of a scene NLP: node times join w, their rows and the obstacle rows come last
     elastic: bool = False  # a scene NLP's obstacle rows have slacks (after the node times), penalised in the cost
+    fields: tuple[tuple[str, int, int], ...] = PER_NODE_FIELDS
+    stage_rows: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        if self.stage_rows is not None and len(self.stage_rows) != self.N:
+            raise ValueError(f"stage_rows needs {self.N} entries, got {len(self.stage_rows)}")
+        seen_step = False
+        for _, _, extra in self.fields:
+            if extra == 0:
+                seen_step = True
+            elif seen_step:
+                raise ValueError("a layout's node fields (states) must come before its step fields (controls)")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(name for name, _, _ in self.fields)
+
+    @property
+    def state_block(self) -> int:
+        """Entries of a node's states (the last node holds only these)."""
+        return sum(width for _, width, extra in self.fields if extra)
+
+    @property
+    def stage(self) -> int:
+        """Entries of one stage ``k < N``: its states, then its controls."""
+        return sum(width for _, width, _ in self.fields)
+
+    def _offset(self, name: str) -> int:
+        off = 0
+        for n, width, _ in self.fields:
+            if n == name:
+                return off
+            off += width
+        raise KeyError(f"unknown NLP field {name!r}; fields: {list(self.names)}")
 
     @property
     def n_w_base(self) -> int:
         """The stages' variables: all of ``w`` except a scene NLP's node times."""
-        return self.N * STAGE + STATE_BLOCK
+        return self.N * self.stage + self.state_block
 
     @property
     def n_w(self) -> int:
@@ -85,9 +115,23 @@ class Layout:
         return np.arange(self.n_w_base + self.N + 1, self.n_w)
 
     @property
+    def rows(self) -> tuple[int, ...]:
+        """The rows of each stage ``k < N``."""
+        return self.stage_rows if self.stage_rows is not None else (CONSTRAINTS_PER_STAGE,) * self.N
+
+    def stage_row_slice(self, k: int) -> slice:
+        """Stage ``k``'s rows in ``g``."""
+        start = int(sum(self.rows[:k]))
+        return slice(start, start + self.rows[k])
+
+    @property
+    def n_g_stages(self) -> int:
+        return int(sum(self.rows))
+
+    @property
     def n_g_base(self) -> int:
         """The obstacle-free NLP's rows: stages, then the start/goal equalities if any."""
-        return self.N * CONSTRAINTS_PER_STAGE + (TASK_DIM if self.equalities else 0)
+        return self.n_g_stages + (TASK_DIM if self.equalities else 0)
 
     @property
     def n_obstacle_rows(self) -> int:
@@ -98,17 +142,21 @@ class Layout:
         """All rows; a scene NLP adds ``N`` node-time rows ``t_k+1 - t_k - dt_k = 0``, then the obstacle rows."""
         return self.n_g_base + ((self.N + self.n_obstacle_rows) if self.obstacles else 0)
 
+    def _field(self, name: str) -> tuple[int, int]:
+        for n, width, extra in self.fields:
+            if n == name:
+                return width, extra
+        raise KeyError(f"unknown NLP field {name!r}; fields: {list(self.names)}")
+
     def shape(self, name: str) -> tuple[int, ...]:
-        width, extra = FIELDS[name]
+        width, extra = self._field(name)
         n = self.N + extra
         return (n,) if name in SCALAR_FIELDS else (n, width)
 
     def index(self, name: str) -> np.ndarray:
         """Integer positions of ``name`` in ``w``, shaped like the field (``(N+1, 12)`` for x_uav)."""
-        if name not in FIELDS:
-            raise KeyError(f"unknown NLP field {name!r}; fields: {list(FIELDS)}")
-        width, extra = FIELDS[name]
-        nodes = np.arange(self.N + extra)[:, None] * STAGE + _OFFSET[name]
+        width, extra = self._field(name)
+        nodes = np.arange(self.N + extra)[:, None] * self.stage + self._offset(name)
         idx = nodes + np.arange(width)[None, :]
         return idx[:, 0] if name in SCALAR_FIELDS else idx
 
@@ -128,11 +176,13 @@ class Layout:
         w = np.asarray(w, dtype=np.float64).reshape(-1)
         if w.size not in (self.n_w, self.n_w_base):
             raise ValueError(f"decision vector has {w.size} entries, expected {self.n_w}")
-        return {name: w[self.index(name)].copy() for name in FIELDS}
+        return {name: w[self.index(name)].copy() for name in self.names}
 
     # --- constraints
     def complementarity_index(self) -> np.ndarray:
-        """Rows of the complementarity constraints, ``(N,)``."""
+        """Rows of the per-node mesh's complementarity constraints, ``(N,)``."""
+        if "eps" not in self.names:
+            raise KeyError("only the per-node mesh has complementarity rows")
         return np.arange(self.N) * CONSTRAINTS_PER_STAGE + GAPS
 
 

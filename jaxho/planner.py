@@ -14,10 +14,11 @@ import numpy as np
 from .config import Config, load_config
 from .cost import cost_dict, objective
 from .errors import ConfigError
-from .guess import Guess, cold_start
+from .formulation import Formulation, formulation, mismatch
+from .guess import Guess
 from .handover import handover_index
 from .layout import Layout
-from .ocp import NLP, build_nlp, variable_bounds
+from .ocp import NLP, build_nlp
 from .states import position_rmse
 from .tasks import validate_task
 
@@ -160,6 +161,7 @@ class HandoverPlanner:
         """``ipopt``: IPOPT options over ``[ipopt]``; ``solver_options``: CasADi ``nlpsol`` options for every
         solver built (e.g. an ``iteration_callback``, as :mod:`jaxho.race` uses)."""
         self.cfg = cfg or load_config()
+        self.formulation: Formulation = formulation(self.cfg)
         t0 = time.perf_counter()
         self.nlp: NLP = build_nlp(self.cfg, backend)
         opts = {"print_time": False, "error_on_fail": False, "ipopt.sb": "yes", **self.cfg.ipopt.options()}
@@ -220,15 +222,14 @@ class HandoverPlanner:
         return self.nlp.layout
 
     def cold_start(self, task, obstacles=None) -> Guess:
-        """docs/formulation.md §2's cold start; with ``obstacles``, moved out of them (a scene, §2.1)."""
-        return cold_start(task, self.cfg, self.layout, obstacles)
+        """The formulation's cold start (docs/formulation.md §2, §2.2); with ``obstacles``, moved out of them
+        (a scene, §2.1)."""
+        return self.formulation.cold_start(task, obstacles)
 
     def guess(self, task, init=None, obstacles=None) -> Guess:
         """The full NLP start for ``task`` from any source: ``None`` (cold; around ``obstacles`` if
         given), a :class:`Guess`, a :class:`Solution`, a surrogate (anything with ``predict``) or one
         task's ``Prediction``."""
-        from .guess import from_trajectories
-
         if init is None:
             return self.cold_start(task, obstacles)
         if isinstance(init, Solution):
@@ -254,7 +255,7 @@ class HandoverPlanner:
         made_for = getattr(pred, "tasks", None)
         if made_for is not None and not np.allclose(np.asarray(made_for).reshape(-1), np.asarray(task)):
             raise ValueError("the prediction was made for another task")
-        g = from_trajectories(task, xa, xg, dt, self.cfg, self.layout, source=source, obstacles=obstacles)
+        g = self.formulation.start(task, xa, xg, dt, source=source, obstacles=obstacles)
         lam_x, lam_g = getattr(pred, "lam_x", None), getattr(pred, "lam_g", None)
         if lam_x is not None and lam_g is not None:
             lam_x, lam_g = np.asarray(lam_x).reshape(-1), np.asarray(lam_g).reshape(-1)
@@ -263,16 +264,17 @@ class HandoverPlanner:
         return Guess(g.w0, source=source, lam_x0=lam_x, lam_g0=lam_g, init_time=time.perf_counter() - t0)
 
     def _check_objective(self, surrogate) -> None:
-        """Refuse a surrogate trained on the optima of another objective than this planner's."""
+        """Refuse a surrogate trained on the optima of another formulation or objective than this planner's
+        (:func:`jaxho.formulation.mismatch`)."""
         theirs = getattr(surrogate, "cfg", None)
         if theirs is None:
             return
-        mine, other = objective(self.cfg.nlp), objective(theirs.nlp)
-        if mine != other:
-            differ = ", ".join(f"nlp.{k} {other[k]} (model) vs {mine[k]} (planner)" for k in mine if mine[k] != other[k])
+        differ = mismatch(self.cfg, theirs)
+        if differ:
             where = getattr(surrogate, "path", None)
-            raise ConfigError(f"the surrogate{f' at {where}' if where else ''} was trained for another objective "
-                              f"({differ}); load the model trained for this planner's objective")
+            what = "formulation" if objective(self.cfg.nlp) == objective(theirs.nlp) else "objective"
+            raise ConfigError(f"the surrogate{f' at {where}' if where else ''} was trained for another {what} "
+                              f"({differ}); load the model trained for this planner's")
 
     def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None,
               handed_over: bool = False, elastic: bool = True) -> Solution:
@@ -329,21 +331,21 @@ class HandoverPlanner:
         m = 0 if obstacles is None else len(obstacles)  # no obstacles: the obstacle-free NLP itself
         nlp = self.scene_nlp(m, retry) if m else self.nlp
         solver = self.solver_for(preset, m, retry)
-        lbw, ubw = variable_bounds(task, self.cfg, nlp.layout, handed_over)
+        form = self.formulation
+        lbw, ubw = form.bounds(task, nlp.layout, handed_over)
+        lbg, ubg = form.row_bounds(nlp.lbg, nlp.ubg, handed_over)
         guess = _fit_duals(guess, nlp.layout, self.cfg.obstacles.max).check(self.layout, n_g=nlp.layout.n_g)
-        if handed_over:  # no handover left: the start's handover variables at their only values
-            f = self.layout.unpack(guess.w0)
-            f["kappa"], f["eps"], f["nu"] = np.zeros_like(f["kappa"]), np.zeros_like(f["eps"]), np.zeros_like(f["nu"])
-            guess = dataclasses.replace(guess, w0=self.layout.pack(f))
+        if handed_over:  # no handover left: the start's handover variables (if any) at their only values
+            guess = form.handed_over(guess)
         w0, lam_x0, lam_g0, p = guess.w0, guess.lam_x0, guess.lam_g0, task
         if m:  # the node times follow from the guess's steps (their bounds' multipliers start at 0)
             from .obstacles import node_times
 
             extra = nlp.layout.n_w - self.layout.n_w - (self.layout.N + 1)  # an elastic NLP's slacks start at 0
-            w0 = np.concatenate([w0, node_times(self.layout.unpack(w0)["dt"]), np.zeros(extra)])
+            w0 = np.concatenate([w0, node_times(form.trajectories(w0)["dt"]), np.zeros(extra)])
             lam_x0 = None if lam_x0 is None else np.concatenate([lam_x0, np.zeros(nlp.layout.n_w - self.layout.n_w)])
             p = np.concatenate([task, obstacles.ravel()])
-        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
         if lam_x0 is not None:
             args["lam_x0"] = lam_x0
         if lam_g0 is not None:
@@ -376,13 +378,13 @@ class HandoverPlanner:
             sol.info["obstacle_slack"] = slack
         sol.info["preset"] = preset
         if res is not None:  # how far the solver went: the start's positions to the solution's (m, position RMSE)
-            start = self.layout.unpack(guess.w0)
+            start = form.trajectories(guess.w0)
             sol.info["start_distance"] = {r: float(position_rmse(start[f"x_{r}"], getattr(sol, f"x_{r}"), r))
                                           for r in ("uav", "ugv")}
         return sol
 
     def _solution(self, task, w, lam_x, lam_g, status, iterations, solve_time, guess: Guess) -> Solution:
-        f = self.layout.unpack(w)
+        f = self.formulation.trajectories(w)
         return Solution(
             task=task, success=status == SUCCESS, status=status, iterations=iterations,
             solve_time=solve_time, init_time=guess.init_time,

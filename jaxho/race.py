@@ -75,14 +75,14 @@ def _worker(cfg_dict: dict, model: str, stop, jobs, results) -> None:
     import jaxho  # noqa: F401  (float64 JAX)
 
     from .config import config_from_dict
-    from .layout import Layout
+    from .formulation import formulation
     from .planner import HandoverPlanner
     from .surrogate import Surrogate
     from .tasks import sample_task
 
     _STOP = stop
     cfg = config_from_dict(cfg_dict)
-    L = Layout(cfg.nlp.horizon, equalities=cfg.nlp.boundary == "equalities")
+    L = formulation(cfg).layout()
     my_race = [1 << 62]
     cb = _callback(L.n_w, L.n_g, my_race)
     planner = HandoverPlanner(cfg, solver_options={"iteration_callback": cb})

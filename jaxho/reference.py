@@ -80,6 +80,13 @@ def ugv_ode_np(x, u, cfg):
 def cost_np(x_uav, kappa, dt, cfg):
     n = cfg.nlp
     Q = np.asarray(n.state_weight)
+    if n.cost_weighting == "time":  # integrals over the mission: a node weighted by its time
+        T = 0.0; before = 0.0; state = 0.0
+        for k in range(len(dt)):
+            T += dt[k]
+            before += dt[k] * kappa[k + 1]
+            state += dt[k] * 0.5 * (float(Q @ x_uav[k]**2) + float(Q @ x_uav[k + 1]**2))
+        return {"time": n.w_time * T, "kappa": n.w_kappa * before, "state": n.w_state * state}
     return {"time": n.w_time * float(np.sum(dt)), "kappa": n.w_kappa * float(np.sum(kappa)),
             "state": n.w_state * float(np.sum(Q * x_uav**2))}
 

@@ -79,7 +79,7 @@ def _obstacles(task: np.ndarray, rng: np.random.Generator, cfg: Config, planner)
         paths = {"uav": free.x_uav[:, :2], "ugv": free.x_ugv[:, :2]}
         times = np.concatenate([[0.0], np.cumsum(free.dt)])
     else:  # straight lines at the cold start's pace
-        guess = planner.layout.unpack(planner.cold_start(task).w0)
+        guess = planner.formulation.trajectories(planner.cold_start(task).w0)
         paths = {"uav": guess["x_uav"][:, :2], "ugv": guess["x_ugv"][:, :2]}
         times = np.concatenate([[0.0], np.cumsum(guess["dt"])])
     every = np.concatenate(list(paths.values()))

@@ -91,10 +91,11 @@ def test_discrete_steps_follow_the_config(cfg):
 
 
 def test_stored_configs_without_substeps_keep_loading_and_their_fingerprint(cfg):
-    from jaxho.config import config_from_stored
+    from jaxho.config import _OPTIONAL, config_from_stored
 
     old = cfg.to_dict()
-    old["nlp"] = {k: v for k, v in old["nlp"].items() if k != "substeps"}  # as written before nlp.substeps
+    # as written before nlp.substeps (and the formulation's keys, added later still)
+    old["nlp"] = {k: v for k, v in old["nlp"].items() if k not in _OPTIONAL["nlp"]}
     old.pop("fidelity")
     got = config_from_stored(old)
     assert got.nlp.substeps == 1 and got == cfg and got.fidelity == cfg.fidelity

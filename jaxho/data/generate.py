@@ -75,10 +75,10 @@ def scene_fields(cfg: Config) -> dict[str, tuple[tuple[int, ...], str]]:
     own rows (node times, obstacle rows; padded) and the plan's dense clearance (m; inf without obstacles)."""
     import dataclasses
 
-    from ..layout import Layout
+    from ..formulation import formulation
 
     M = cfg.obstacles.max
-    L = Layout(cfg.nlp.horizon, equalities=cfg.nlp.boundary == "equalities")
+    L = formulation(cfg).layout()
     full = dataclasses.replace(L, obstacles=M, elastic=cfg.obstacles.slack_weight > 0)
     return {"obstacles": ((M, 5), "f8"), "n_obstacles": ((), "i1"),
             "lam_scene": ((full.n_g - L.n_g,), "f8"), "clearance": ((), "f8")}

@@ -21,7 +21,6 @@ import numpy as np
 
 from ..config import Config, config_from_stored
 from ..errors import JaxhoError
-from ..layout import Layout
 
 FORMAT = "jaxho-expert-store/1"
 IDENTITY_SECTIONS = ("uav", "ugv", "nlp", "ipopt", "tasks")
@@ -50,7 +49,9 @@ def status_code(status: str) -> int:
 
 def fields(cfg: Config) -> dict[str, tuple[tuple[int, ...], str]]:
     """Per-attempt arrays: name -> (per-attempt shape, dtype)."""
-    L = Layout(cfg.nlp.horizon, equalities=cfg.nlp.boundary == "equalities")
+    from ..formulation import formulation
+
+    L = formulation(cfg).layout()  # the multipliers are those of the store's formulation (nlp.mesh)
     N = L.N
     return {
         "task": ((32,), "f8"),
