@@ -49,7 +49,7 @@ def markdown_table(header: list[str], rows: list[list]) -> str:
 
 
 def write(name: str, markdown: str, data: dict) -> None:
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / name).parent.mkdir(parents=True, exist_ok=True)  # a study's tables may sit in a folder of their own
     (RESULTS / f"{name}.md").write_text(markdown + "\n")
     (RESULTS / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     print(markdown)

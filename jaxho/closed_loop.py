@@ -83,6 +83,28 @@ def fly(plan, cfg: Config | None = None, seed: int = 0, duration: float | None =
                        plan.x_ugv[0] if x_ugv0 is None else x_ugv0)
 
 
+def flown(sol, cfg: Config | None = None, disturbances: bool = False) -> dict[str, float]:
+    """A plan as flown by the tracker (:func:`fly`, no disturbances by default), for a plan's fidelity in the
+    world rather than in its model: ``handover_error`` (m, the UAV's distance from the handover point above the
+    UGV at the plan's handover time), ``goal_error`` (m, the UAV's distance from its goal at the plan's end),
+    ``time_to_goal`` (s, from which on the UAV stays within ``closed_loop.goal_tolerance`` of its goal, the goal
+    held ``closed_loop.settle_time`` after the end; inf if it never does) and the plan's own ``mission_time``."""
+    cfg = cfg or load_config()
+    c = cfg.closed_loop
+    plan = Plan.of(sol)
+    T = float(plan.times[-1] - plan.t0)
+    flight = fly(plan, cfg, duration=T + c.settle_time, disturbances=disturbances)
+    goal = np.asarray(sol.x_uav[-1, :3], dtype=np.float64)
+    k = int(sol.handover_index)
+    xa, xg = flight.at([plan.times[k], plan.times[-1]])
+    lift = np.array([0.0, 0.0, cfg.nlp.handover_height])
+    away = np.linalg.norm(flight.x_uav[:, :3] - goal, axis=1) > c.goal_tolerance
+    last = np.flatnonzero(away)
+    reach = 0.0 if not len(last) else (np.inf if last[-1] == len(away) - 1 else float(flight.t[last[-1] + 1]))
+    return {"handover_error": float(_gap(xa[:1], xg[:1], lift)[0]), "goal_error": float(np.linalg.norm(xa[1, :3] - goal)),
+            "time_to_goal": reach, "mission_time": T}
+
+
 def _grid(plan: Plan, duration: float, rate: float, t0: float | None = None) -> np.ndarray:
     """The plant's sample times over ``[t0, t0 + duration]`` (``t0`` default the plan's start): steps of at
     most ``1 / rate``, with every node time of the plan a sample, so that its input switches exactly at its nodes."""

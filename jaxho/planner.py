@@ -12,9 +12,9 @@ import casadi as ca
 import numpy as np
 
 from .config import Config, load_config
-from .cost import cost_dict, objective
+from .cost import cost_dict
 from .errors import ConfigError
-from .formulation import Formulation, formulation, mismatch
+from .formulation import Formulation, differs_in_mesh, formulation, mismatch
 from .guess import Guess
 from .handover import handover_index
 from .layout import Layout
@@ -272,7 +272,7 @@ class HandoverPlanner:
         differ = mismatch(self.cfg, theirs)
         if differ:
             where = getattr(surrogate, "path", None)
-            what = "formulation" if objective(self.cfg.nlp) == objective(theirs.nlp) else "objective"
+            what = "formulation" if differs_in_mesh(self.cfg, theirs) else "objective"
             raise ConfigError(f"the surrogate{f' at {where}' if where else ''} was trained for another {what} "
                               f"({differ}); load the model trained for this planner's")
 

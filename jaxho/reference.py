@@ -151,3 +151,63 @@ class HandwrittenNLP:
 def hover_thrust(cfg):
     return cfg.uav.mass * cfg.uav.g / 4
 
+
+
+class HandwrittenPhasesNLP:
+    """docs/formulation.md §2.2 (uniform steps within phases) typed out directly in CasADi SX: per stage
+    ``[x (12), xg (4), h | u (4), ug (2)]``, the node ``N`` ``[x, xg, h]``; rows per stage: 12 + 4 gaps, ``h``
+    carried on unless a phase starts at the next node, the meeting at node ``N1``; the cost by its weighting."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        n, ua, ug = cfg.nlp, cfg.uav, cfg.ugv
+        N = self.N = n.horizon
+        N1 = n.handover_node
+        starts = set([N1] + list(n.phase_breaks))
+        Pa, Pg = params(cfg)
+        s = n.substeps
+        w = ca.SX.sym("w", 23 * N + 17)
+        self.w = w
+        X, XG, H, U, UG = [], [], [], [], []
+        pos = 0
+        for k in range(N + 1):
+            X.append(w[pos:pos + 12]); XG.append(w[pos + 12:pos + 16]); H.append(w[pos + 16]); pos += 17
+            if k < N:
+                U.append(w[pos:pos + 4]); UG.append(w[pos + 4:pos + 6]); pos += 6
+        g, lbg, ubg = [], [], []
+        for k in range(N):
+            g.append(X[k + 1] - _rk2(_uav_rhs, X[k], U[k], H[k], Pa, ca, lambda v: ca.vertcat(*v), s))
+            g.append(XG[k + 1] - _rk2(_ugv_rhs, XG[k], UG[k], H[k], Pg, ca, lambda v: ca.vertcat(*v), s))
+            lbg += [0.0] * 16; ubg += [0.0] * 16
+            if (k + 1) not in starts:
+                g.append(H[k + 1] - H[k]); lbg.append(0.0); ubg.append(0.0)
+            if k == N1:
+                d = (X[k][0] - XG[k][0]) ** 2 + (X[k][1] - XG[k][1]) ** 2 + (X[k][2] - n.handover_height) ** 2
+                g.append(d); lbg.append(-np.inf); ubg.append(n.nu_max)
+        Q = ca.diag(ca.DM(n.state_weight))
+        q = [ca.mtimes([X[k].T, Q, X[k]]) for k in range(N + 1)]
+        T = sum(H[k] for k in range(N))
+        if n.cost_weighting == "time":
+            J = n.w_time * T + n.w_kappa * sum(H[k] for k in range(N1))
+            J += n.w_state * sum(H[k] * (q[k] + q[k + 1]) / 2 for k in range(N))
+        else:
+            J = n.w_time * T + n.w_kappa * (N1 + 1) + n.w_state * sum(q)
+        self.f, self.g = J, ca.vertcat(*g)
+        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.fun = ca.Function("ref_phases", [w], [self.f, self.g])
+        lo, hi = [], []
+        for k in range(N + 1):
+            lo += list(ua.state_min) + list(ug.state_min) + [n.dt_min]
+            hi += list(ua.state_max) + list(ug.state_max) + [n.dt_max]
+            if k < N:
+                lo += [ua.thrust_min] * 4 + [ug.force_min, ug.zeta_min]
+                hi += [ua.thrust_max] * 4 + [ug.force_max, ug.zeta_max]
+        self.lbw0, self.ubw0 = np.array(lo), np.array(hi)
+
+    def bounds(self, task):
+        lo, hi = self.lbw0.copy(), self.ubw0.copy()
+        last = 23 * self.N
+        for arr in (lo, hi):
+            arr[0:12] = task[4:16]; arr[12:16] = task[0:4]
+            arr[last:last + 12] = task[20:32]; arr[last + 12:last + 16] = task[16:20]
+        return lo, hi

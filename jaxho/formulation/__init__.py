@@ -20,11 +20,11 @@ from __future__ import annotations
 from functools import lru_cache
 
 from ..config import Config
-from .base import Formulation, mismatch
+from .base import Formulation, differs_in_mesh, mismatch
 from .per_node import PerNode
 from .phases import Phases
 
-__all__ = ["Formulation", "PerNode", "Phases", "formulation", "mismatch"]
+__all__ = ["Formulation", "PerNode", "Phases", "differs_in_mesh", "formulation", "mismatch"]
 
 #: ``nlp.mesh`` -> its formulation
 KINDS: dict[str, type[Formulation]] = {"per-node": PerNode, "phases": Phases}

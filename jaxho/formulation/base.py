@@ -36,10 +36,16 @@ def mismatch(mine: Config, theirs: Config, what: str = "model") -> str | None:
     """``None`` if a result made under ``theirs`` (a model, a store) serves ``mine``'s formulation; else one
     line naming every [nlp] value that differs, theirs first."""
     a, b = identity(mine), identity(theirs)
-    keys = [k for k in dict.fromkeys([*b, *a]) if a.get(k) != b.get(k)]
+    keys = [k for k in a if k in b and a[k] != b[k]]  # a per-node mesh has no handover node to compare
     if not keys:
         return None
-    return ", ".join(f"nlp.{k} {b.get(k, '-')!r} ({what}) vs {a.get(k, '-')!r} (planner)" for k in keys)
+    return ", ".join(f"nlp.{k} {b[k]!r} ({what}) vs {a[k]!r} (planner)" for k in keys)
+
+
+def differs_in_mesh(mine: Config, theirs: Config) -> bool:
+    """Whether the two configs' formulations differ (not only their objectives)."""
+    a, b = identity(mine), identity(theirs)
+    return any(k in a and k in b and a[k] != b[k] for k in MESH_KEYS)
 
 
 class Formulation:

@@ -24,9 +24,10 @@ import optax
 from flax import nnx
 
 from ..config import REFLECTION_AXES, Config, NLPConfig, TrainingConfig, config_from_stored
-from ..cost import objective, symmetric_axes
+from ..cost import symmetric_axes
 from ..data.store import StoreError
 from ..errors import ConfigError
+from ..formulation import mismatch
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
@@ -192,9 +193,10 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         raise ConfigError("[training] mirror_y = true, but the objective weights the UAV's y position "
                           f"(nlp.state_weight[1] = {cfg.nlp.state_weight[1]}), so a mirrored optimum is no optimum "
                           "of the mirrored task: set mirror_y = false (configs/paper-literal.toml does)")
-    if objective(ds.config.nlp) != objective(cfg.nlp):
-        raise ConfigError(f"{data}: the store's optima are of another objective than this training run's "
-                          "(nlp.w_time, w_kappa, w_state, state_weight): a model trained on them would claim the wrong one; "
+    differ = mismatch(cfg, ds.config, "store")
+    if differ:
+        raise ConfigError(f"{data}: the store's optima are of another objective or formulation than this training run's "
+                          f"({differ}): a model trained on them would claim the wrong one; "
                           "train with the store's own config (the default when --config is left out)")
     slots = cfg.surrogate.obstacle_slots
     if ds.has_obstacles and not slots:
@@ -302,8 +304,10 @@ def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
             widen and theirs.obstacle_slots):
         raise CheckpointError(f"{path} has other [surrogate] settings than this training run; it cannot start it "
                               "(only an obstacle-free model may start a scenes model, its other settings the same)")
-    if objective(stored.nlp) != objective(cfg.nlp):
-        raise CheckpointError(f"{path} was trained for another objective than this training run's; it cannot start it")
+    differ = mismatch(cfg, stored, "start model")
+    if differ:
+        raise CheckpointError(f"{path} was trained for another objective or formulation than this training run's "
+                              f"({differ}); it cannot start it")
     missing = set(ROBOTS) - set(weights)
     if missing:
         raise CheckpointError(f"{path}: weights of the {sorted(missing)} network(s) are missing")
