@@ -15,6 +15,7 @@ from .config import Config, load_config
 from .cost import cost_dict
 from .errors import ConfigError
 from .formulation import Formulation, differs_in_mesh, formulation, mismatch
+from .formulation.base import worst_row
 from .guess import Guess
 from .handover import handover_index
 from .layout import Layout
@@ -115,10 +116,11 @@ class Solution:
 
     def summary(self) -> str:
         c = self.cost
+        why = f"\nwhy: {self.info['why']}" if "why" in self.info else ""
         return (f"{self.status}  iterations={self.iterations}  solve={self.solve_time:.3f}s  "
                 f"init={self.init_time:.3f}s  cost: time={c['time']:.3f} kappa={c['kappa']:.3f} "
                 f"state={c['state']:.3f} total={c['total']:.3f}  mission={self.mission_time:.2f}s  "
-                f"handover k={self.handover_index}\nfidelity: {self.fidelity.summary()}")
+                f"handover k={self.handover_index}\nfidelity: {self.fidelity.summary()}{why}")
 
 
 def _fit_duals(guess: Guess, layout: Layout, max_obstacles: int) -> Guess:
@@ -173,6 +175,7 @@ class HandoverPlanner:
         self._solvers: dict[str, Any] = {"cold": self.solver}
         self.backend = backend
         self._scenes: dict[tuple[int, bool], NLP] = {}  # scene NLPs by obstacle count and elasticity, built on first use
+        self._names: dict[tuple[int, bool], list[str]] = {}  # their rows' names (a failed solve's "why")
         if backend == "callback":
             self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
@@ -377,11 +380,21 @@ class HandoverPlanner:
         if res is not None and m and nlp.layout.elastic:
             sol.info["obstacle_slack"] = slack
         sol.info["preset"] = preset
+        if res is not None and not sol.success:  # why: the row furthest from holding where IPOPT stopped
+            viol, row = worst_row(np.asarray(res["g"]), lbg, ubg, self._row_names(nlp.layout))
+            sol.info["why"] = (f"{status} after {iterations} iterations; " +
+                               (f"worst row {row}, violated by {viol:.2e}" if viol > 0 else "every row holds (not optimal)"))
         if res is not None:  # how far the solver went: the start's positions to the solution's (m, position RMSE)
             start = form.trajectories(guess.w0)
             sol.info["start_distance"] = {r: float(position_rmse(start[f"x_{r}"], getattr(sol, f"x_{r}"), r))
                                           for r in ("uav", "ugv")}
         return sol
+
+    def _row_names(self, layout: Layout) -> list[str]:
+        key = (layout.obstacles, layout.elastic)
+        if key not in self._names:
+            self._names[key] = self.formulation.row_names(layout)
+        return self._names[key]
 
     def _solution(self, task, w, lam_x, lam_g, status, iterations, solve_time, guess: Guess) -> Solution:
         f = self.formulation.trajectories(w)

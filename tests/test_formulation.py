@@ -205,3 +205,18 @@ def test_phases_warm_and_handed_over_solves(phases_cfg, phases_solved):
     assert free.success and free.cost["total"] <= sol.cost["total"] + 1e-6
     d = np.linalg.norm(free.x_uav[20, :3] - np.r_[free.x_ugv[20, :2], phases_cfg.nlp.handover_height])
     assert d > np.sqrt(phases_cfg.nlp.nu_max) + 1e-3  # they do not meet where they are not made to
+
+
+@pytest.mark.parametrize("mesh", ["per-node", "phases"])
+def test_a_failed_solve_says_why(cfg, mesh):
+    """A solve stopped early reports the row furthest from holding, by name, beside IPOPT's status."""
+    from jaxho.planner import HandoverPlanner
+
+    c = cfg.replace(nlp={"mesh": mesh, "cost_weighting": "time" if mesh == "phases" else "nodes"}, ipopt={"max_iter": 3})
+    sol = HandoverPlanner(c).solve(sample_tasks(1, 0, c)[0])
+    assert not sol.success and sol.status == "Maximum_Iterations_Exceeded"
+    assert sol.info["why"].startswith("Maximum_Iterations_Exceeded after 3 iterations; worst row stage ")
+    assert ("gap" in sol.info["why"] or "handover" in sol.info["why"] or "complementarity" in sol.info["why"])
+    assert "why: " in sol.summary()
+    names = HandoverPlanner(c).formulation.row_names(HandoverPlanner(c).layout)
+    assert len(names) == (680 if mesh == "phases" else 720) and len(set(names)) == len(names)

@@ -48,6 +48,15 @@ def differs_in_mesh(mine: Config, theirs: Config) -> bool:
     return any(k in a and k in b and a[k] != b[k] for k in MESH_KEYS)
 
 
+def worst_row(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray, names: list[str]) -> tuple[float, str]:
+    """The largest violation of ``lbg <= g <= ubg`` and the name of its row (``(0.0, "")`` if none)."""
+    g = np.asarray(g, dtype=np.float64).reshape(-1)
+    viol = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
+    viol[~np.isfinite(viol)] = np.inf  # a NaN row is the worst
+    i = int(np.argmax(viol))
+    return (float(viol[i]), names[i]) if viol[i] > 0 else (0.0, "")
+
+
 class Formulation:
     """One transcription of the handover mission into an NLP (subclasses: the meshes)."""
 
@@ -155,6 +164,26 @@ class Formulation:
                 lbw = np.concatenate([lbw, np.zeros(layout.n_obstacle_rows)])
                 ubw = np.concatenate([ubw, np.full(layout.n_obstacle_rows, np.inf)])
         return lbw, ubw
+
+    def stage_row_names(self, k: int) -> list[str]:
+        """What each of stage ``k``'s rows is, in order."""
+        raise NotImplementedError
+
+    def row_names(self, layout: Layout) -> list[str]:
+        """A name for every row of the NLP of ``layout`` (what a failed solve's worst row was, :func:`worst_row`)."""
+        from ..obstacles import ROBOTS
+        from ..states import STATE_NAMES, TASK_PARTS
+
+        N = self.N
+        names = [f"stage {k}: {n}" for k in range(N) for n in self.stage_row_names(k)]
+        if layout.equalities:
+            names += [f"{part} = task ({e})" for part, robot in TASK_PARTS for e in STATE_NAMES[robot]]
+        if layout.obstacles:
+            names += [f"node time t_{k + 1} - t_{k} - dt_{k}" for k in range(N)]
+            names += [f"obstacle {j} clear of the {robot.upper()} (segment {s // 2} of 2N, end {e})"
+                      for robot in ROBOTS for j in range(layout.obstacles) for e in range(2) for s in range(2 * N)]
+        assert len(names) == layout.n_g, (len(names), layout.n_g)
+        return names
 
     def row_bounds(self, lbg: np.ndarray, ubg: np.ndarray, handed_over: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The rows' bounds of one solve (the NLP's own, ``handed_over``: with no handover left)."""

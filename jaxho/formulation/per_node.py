@@ -30,6 +30,12 @@ class PerNode(Formulation):
         ubg[:, -1] = self.cfg.nlp.delta_c
         return ca.vec(g_stage), lbg.ravel(), ubg.ravel()
 
+    def stage_row_names(self, k):
+        from ..states import UAV_NAMES, UGV_NAMES
+
+        return ([f"UAV gap ({n})" for n in UAV_NAMES] + [f"UGV gap ({n})" for n in UGV_NAMES]
+                + ["progress kappa_k+1 = kappa_k - eps_k", "complementarity eps_k (d_k - nu_k) in [0, delta_c]"])
+
     def own_bounds(self, task, handed_over):
         """``kappa in [0, 1]`` with ``kappa_0 = 1`` (0 ``handed_over``: no handover is left, every ``eps`` is
         0 and each robot flies to its goal alone, in the same NLP) and ``kappa_N = 0``; ``eps in [0, 1]``,

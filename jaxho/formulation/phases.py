@@ -82,6 +82,13 @@ class Phases(Formulation):
                 ubg.append(self.cfg.nlp.nu_max)
         return ca.vertcat(*g), np.array(lbg), np.array(ubg)
 
+    def stage_row_names(self, k):
+        from ..states import UAV_NAMES, UGV_NAMES
+
+        return ([f"UAV gap ({n})" for n in UAV_NAMES] + [f"UGV gap ({n})" for n in UGV_NAMES]
+                + (["the step carried on, h_k+1 = h_k"] if k + 1 not in self.breaks else [])
+                + ([f"handover: the robots within sqrt(nu_max) at node {k}"] if k == self.N1 else []))
+
     def own_bounds(self, task, handed_over):
         nlp = self.cfg.nlp
         return {"h": np.full(self.N + 1, nlp.dt_min)}, {"h": np.full(self.N + 1, nlp.dt_max)}
