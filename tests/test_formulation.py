@@ -213,10 +213,11 @@ def test_a_failed_solve_says_why(cfg, mesh):
     from jaxho.planner import HandoverPlanner
 
     c = cfg.replace(nlp={"mesh": mesh, "cost_weighting": "time" if mesh == "phases" else "nodes"}, ipopt={"max_iter": 3})
-    sol = HandoverPlanner(c).solve(sample_tasks(1, 0, c)[0])
+    planner = HandoverPlanner(c)
+    sol = planner.solve(sample_tasks(1, 0, c)[0])
     assert not sol.success and sol.status == "Maximum_Iterations_Exceeded"
     assert sol.info["why"].startswith("Maximum_Iterations_Exceeded after 3 iterations; worst row stage ")
     assert ("gap" in sol.info["why"] or "handover" in sol.info["why"] or "complementarity" in sol.info["why"])
     assert "why: " in sol.summary()
-    names = HandoverPlanner(c).formulation.row_names(HandoverPlanner(c).layout)
+    names = planner.formulation.row_names(planner.layout)
     assert len(names) == (680 if mesh == "phases" else 720) and len(set(names)) == len(names)
