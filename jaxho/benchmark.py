@@ -194,7 +194,10 @@ def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any
     (``warm.dual_preset``). The first is the paper's comparison (Table 1)."""
     out = [("lstm, cold options (paper)", surrogate, "cold"), ("lstm", surrogate, "primal")]
     if nearest is not None:
-        out += [("nearest", nearest.primal_only(), "primal"), ("nearest + duals", nearest, "dual")]
+        from .retrieval import WithMultipliers
+
+        out += [("nearest", nearest.primal_only(), "primal"), ("nearest + duals", nearest, "dual"),
+                ("lstm + nearest's duals", WithMultipliers(surrogate, nearest), "dual")]
     if oracle:  # the exact cold optimum: under the cold options it bounds what any primal guess gets there
         out += [("oracle, cold options (paper)", "oracle", "cold"), ("oracle", "oracle", "primal"),
                 ("oracle + duals", "oracle+duals", "dual")]

@@ -125,6 +125,7 @@ class WithMultipliers:
         if duals.lam_x is None or duals.lam_g is None:
             raise ValueError("the dual source holds no multipliers (a primal_only() bank?)")
         self.primal, self.duals = primal, duals
+        self.cfg = getattr(primal, "cfg", None)  # the planner refuses a source of another formulation by it
         self.source = f"{getattr(primal, 'source', 'surrogate')}+duals"
 
     def predict(self, tasks) -> Prediction:
