@@ -8,7 +8,8 @@ the per-node terms; and how far a 5 cm move of the UGV's start (a random directi
 cold optimum (UAV and UGV position RMSE, and the handover node's change).
 
     python benchmarks/formulation_study.py --n 30                      # benchmarks/results/formulation/study.md
-    python benchmarks/formulation_study.py --n 100 --variants per-node phases-20 --name cold100
+    python benchmarks/formulation_study.py --n 100 --seed 2026 --variants per-node phases-20 --name table1
+    python benchmarks/formulation_study.py --n 100 --seed 2027 --ood --variants per-node phases-20 --name ood
 """
 
 from __future__ import annotations
@@ -92,14 +93,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2030, help="task stream (disjoint from data 0-2 and Table 1's 2026)")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--move", type=float, default=0.05, help="m: the UGV start's move of the sensitivity study")
+    ap.add_argument("--ood", action="store_true", help="out-of-distribution tasks (jaxho.sample_ood_tasks) of --seed")
     ap.add_argument("--name", default="study")
     args = ap.parse_args()
 
     import jaxho
-    from jaxho.tasks import SLICES, sample_tasks
+    from jaxho.tasks import SLICES, sample_ood_tasks, sample_tasks
 
     base = jaxho.load_config()
-    tasks = sample_tasks(args.n, args.seed, base)
+    tasks = (sample_ood_tasks if args.ood else sample_tasks)(args.n, args.seed, base)
     rng = np.random.default_rng([args.seed, 5])
     moved = tasks.copy()
     for t in moved:
@@ -118,10 +120,11 @@ def main() -> None:
                                      s["time_to_goal"], s["handover_time"], s["max_step_cm"], s["open_loop_cm"], s["flown_goal_cm"],
                                      s["flown_handover_cm"], s["cost"], s["cost_per_node"], s["shift_uav_cm"], s["shift_ugv_cm"],
                                      s["shift_node"]] for s in S])
-    md = (f"# Formulations' cold optima side by side\n\n{args.n} tasks of seed {args.seed}, cold start, one thread, "
+    kind = "out-of-distribution tasks" if args.ood else "tasks"
+    md = (f"# Formulations' cold optima side by side\n\n{args.n} {kind} of seed {args.seed}, cold start, one thread, "
           f"{machine()}; medians over the successful solves except iterations, time and costs (means). "
           f"Command: `python benchmarks/formulation_study.py --n {args.n} --seed {args.seed} --variants {' '.join(args.variants)} "
-          f"--name {args.name}` ({time.time() - t0:.0f} s).\n\n{table}\n\nVariants ([nlp] over configs/default.toml):\n\n"
+          f"--name {args.name}{' --ood' * args.ood}` ({time.time() - t0:.0f} s).\n\n{table}\n\nVariants ([nlp] over configs/default.toml):\n\n"
           + "\n".join(f"- `{v}`: {VARIANTS[v]}" for v in args.variants))
     write(f"formulation/{args.name}", md, {"summary": S, "runs": results, "seed": args.seed, "n": args.n})
 
