@@ -1,7 +1,7 @@
 """The study behind the warm-start presets (issue 6): every source under every preset.
 
     python benchmarks/warm_options.py [--n 30] [--seed 4242] [--data ../data/expert] [--model PATH]
-                                      [--sources lstm,nearest,oracle] [--name warm_options]
+                                      [--sources lstm,nearest,oracle] [--config FILE] [--name warm_options]
 
 Each task is solved cold with the default options, then warm from the surrogate, from the nearest
 stored mission (primal only, and with its multipliers) and from the oracle (the cold solution
@@ -32,13 +32,14 @@ def main() -> None:
     ap.add_argument("--data", default=str(ROOT / "data" / "expert"))
     ap.add_argument("--model", default=None)
     ap.add_argument("--sources", default="lstm,nearest,oracle", help="which starts (nearest needs --data)")
+    ap.add_argument("--config", default=None, help="a config file over configs/default.toml (e.g. configs/two-phase.toml)")
     ap.add_argument("--name", default="warm_options")
     args = ap.parse_args()
     wanted = set(args.sources.split(","))
     unknown = wanted - {"lstm", "nearest", "oracle"}
     if unknown:
         raise SystemExit(f"unknown sources {sorted(unknown)}")
-    cfg = jaxho.load_config().replace(warm={"fallback_cold": False})
+    cfg = jaxho.load_config(args.config).replace(warm={"fallback_cold": False})
     presets = dict(cfg.warm.presets)
     primal = [p for p, o in presets.items() if "warm_start_init_point" not in dict(o)]
     dual = ["cold"] + [p for p, o in presets.items() if "warm_start_init_point" in dict(o)]
@@ -81,6 +82,7 @@ def main() -> None:
                       f"{100 * rec['median_cost_change']:+.2f} %", f"{100 * rec['same_handover']:.0f} %"])
     md = [f"# Warm-start presets: every source under every preset\n\n{args.n} tasks (seed {args.seed}, not the "
           f"benchmark's), one thread, no cold fallback; surrogate {sur.meta.get('dataset_fingerprint', '')}; "
+          f"[nlp] mesh {cfg.nlp.mesh!r}; "
           f"{machine()}. Presets as in configs/default.toml [warm.presets]: "
           + "; ".join(f"`{p}` = {dict(o) or 'the cold options'}" for p, o in presets.items()) + ".\n",
           markdown_table(["start", "preset", "success", "iterations (solved)", "mean time [s]", "speedup vs cold",
