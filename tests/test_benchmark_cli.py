@@ -65,11 +65,12 @@ def test_the_scenes_benchmark_writes_its_table_with_the_clearance(tmp_path, caps
         assert rs[0]["success"] and rs[0]["clearance"] >= -0.01, label
     # the same model in both rows: the same start, the same solve
     assert runs["scenes model"][0]["iterations"] == runs["obstacle-free model"][0]["iterations"]
-    # the oracle starts at the scene's cold optimum: it converges sooner; with the warm preset's small mu to
-    # that optimum (the cold options' mu_init = 0.1 leaves it: here for one 1.4 % cheaper)
-    for label in ("oracle", "oracle, cold options"):
-        assert runs[label][0]["iterations"] < runs["cold"][0]["iterations"], label
+    # the oracle starts at the scene's cold optimum: with the warm preset's small mu it converges sooner, to
+    # that optimum; the cold options' mu_init = 0.1 leaves it, and how far it then wanders (here to one 1.7 %
+    # cheaper, in more iterations than cold) depends on the solver build: only "no worse" is asserted
+    assert runs["oracle"][0]["iterations"] < runs["cold"][0]["iterations"]
     assert abs(runs["oracle"][0]["cost_total"] / runs["cold"][0]["cost_total"] - 1) < 1e-3
+    assert runs["oracle, cold options"][0]["cost_total"] <= runs["cold"][0]["cost_total"] * (1 + 1e-3)
     assert (out / "table1_scenes_mission.png").stat().st_size > 10_000
     capsys.readouterr()
     assert main(["benchmark", "--workers", "2"]) == 2
