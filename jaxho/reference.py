@@ -2,8 +2,9 @@
 
 docs/formulation.md §1 (the models) and §2 (the NLP) written out by hand, stage by stage, without
 jaxho's JAX code or its index tables (the literals here are on purpose: a shared table would let one
-mistake pass both). The tests check jaxho's dynamics, NLP and optima against it, and
-``benchmarks/cold_start.py`` compares IPOPT's time per iteration on the translated NLP with this one.
+mistake pass both). The tests check jaxho's dynamics, NLP (its equality-boundary, handed-over and scene
+variants too: the obstacle rows of §2.1 are written out here apart from ``jaxho/obstacles.py``) and optima
+against it, and ``benchmarks/cold_start.py`` compares IPOPT's time per iteration on the translated NLP with this one.
 """
 
 from __future__ import annotations
@@ -86,16 +87,27 @@ def cost_np(x_uav, kappa, dt, cfg):
 
 class HandwrittenNLP:
     """docs/formulation.md §2 typed out directly in CasADi SX, stage by stage, same variable order, with
-    ``cfg.nlp.substeps`` midpoint sub-steps per interval."""
+    ``cfg.nlp.substeps`` midpoint sub-steps per interval.
 
-    def __init__(self, cfg):
+    ``cfg.nlp.boundary = "equalities"``: the 32 rows ``x - p`` after the stages, start and goal left free
+    in the bounds. ``obstacles = m > 0``: the scene NLP of §2.1 (``p`` = task and ``m`` rows ``[x, y, r, vx,
+    vy]``): the node times after the stages, their ``N`` rows, then :func:`obstacle_rows` (with a slack each
+    after the times, weighted in the cost, where ``cfg.obstacles.slack_weight > 0``). :meth:`bounds` with
+    ``handed_over``: ``kappa_0 = 0`` (§10)."""
+
+    def __init__(self, cfg, obstacles=0):
         self.cfg = cfg
         n, ua, ug = cfg.nlp, cfg.uav, cfg.ugv
         N = self.N = n.horizon
+        m = self.m = obstacles
+        eq = n.boundary == "equalities"
+        elastic = m > 0 and cfg.obstacles.slack_weight > 0
         Pa, Pg = params(cfg)
         s = n.substeps
-        w = ca.SX.sym("w", 26 * N + 17)
-        self.w = w
+        n_rows = m * 2 * 2 * 2 * N
+        w = ca.SX.sym("w", 26 * N + 17 + ((N + 1) + (n_rows if elastic else 0) if m else 0))
+        p = ca.SX.sym("p", 32 + 5 * m)
+        self.w, self.p = w, p
         pos = 0
         X, XG, KA, U, UG, EPS, NU, DT = [], [], [], [], [], [], [], []
         for k in range(N + 1):
@@ -112,12 +124,27 @@ class HandwrittenNLP:
             g.append(EPS[k] * (d - NU[k]))
             lbg += [0.0] * 17 + [0.0]
             ubg += [0.0] * 17 + [n.delta_c]
+        if eq:  # task order: x_ugv(0), x_uav(0), x_ugv(N), x_uav(N)
+            g += [XG[0] - p[0:4], X[0] - p[4:16], XG[N] - p[16:20], X[N] - p[20:32]]
+            lbg += [0.0] * 32; ubg += [0.0] * 32
         Q = ca.diag(ca.DM(n.state_weight))
         J = n.w_time * ca.sum1(ca.vertcat(*DT)) + n.w_kappa * ca.sum1(ca.vertcat(*KA))
         J += n.w_state * sum(ca.mtimes([X[k].T, Q, X[k]]) for k in range(N + 1))
+        if m:
+            T = [w[pos + k] for k in range(N + 1)]; pos += N + 1
+            for k in range(N):
+                g.append(T[k + 1] - T[k] - DT[k]); lbg.append(0.0); ubg.append(0.0)
+            obs = [[p[32 + 5 * j + i] for i in range(5)] for j in range(m)]
+            rows = obstacle_rows(X, XG, T, DT, obs, cfg)
+            if elastic:
+                S = [w[pos + i] for i in range(n_rows)]; pos += n_rows
+                rows = [r + sl for r, sl in zip(rows, S)]
+                J += cfg.obstacles.slack_weight * sum(S)
+            g += rows; lbg += [0.0] * n_rows; ubg += [np.inf] * n_rows
+        assert pos == w.numel()
         self.f, self.g = J, ca.vertcat(*g)
         self.lbg, self.ubg = np.array(lbg), np.array(ubg)
-        self.fun = ca.Function("ref", [w], [self.f, self.g])
+        self.function = ca.Function("ref", [w, p], [self.f, self.g])
 
         lo, hi = [], []
         for k in range(N + 1):
@@ -126,19 +153,58 @@ class HandwrittenNLP:
             if k < N:
                 lo += [ua.thrust_min] * 4 + [ug.force_min, ug.zeta_min, 0.0, 0.0, n.dt_min]
                 hi += [ua.thrust_max] * 4 + [ug.force_max, ug.zeta_max, 1.0, n.nu_max, n.dt_max]
+        if m:  # t_0 = 0; every later node time within the longest mission, N dt_max
+            lo += [0.0] * (N + 1); hi += [0.0] + [N * n.dt_max] * N
+            if elastic:
+                lo += [0.0] * n_rows; hi += [np.inf] * n_rows
         self.lbw0, self.ubw0 = np.array(lo), np.array(hi)
+        self.eq = eq
 
-    def bounds(self, task):
+    def fun(self, w, p=None):
+        """``[f, g]`` at ``w`` (and the parameter ``p``: the task, then the obstacle rows; zeros if not given)."""
+        return self.function(w, np.zeros(self.p.numel()) if p is None else p)
+
+    def bounds(self, task, handed_over=False):
         lo, hi = self.lbw0.copy(), self.ubw0.copy()
         N = self.N
         last = 26 * N
         for arr in (lo, hi):
-            arr[0:12] = task[4:16]; arr[12:16] = task[0:4]; arr[16] = 1.0
-            arr[last:last + 12] = task[20:32]; arr[last + 12:last + 16] = task[16:20]; arr[last + 16] = 0.0
+            if not self.eq:
+                arr[0:12] = task[4:16]; arr[12:16] = task[0:4]
+                arr[last:last + 12] = task[20:32]; arr[last + 12:last + 16] = task[16:20]
+            arr[16] = 0.0 if handed_over else 1.0; arr[last + 16] = 0.0
         return lo, hi
 
     def solver(self, opts):
-        return ca.nlpsol("ref", "ipopt", {"x": self.w, "f": self.f, "g": self.g}, opts)
+        return ca.nlpsol("ref", "ipopt", {"x": self.w, "p": self.p, "f": self.f, "g": self.g}, opts)
+
+
+def obstacle_rows(X, XG, T, DT, obs, cfg):
+    """docs/formulation.md §2.1's obstacle rows, sample by sample: ``X[k]``, ``XG[k]`` node states (numpy rows
+    or SX vectors), ``T`` the node times, ``DT`` the steps, ``obs[j]`` = ``[x, y, r, vx, vy]``. Each step's path
+    is the quadratic through ``p_k`` with velocity ``v_k`` that ends at ``p_k+1``, taken at ``0`` and ``dt / 2``;
+    each segment ``a -> b`` between consecutive samples, in the obstacle's frame (``q = p - c(t)``), gives
+    ``|q_a|^2 - R^2 - |q_b - q_a|^2 / 4`` and ``|q_b|^2 - R^2 - |q_b - q_a|^2 / 4`` with ``R = r + robot
+    radius + margin``. A flat list in jaxho's order: robot (UAV, UGV), obstacle, the segments' first ends
+    then their second ends, segment."""
+    N, o = len(DT), cfg.obstacles
+    out = []
+    for x, ix, iv, rho in ((X, 0, 6, o.uav_radius), (XG, 0, 2, o.ugv_radius)):
+        pts = []  # (x, y, t): node k, its half-time point, ..., node N
+        for k in range(N):
+            h = DT[k]
+            for s in (0, 0.5):
+                px = x[k][ix] + s * h * x[k][iv] + (s * h) ** 2 * (x[k + 1][ix] - x[k][ix] - h * x[k][iv]) / h ** 2
+                py = x[k][ix + 1] + s * h * x[k][iv + 1] + (s * h) ** 2 * (x[k + 1][ix + 1] - x[k][ix + 1] - h * x[k][iv + 1]) / h ** 2
+                pts.append((px, py, T[k] + s * h))
+        pts.append((x[N][ix], x[N][ix + 1], T[N]))
+        for ox, oy, r, vx, vy in obs:
+            R2 = (r + rho + o.margin) ** 2
+            q = [(px - (ox + t * vx), py - (oy + t * vy)) for px, py, t in pts]
+            L2 = [(q[i + 1][0] - q[i][0]) ** 2 + (q[i + 1][1] - q[i][1]) ** 2 for i in range(2 * N)]
+            out += [q[i][0] ** 2 + q[i][1] ** 2 - R2 - L2[i] / 4 for i in range(2 * N)]
+            out += [q[i + 1][0] ** 2 + q[i + 1][1] ** 2 - R2 - L2[i] / 4 for i in range(2 * N)]
+    return out
 
 
 def hover_thrust(cfg):
