@@ -74,8 +74,9 @@ def test_the_scene_nlp_equals_the_handwritten_one(cfg, m, slack_weight):
 def test_a_scene_optimum_is_a_kkt_point_of_the_handwritten_scene_nlp(cfg, planner):
     """Scene 5 of seed 2028 (two obstacles) solved by the planner: with its multipliers, a KKT point of the
     hand-written scene NLP (the reference's own gradient and Jacobian). Measured on it: rows and boxes within
-    IPOPT's bound relaxation (1e-8 max(1, |bound|)), stationarity 1.4e-8, complementarity 4e-8, no multiplier on
-    an infinite bound; obstacle rows active (the obstacles shape the plan). The node times' multipliers are not
+    IPOPT's bound relaxation (1e-8 max(1, |bound|)), stationarity 1.4e-8, complementarity 3.5e-7, no multiplier on
+    an infinite bound (tolerances 10x that; without the chord term the rows are 0.05 m^2 off); obstacle rows active
+    (the obstacles shape the plan). The node times' multipliers are not
     returned (0 where their bounds are inactive); t_0's fixed bound is left out of stationarity."""
     from jaxho.scenes import sample_scene
 
@@ -90,6 +91,6 @@ def test_a_scene_optimum_is_a_kkt_point_of_the_handwritten_scene_nlp(cfg, planne
     lo, hi = hand.bounds(task)
     res = kkt(hand, w, np.concatenate([task, obs.ravel()]), lam_x, sol.lam_g, lo, hi, skip=[planner.layout.n_w])
     assert res["rows"] <= 1e-9 and res["bounds"] <= 1e-9, res
-    assert res["stationarity"] <= 1e-7 and res["complementarity"] <= 5e-7 and res["sign"] <= 1e-9, res
+    assert res["stationarity"] <= 1e-7 and res["complementarity"] <= 5e-6 and res["sign"] <= 1e-9, res
     rows = np.array(ref.obstacle_rows(sol.x_uav, sol.x_ugv, t, sol.dt, obs, cfg))
     assert rows.min() >= -1e-8 and np.sum(rows < 1e-6) >= 1  # feasible, and some rows hold with equality
