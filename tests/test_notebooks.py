@@ -23,8 +23,10 @@ import nbformat
 from nbclient import NotebookClient
 nb = nbformat.read(sys.argv[1], as_version=4)
 NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": sys.argv[2]}}).execute()
-print(json.dumps([o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-                  if o.get("output_type") == "error"]))
+outs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+print(json.dumps([o.get("text", "") if o.get("output_type") == "stream" else
+                  o.get("data", {}).get("text/markdown", "") + o.get("data", {}).get("text/plain", "") for o in outs]))
+print(json.dumps([o for o in outs if o.get("output_type") == "error"]))
 """
 
 
@@ -37,7 +39,8 @@ def _execute(name: str, workdir: Path) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="session")
 def executed(request, tmp_path_factory):
     """The notebooks this session selected, executed two at a time: ``{name: CompletedProcess}``."""
-    wanted = [n for n in NAMES if any(item.nodeid.endswith(f"test_notebook_runs[{n}]") for item in request.session.items)]
+    wanted = [n for n in NAMES if any(item.nodeid.endswith((f"test_notebook_runs[{n}]", f"test_notebook_shows_its_results[{n}]"))
+                                      for item in request.session.items)]
     root = tmp_path_factory.mktemp("notebooks")
     with ThreadPoolExecutor(2) as pool:
         futs = {n: pool.submit(_execute, n, root / n) for n in wanted}
@@ -53,3 +56,29 @@ def test_notebook_runs(name, executed):
     assert run.returncode == 0, f"{name}.ipynb failed:\n{run.stderr[-4000:]}"
     errors = json.loads(run.stdout.strip().splitlines()[-1])
     assert not errors, errors
+
+
+#: what each notebook must print (regular expression: least number of matches): its results, and where it shows
+#: a refusal (the scenes notebook catches ObstacleError itself), each of the refusals
+SHOWS = {
+    "quickstart": {r"Solve_Succeeded": 1, r"worst UAV defect \d": 1, r"handover at k = \d+": 1},
+    "surrogate": {r"task 0: cold \d+ it .* warm \d+ it": 1, r"task 1: cold \d+ it .* warm \d+ it": 1},
+    "benchmark": {r"\| average iterations \| \d": 1, r"speedup \(ratio of mean times": 1},
+    "scenes": {r"refused: obstacles\[0\]\.radius is -0\.2: it must be > 0": 1, r"refused: obstacles\[0\]\.x is nan": 1,
+               r"refused: obstacles\[0\] \(x, y, radius\) holds the UAV's start": 1, r"refused: ": 3,
+               r"obstacle-free: Solve_Succeeded": 1, r"speedup of the scenes model: \d": 1},
+    "closed_loop": {r"handover error \d\.\d+ m at": 1, r"warm median \d": 1},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_shows_its_results(name, executed):
+    """Not only no error: each notebook prints what it is there to show (issue 37)."""
+    import re
+
+    run = executed[name]
+    assert run.returncode == 0, f"{name}.ipynb failed:\n{run.stderr[-4000:]}"
+    text = "\n".join(json.loads(run.stdout.strip().splitlines()[-2]))
+    for pattern, least in SHOWS[name].items():
+        assert len(re.findall(pattern, text)) >= least, (name, pattern, text[-3000:])
