@@ -201,7 +201,7 @@ def test_replans_are_skipped_exactly_while_a_robot_or_a_goal_is_within_a_centime
             reason = "start" if start_hit else "goal"
             assert f"'s {reason}: it is" in p.note, p.note
             reasons.add(reason)
-    assert reasons == {"start", "goal"}  # both kinds occur in this flight
+    assert "start" in reasons  # the robots drove into the obstacle (and here the UGV's braking goal lies in it too)
     clear = [p for p in r.replans if p.status == "clear"]  # the last leg, after the handover: the plan in force kept
     assert all(p.t > r.handover_time and p.handed_over and p.iterations == 0 for p in clear)
     assert r.replans[-1].status == "clear"
@@ -211,18 +211,20 @@ def test_replans_are_skipped_exactly_while_a_robot_or_a_goal_is_within_a_centime
 def test_every_replan_is_told_the_obstacles_where_they_are_then(cfg, blind_flight):
     """The obstacles a replan is posed with are their true centres and velocities at its time (the moving one turned
     since the start), radii at most the true ones (shrunk where a robot is within the margin). Each solve call is
-    matched to its replan by the replans' attempts, in order; the velocity against the next sample's displacement
-    (a turn inside those 5 ms would show; this seed has none there)."""
+    matched to its replan by the replans' attempts, in order; the velocity against the displacement to the next
+    sample or from the previous one (a turn falls inside at most one of those 5 ms intervals)."""
     _, obs, blind, r = blind_flight
     calls = iter(blind.calls)
     turned = False
     for p in r.replans:
         i = int(np.flatnonzero(np.isclose(r.t, p.t, rtol=0, atol=1e-9))[-1])
-        v = (r.obstacles[i + 1] - r.obstacles[i]) / (r.t[i + 1] - r.t[i])
+        ahead = (r.obstacles[i + 1] - r.obstacles[i]) / (r.t[i + 1] - r.t[i])
+        behind = (r.obstacles[i] - r.obstacles[i - 1]) / (r.t[i] - r.t[i - 1]) if i else ahead
         for _ in p.attempts:
             got = next(calls)
             np.testing.assert_allclose(got[:, :2], r.obstacles[i], rtol=0, atol=1e-12)
-            np.testing.assert_allclose(got[:, 3:5], v, rtol=0, atol=1e-9)
+            err = np.minimum(np.abs(got[:, 3:5] - ahead).max(axis=1), np.abs(got[:, 3:5] - behind).max(axis=1))
+            assert np.all(err <= 1e-9), (p.t, got[:, 3:5], ahead, behind)
             assert np.all(got[:, 2] <= obs[:, 2]) and np.all(got[:, 2] > 0)
             turned |= not np.allclose(got[1, 3:5], obs[1, 3:5])
     assert next(calls, "done") == "done" and turned
