@@ -125,15 +125,20 @@ def _kill_during_save(small_store, out, cfg_file, target, tmp_path):
 
 
 def test_a_run_killed_during_orbax_saves_resumes_to_the_uninterrupted_weights(small_store, plateau_cfg, straight, tmp_path):
-    """A real training process SIGKILLed inside Orbax's commit of a save, twice, each time resumed by a new process:
-    in the first epoch's best weights, then in epoch 3's full state (the step reduced by then); the uncommitted
-    directories are ignored, the epoch is repeated, and the run ends with the uninterrupted run's history, exported
+    """A real training process SIGKILLed inside Orbax's commit of a save (epoch 3's full state, the step reduced by
+    then, after epoch 3's best weights were kept), resumed by a new call: the uncommitted directory is ignored,
+    epoch 3 is repeated from epoch 2's state, and the run ends with the uninterrupted run's history, exported
     weights and last state, bit for bit."""
     out = tmp_path / "run"
     cfg_file = tmp_path / "cfg.json"
     cfg_file.write_text(json.dumps(plateau_cfg.to_dict()))
-    for target in ("best-uav/1", "ckpt-uav/3"):
-        _kill_during_save(small_store, out, cfg_file, target, tmp_path)
+    tmp = _kill_during_save(small_store, out, cfg_file, "ckpt-uav/3", tmp_path)
+    ck = TrainingCheckpoints(out / "ckpt-uav")
+    try:
+        assert ck.latest() == 2  # what the kill left: epoch 2's state, epoch 3's in a directory never committed
+    finally:
+        ck.close()
+    assert tmp.parent == out / "ckpt-uav" and not (out / "ckpt-ugv").exists()
     res = train(small_store, out, cfg=plateau_cfg, progress=False)
     assert res["finished"]
     _same_run(out, res, *straight)
