@@ -156,9 +156,8 @@ def test_damaged_training_checkpoints_are_refused_by_name(small_store, plateau_c
     with pytest.raises(CheckpointError, match=r"ckpt-uav/1 is not a jaxho training checkpoint"):
         train(small_store, out, cfg=plateau_cfg, progress=False, robots=["uav"])
     meta.write_text(json.dumps(kept))
-    for f in (out / "ckpt-uav" / "1" / "state").rglob("*"):
-        if f.is_file() and "ocdbt" in str(f.relative_to(out)):
-            f.unlink()
+    for f in [f for f in (out / "ckpt-uav" / "1" / "state").rglob("*") if f.is_file()]:  # the arrays and their index
+        f.unlink()
     with pytest.raises(CheckpointError, match=r"cannot restore training checkpoint .*ckpt-uav/1"):
         train(small_store, out, cfg=plateau_cfg, progress=False, robots=["uav"])
 
@@ -185,10 +184,9 @@ def test_damaged_or_foreign_model_directories_are_refused_by_name(tiny_cfg, tmp_
     with pytest.raises(CheckpointError, match=r"normalisation statistics have shapes \(3,\)"):
         Surrogate.load(variant("short", lambda m: {**m, "norm_tau": {"mean": [0.0] * 3, "std": [1.0] * 3}}))
 
-    def wipe(w):
-        for f in w.rglob("*"):
-            if f.is_file() and "ocdbt" in str(f.relative_to(w)):
-                f.unlink()
+    def wipe(w):  # the directory is there, its arrays and their index are not
+        for f in [f for f in w.rglob("*") if f.is_file()]:
+            f.unlink()
 
     with pytest.raises(CheckpointError, match=r"cannot read the weights in .*unreadable/weights"):
         Surrogate.load(variant("unreadable", weights=wipe))
