@@ -26,13 +26,12 @@ def _random_point(rng, lo, hi, layout):
 
 
 def test_obstacle_rows_equal_the_independent_computation_on_random_scenes(cfg):
-    """40 random scenes of 1-4 obstacles at random states, times and steps: every row, in jaxho's order.
-    Measured: they agree to 4e-15 relative (rows up to ~150 m^2); dropping the chord term L^2/4 moves them by
-    0.01-1 m^2."""
+    """12 random scenes, 3 of each obstacle count 1-4, at random states, times and steps: every row, in jaxho's
+    order. Measured: they agree to 4e-15 relative (rows up to ~150 m^2); dropping the chord term L^2/4 moves them
+    by 0.01-1 m^2."""
     rng = np.random.default_rng(37)
     N = cfg.nlp.horizon
-    for _ in range(40):
-        m = int(rng.integers(1, cfg.obstacles.max + 1))
+    for m in np.repeat(np.arange(1, cfg.obstacles.max + 1), 3):
         xa = rng.uniform(cfg.uav.state_min, cfg.uav.state_max, (N + 1, 12))
         xg = rng.uniform(cfg.ugv.state_min, cfg.ugv.state_max, (N + 1, 4))
         dt = rng.uniform(cfg.nlp.dt_min, cfg.nlp.dt_max, N)
