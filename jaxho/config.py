@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import numbers
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -453,41 +454,68 @@ def _build(cls, raw: Mapping[str, Any], section: str):
     if missing:
         raise ConfigError(f"config [{section}]: missing key(s) {sorted(missing)}")
     vals = {}
-    for name, f in names.items():
-        v = raw[name]
-        kinds = _SCALARS.get(f.type)
-        if kinds is not None and (not isinstance(v, kinds) or (f.type != "bool" and isinstance(v, bool))):
-            raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
-        if cls is WarmConfig and name == "presets":
-            vals[name] = _presets(v)
-            continue
-        if cls is WarmConfig and name == "race":
-            if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
-                raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
-            vals[name] = tuple(tuple(str(a) for a in axes) for axes in v)
-            continue
-        if cls is ClosedLoopConfig and name == "termination":
-            items = v.items() if isinstance(v, Mapping) else v
-            if not isinstance(items, (Iterable,)) or not all(isinstance(i, (list, tuple)) and len(i) == 2 for i in items):
-                raise ConfigError(f"config [{section}]: termination = {v!r} must be a table of IPOPT options")
-            vals[name] = tuple(sorted((str(k), val) for k, val in items))
-            continue
-        if cls is InferenceConfig and name == "reflections":
-            vals[name] = per_robot_reflections(v, f"config [{section}]")
-            continue
-        if cls is InferenceConfig and name == "fuse":
-            vals[name] = per_robot_weights(v, f"config [{section}] fuse")
-            continue
-        if isinstance(v, (list, tuple)):
-            v = _tuple(v)
-        elif f.type == "float":
-            v = float(v)
-        elif f.type == "int":
-            v = int(v)
-        elif f.type == "bool":
-            v = bool(v)
-        vals[name] = v
-    return cls(**vals)
+    name = None
+    try:
+        for name, f in names.items():
+            v = raw[name]
+            kinds = _SCALARS.get(f.type)
+            if kinds is not None and (not isinstance(v, kinds) or (f.type != "bool" and isinstance(v, bool))):
+                raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
+            _check_numbers(section, name, f.type, v)
+            if cls is WarmConfig and name == "presets":
+                vals[name] = _presets(v)
+                continue
+            if cls is WarmConfig and name == "race":
+                if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
+                    raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
+                vals[name] = tuple(tuple(str(a) for a in axes) for axes in v)
+                continue
+            if cls is ClosedLoopConfig and name == "termination":
+                items = v.items() if isinstance(v, Mapping) else v
+                if not isinstance(items, (Iterable,)) or not all(isinstance(i, (list, tuple)) and len(i) == 2 for i in items):
+                    raise ConfigError(f"config [{section}]: termination = {v!r} must be a table of IPOPT options")
+                vals[name] = tuple(sorted((str(k), val) for k, val in items))
+                continue
+            if cls is InferenceConfig and name == "reflections":
+                vals[name] = per_robot_reflections(v, f"config [{section}]")
+                continue
+            if cls is InferenceConfig and name == "fuse":
+                vals[name] = per_robot_weights(v, f"config [{section}] fuse")
+                continue
+            if isinstance(v, (list, tuple)):
+                v = _tuple(v)
+            elif f.type == "float":
+                v = float(v)
+            elif f.type == "int":
+                v = int(v)
+            elif f.type == "bool":
+                v = bool(v)
+            vals[name] = v
+    except (TypeError, ValueError, ArithmeticError, AttributeError) as e:  # a value of another kind than the key's
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"config [{section}]: {name} = {raw.get(name)!r} is not a value of its kind ({e})") from None
+    try:
+        return cls(**vals)
+    except (TypeError, ValueError, ArithmeticError) as e:  # a section's own check tripped over a value of another kind
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"config [{section}]: its values do not fit together ({e})") from None
+
+
+def _check_numbers(section: str, name: str, kind: str, v) -> None:
+    """A float is finite; a ``tuple[float, ...]`` key is a list of finite numbers (of the fixed length, if the type
+    has one). Else a :class:`ConfigError` naming the key."""
+    def bad(x) -> bool:
+        return isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(x)
+
+    if kind == "float" and not math.isfinite(v):
+        raise ConfigError(f"config [{section}]: {name} = {v!r} must be a finite number")
+    if kind.startswith("tuple[float"):
+        n = None if kind.endswith("...]") else kind.count("float")
+        if not isinstance(v, (list, tuple)) or (n is not None and len(v) != n) or any(bad(x) for x in v):
+            size = f"{n} " if n is not None else ""
+            raise ConfigError(f"config [{section}]: {name} = {v!r} must be a list of {size}finite numbers")
 
 
 #: the Python types a TOML value of a scalar field may have (an int is a float too)

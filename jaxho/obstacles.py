@@ -28,7 +28,7 @@ import numpy as np
 from .config import Config
 from .errors import JaxhoError
 from .states import COLUMNS
-from .tasks import SLICES
+from .tasks import SLICES, as_numbers
 
 Array = jax.Array
 #: the columns of an obstacle row
@@ -55,7 +55,7 @@ def validate_obstacles(obstacles, task: np.ndarray, cfg: Config) -> np.ndarray:
     violated there); a standing obstacle (``vx = vy = 0``) is also refused where it holds a robot's goal.
     A moving one may cross a goal: the robot then waits for it to pass.
     """
-    arr = np.asarray(obstacles, dtype=np.float64) if not isinstance(obstacles, np.ndarray) else obstacles.astype(np.float64)
+    arr = as_numbers(obstacles, "obstacles", ObstacleError)
     if arr.ndim == 1 and arr.size == WIDTH:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != WIDTH:

@@ -104,9 +104,31 @@ def task_box(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def as_numbers(x, what: str, error: type[Exception] = TaskError) -> np.ndarray:
+    """``x`` as a float64 array; ``error`` naming ``what`` and the first entry that is no real number (a string,
+    ``None``, a boolean, a complex number, a nested table), or the ragged nesting. Finiteness is the caller's."""
+    if isinstance(x, (str, bytes, dict)) or x is None:
+        raise error(f"{what} must be an array of numbers, got {type(x).__name__} {str(x)[:40]!r}")
+    try:
+        arr = np.asarray(x)
+    except (ValueError, TypeError) as e:  # ragged nesting
+        raise error(f"{what} is not a regular array of numbers ({str(e).splitlines()[0][:120]})") from None
+    if arr.dtype.kind in "iuf":
+        return arr.astype(np.float64)
+    flat = arr.reshape(-1)
+    for i, v in enumerate(flat):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            where = f"entry {np.unravel_index(i, arr.shape) if arr.ndim > 1 else i}" if arr.ndim else "its value"
+            raise error(f"{what}: {where} is {v!r} ({type(v).__name__}), not a real number")
+    try:
+        return arr.astype(np.float64)
+    except OverflowError:  # an integer too large for a float
+        raise error(f"{what} holds an integer too large for a float") from None
+
+
 def validate_task(task, cfg: Config) -> np.ndarray:
     """A checked float64 ``(32,)`` copy of ``task``; a :class:`~jaxho.errors.TaskError` (a ``ValueError``) names any bad entry."""
-    arr = np.asarray(task, dtype=np.float64)
+    arr = as_numbers(task, "a task")
     if arr.shape != (TASK_DIM,):
         raise TaskError(
             f"a task has shape ({TASK_DIM},) = {_LAYOUT}, got {arr.shape}"
@@ -127,7 +149,7 @@ def validate_task(task, cfg: Config) -> np.ndarray:
 
 def validate_tasks(tasks, cfg: Config) -> np.ndarray:
     """Checked ``(n, 32)`` tasks; the error names the task and the entry."""
-    arr = np.asarray(tasks, dtype=np.float64)
+    arr = as_numbers(tasks, "tasks")
     if arr.ndim != 2 or arr.shape[1] != TASK_DIM:
         raise TaskError(f"tasks have shape (n, {TASK_DIM}), got {arr.shape}")
     lo, hi = task_box(cfg)
