@@ -9,6 +9,7 @@ The group's attributes also record the config, its fingerprint, the seed and the
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -110,6 +111,8 @@ class Store:
             if cfg is None or seed is None:
                 raise ValueError("creating a store needs cfg and seed")
             if path.exists() and any(path.iterdir()):
+                if (path / "zarr.json").is_file():  # made by another process a moment ago
+                    return cls.open(path, cfg, seed)
                 raise StoreError(f"{path} exists and is not an expert store; use a new --out")
             # built in a temporary directory and renamed into place: a store is complete or absent
             tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
@@ -128,14 +131,13 @@ class Store:
                 "format": FORMAT, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(identity(scenes)),
                 **({"scenes": True} if scenes else {}),
                 "seed": int(seed), "statuses": list(STATUSES), "cost_terms": ["time", "kappa", "state"],
-                "committed": 0, "successes": 0,
+                "committed": 0, "successes": 0, "every_chunk_written": True,  # see Store.commit
                 **({"extra_fields": {k: [list(shape), dtype] for k, (shape, dtype) in extra.items()}} if extra else {}),
                 **dict(attrs or {}),
             })
-            if path.exists():
-                path.rmdir()
             path.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, path)
+            if not _place(tmp, path):  # another creator's store won the race: opened and checked as any other
+                return cls.open(path, cfg, seed)
             return cls(path, zarr.open_group(str(path), mode="r+"), cfg, int(seed))
         try:
             group = zarr.open_group(str(path), mode="r+")
@@ -178,8 +180,7 @@ class Store:
 
     def _check(self) -> None:
         expected = self.spec
-        names = set(self.group.array_keys())
-        missing = set(expected) - names
+        missing = {n for n in expected if not (self.path / n / "zarr.json").is_file()}  # not listed: writer.lock is no array
         if missing:
             raise StoreError(f"expert store {self.path} lacks arrays {sorted(missing)}")
         for name, (shape, _) in expected.items():
@@ -188,6 +189,11 @@ class Store:
                                  f"expected (attempts,) + {shape}")
         if self.committed > min(self.group[n].shape[0] for n in expected):
             raise StoreError(f"{self.path}: committed count {self.committed} exceeds the arrays' length")
+        from .damage import missing_chunk
+
+        gone = missing_chunk(self)
+        if gone:
+            raise StoreError(f"{self.path}: {gone}; the store is damaged (restore it from a copy, or generate a new one)")
 
     # ------------------------------------------------------------------ state
     @property
@@ -216,17 +222,34 @@ class Store:
             for name, (shape, _) in spec.items():
                 if self.group[name].shape[0] < new_cap:
                     self.group[name].resize((new_cap,) + shape)
-        for name, (shape, dtype) in spec.items():
-            block = np.stack([np.asarray(r[name], dtype=dtype).reshape(shape) for r in records])
-            self.group[name][start:stop] = block
+        zarr = _zarr()
+        with zarr.config.set({"array.write_empty_chunks": True}):  # a chunk of zeros too: a missing one is damage
+            for name, (shape, dtype) in spec.items():
+                block = np.stack([np.asarray(r[name], dtype=dtype).reshape(shape) for r in records])
+                self.group[name][start:stop] = block
         n_ok = sum(bool(r["success"]) for r in records)
         # the commit point: after it, the block is data. One write of the group's metadata for both counters
         # (``attrs.update`` would write it once per key, and a kill between the two left the counts apart)
         self.group.update_attributes({"committed": stop, "successes": self.successes + n_ok})
 
     def read(self, name: str) -> np.ndarray:
-        return np.asarray(self.group[name][: self.committed])
+        from .damage import read_checked
 
+        return read_checked(self, name)
+
+
+
+def _place(tmp: Path, path: Path) -> bool:
+    """Rename the new store ``tmp`` to ``path`` (absent or an empty directory); ``False`` (``tmp`` removed) where
+    another process's store got there first. Anything else is a :class:`StoreError`; ``tmp`` never stays."""
+    try:
+        os.replace(tmp, path)  # atomic, over an empty directory but never over a store
+        return True
+    except OSError as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if e.errno in (errno.ENOTEMPTY, errno.EEXIST) and (path / "zarr.json").is_file():
+            return False
+        raise StoreError(f"cannot create the expert store at {path}: {e.strerror or e}") from None
 
 def _diff(a: Mapping, b: Mapping, prefix: str = "") -> list[str]:
     out = []

@@ -104,14 +104,39 @@ class TrainingCheckpoints:
             out = self.mngr.restore(epoch, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
                                                                    meta=ocp.args.JsonRestore()))
         except Exception as e:  # Orbax raises many types for a damaged directory
-            raise CheckpointError(f"cannot restore training checkpoint {self.dir / str(epoch)}: {e}") from e
+            raise CheckpointError(self._damaged(epoch, e)) from None
         meta = dict(out["meta"])
         if meta.get("format") != FORMAT:
             raise CheckpointError(f"{self.dir / str(epoch)} is not a jaxho training checkpoint")
         return out["state"], meta
 
+    def _damaged(self, epoch: int, error: Exception) -> str:
+        """The sentence for a checkpoint that cannot be restored: its epoch, the file at fault where one can be named
+        (a JSON record missing or unreadable; else Orbax's own first line, which names the data file), and what to do.
+        Nothing is removed: the other epochs stay as they are."""
+        d = self.dir / str(epoch)
+        why = f"{type(error).__name__}: {str(error).splitlines()[0][:300] if str(error) else ''}"
+        for rel in _RECORDS:
+            f = d / rel
+            if not f.is_file():
+                why = f"{rel} is missing"
+                break
+            try:
+                json.loads(f.read_text())
+            except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                why = f"{rel} is truncated or not JSON ({e})"
+                break
+        others = [k for k in self.epochs() if k != epoch]
+        keep = (f"the other epochs kept here: {others}; move {d} aside to resume from epoch {others[-1]}" if others else
+                f"no other epoch is kept here; move {self.dir} aside to start the run again")
+        return f"training checkpoint {d} (epoch {epoch}) is damaged: {why}; {keep}"
+
     def close(self) -> None:
         self.mngr.close()
+
+
+#: the JSON records of a training checkpoint, relative to its epoch directory (Orbax's layout)
+_RECORDS = ("meta/metadata", "state/_METADATA")
 
 
 # ------------------------------------------------------------------ shippable models

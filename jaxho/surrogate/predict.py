@@ -134,7 +134,7 @@ class Surrogate:
         for r, m in models.items():
             if r not in weights:
                 raise CheckpointError(f"{path}: weights of the {r} network are missing")
-            assign(m, weights[r], f"{path}: {r} network")
+            assign(m, weights[r], f"{path}: the config in meta.json does not fit weights/ ({r} network)")
         sur = cls(models, norm_tau, norm_y, cfg, meta, path.resolve())
         sur.fingerprint = weights_fingerprint(weights)
         return sur
