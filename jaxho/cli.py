@@ -107,7 +107,7 @@ def cmd_generate(args) -> int:
 
     cfg = load_config(args.config)
     store = generate(args.out, cfg, n=args.n, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                     scenes=args.scenes)
+                     scenes=args.scenes, wait=args.wait)
     print(f"{store.path}: {store.successes} successes in {store.committed} attempts "
           f"({100 * store.successes / max(store.committed, 1):.1f} % success)")
     return 0
@@ -118,7 +118,8 @@ def cmd_relabel(args) -> int:
     from .relabel import relabel
 
     cfg = load_config(args.config) if args.config else None
-    stores = relabel(args.data, args.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler)
+    stores = relabel(args.data, args.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler,
+                     wait=args.wait)
     for st in stores:
         print(f"{st.path}: {_relabel_line(st)}")
     return 0
@@ -264,8 +265,10 @@ def cmd_benchmark(args) -> int:
     out = Path(args.out)
     md = bm.save(res, out, name=args.name)
     raincloud(res, out / f"{args.name}_iterations.png")
+    written = [md, md.with_suffix(".json"), out / f"{args.name}_iterations.png"]  # every file this run writes
     if len(res["sources"]) > 1:
         sources_figure(res, out / f"{args.name}_sources.png")
+        written.append(out / f"{args.name}_sources.png")
     i = int(np.argmin([abs(c.iterations - np.median([r.iterations for r in res["cold"]])) for c in res["cold"]]))
     task = res["tasks"][i]
     cold, warm = res["solutions"][i]  # the benchmark's own solves, not new ones
@@ -273,8 +276,9 @@ def cmd_benchmark(args) -> int:
     plot_mission([_prediction_view(pred), warm, cold],
                  out / f"{args.name}_mission.png", labels=["prediction", "warm", "cold"],
                  title=f"task {i} of seed {seed}", height=cfg.nlp.handover_height)
+    written.append(out / f"{args.name}_mission.png")
     print(md.read_text())
-    print(f"written: {md}, {out / (args.name + '_iterations.png')}, {out / (args.name + '_mission.png')}")
+    print("written: " + ", ".join(str(p) for p in written))
     return 0
 
 
@@ -316,10 +320,16 @@ def _benchmark_scenes(args, cfg) -> int:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-            futs = [pool.submit(_scene_part, cfg.to_dict(), idx, seed, model, free, args.data, w == 0, args.oracle)
-                    for w, idx in enumerate(parts_idx)]
+        from .interrupt import end_pool, spawning_ignores_ctrl_c, worker_ignores_signals
+
+        pool = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), initializer=worker_ignores_signals)
+        try:
+            with spawning_ignores_ctrl_c():
+                futs = [pool.submit(_scene_part, cfg.to_dict(), idx, seed, model, free, args.data, w == 0, args.oracle)
+                        for w, idx in enumerate(parts_idx)]
             parts = [f.result() for f in futs]
+        finally:
+            end_pool(pool)  # nothing left running, whichever way this ends
     res = bm.merge_scene_results(parts)
     res["workers"] = args.workers
     out = Path(args.out)
@@ -332,7 +342,7 @@ def _benchmark_scenes(args, cfg) -> int:
                  title=f"scene {res['indices'][k]} of seed {seed}", height=cfg.nlp.handover_height,
                  obstacles=res["obstacles"][k])
     print(md.read_text())
-    print(f"written: {md}, {out / (name + '_mission.png')}")
+    print("written: " + ", ".join(str(p) for p in (md, md.with_suffix(".json"), out / f"{name}_mission.png")))
     return 0
 
 
@@ -450,6 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scenes", action="store_true",
                    help="a scene store: attempt i is jaxho.sample_scene(seed, i) (or, a data.scene_empty_fraction "
                         "of them, task i in an empty world), obstacles stored with it")
+    g.add_argument("--wait", action="store_true", help="if another process is writing the store, wait for it instead of stopping")
     g.add_argument("--config", help=CONFIG_HELP)
     g.set_defaults(func=cmd_generate)
 
@@ -476,6 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="the new store (several sources: a directory, one store per source)")
     r.add_argument("--workers", type=_count, default=1, help="local worker processes (default 1)")
     r.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
+    r.add_argument("--wait", action="store_true", help="if another process is writing a new store, wait for it instead of stopping")
     r.add_argument("--config", help=CONFIG_HELP)
     r.set_defaults(func=cmd_relabel)
 
@@ -520,13 +532,62 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _kept(args) -> str:
+    """After an interrupted command: what it kept, and how to go on (the second half of its one line)."""
+    rerun = "rerun the same command to resume"
+    try:
+        if args.command == "generate":
+            from .data import Store
+
+            st = Store.open(args.out)
+            return f"{st.path} keeps its {st.committed} committed attempts ({st.successes} successes); {rerun}"
+        if args.command == "relabel":
+            from .data import Store
+            from .relabel import out_paths
+
+            kept = []
+            for src, path in zip(args.data, out_paths(args.data, args.out)):
+                if (path / "zarr.json").is_file():
+                    kept.append(f"{path} keeps {Store.open(path).committed} of {Store.open(src).committed} attempts")
+            return f"{'; '.join(kept) or 'nothing was stored'}; {rerun}"
+        if args.command == "train":
+            out = Path(args.out).resolve()
+            epochs = []
+            for robot in ("uav", "ugv"):
+                saved = [int(p.name) for p in (out / f"ckpt-{robot}").glob("*") if p.name.isdigit()]
+                if saved:
+                    epochs.append(f"{robot} epoch {max(saved)}")
+            return (f"{out} keeps the checkpoints of {', '.join(epochs)}; {rerun}" if epochs else
+                    f"no epoch was finished, nothing was saved in {out}; rerun the command")
+        if args.command == "benchmark":
+            return "nothing was written (the tables are written once every solve is done); rerun the command"
+    except JaxhoError as e:
+        return f"({e})"
+    return "nothing was written"
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from . import interrupt
+
     try:
-        return args.func(args)
+        with interrupt.signals_raise():
+            return args.func(args)
     except JaxhoError as e:
         print(f"jaxho {args.command}: {e}", file=sys.stderr)
         return 2
+    except (interrupt.Interrupted, KeyboardInterrupt, Exception) as e:
+        if isinstance(e, interrupt.Interrupted):
+            stop = e
+        elif isinstance(e, KeyboardInterrupt):
+            stop = interrupt.Interrupted(interrupt.signal.SIGINT)
+        elif interrupt.received() is not None:  # an error the signal caused (e.g. workers ended by it)
+            stop = interrupt.Interrupted(interrupt.received())
+        else:
+            raise
+        with interrupt.ignored():  # the one line, whatever else arrives
+            print(f"jaxho {args.command}: stopped by {stop.name}; {_kept(args)}", file=sys.stderr, flush=True)
+        return stop.exit_status
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ run resumes from its last commit; a rerun after the source grew continues to its
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -30,9 +31,11 @@ from typing import Any
 import numpy as np
 
 from .config import Config
-from .data.generate import _DaskExecutor, _LocalExecutor, _planner, _scene_record, scene_fields
+from .data.generate import _DaskExecutor, _LocalExecutor, _planner, _scene_record, _stderr, scene_fields
 from .data.generate import _init_worker as _init_generate_worker
+from .data.lock import WriterLock
 from .data.store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
+from .interrupt import deferred
 from .states import position_rmse
 
 #: the ``label`` codes of a relabelled store
@@ -152,7 +155,8 @@ def out_paths(sources: Sequence[str | Path], out: str | Path) -> list[Path]:
 
 def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, out: str | Path, cfg: Config | None = None,
             workers: int = 1, scheduler: Any = None, progress: bool = True,
-            on_commit: Callable[[Store], None] | None = None) -> list[Store]:
+            on_commit: Callable[[Store], None] | None = None, wait: bool = False,
+            say: Callable[[str], None] | None = None) -> list[Store]:
     """Relabel every committed attempt of the store(s) at ``data`` with ``model`` (a model directory or a
     shipped name, see :meth:`jaxho.Surrogate.load`) into new store(s) at ``out`` (:func:`out_paths`).
 
@@ -161,6 +165,8 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
     for the same problem. Rerunning with the same arguments resumes; another model, preset, tolerance or
     source at ``out`` is refused. ``scheduler``: a Dask scheduler address (or client), else ``workers``
     local processes. Returns the new stores.
+
+    Each new store's writer lock is held for the whole run (``wait``, ``say``: as for :func:`jaxho.data.generate`).
     """
     from .data import check_combinable
     from .surrogate import Surrogate
@@ -192,6 +198,16 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
         if store.committed > src.committed:
             raise StoreError(f"{target} holds {store.committed} attempts, its source {src.path} only {src.committed}")
         stores.append(store)
+    with contextlib.ExitStack() as held:
+        for st in stores:
+            held.enter_context(WriterLock(st.path).acquire(wait=wait, say=say or _stderr))
+        stores = [Store.open(st.path, cfg, st.seed) for st in stores]  # under the locks: as the last writer left them
+        return _relabel_all(sources, stores, cfg, sur, workers, scheduler, progress, on_commit)
+
+
+def _relabel_all(sources: list[Store], stores: list[Store], cfg: Config, sur, workers: int, scheduler: Any,
+                 progress: bool, on_commit) -> list[Store]:
+    """:func:`relabel`'s work, under the new stores' writer locks."""
     todo = sum(src.committed - st.committed for src, st in zip(sources, stores))
     if todo == 0:
         return stores
@@ -203,8 +219,9 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
         for src, store in zip(sources, stores):
             _relabel_one(src, store, ex, cfg, cfg_dict, model_dir, bar, on_commit)
     finally:
-        ex.close()
-        bar(None, close=True)
+        with deferred():  # a second Ctrl-C does not cut the clean-up short
+            ex.close()
+            bar(None, close=True)
     return stores
 
 
@@ -243,7 +260,8 @@ def _relabel_one(src: Store, store: Store, ex, cfg: Config, cfg_dict: dict, mode
         done = i >= total
         due = len(block) >= cfg.data.commit_every or time.monotonic() - last_commit >= cfg.data.commit_seconds
         if block and (due or done):
-            store.commit(block)
+            with deferred():  # a signal now is raised once the block is committed
+                store.commit(block)
             for r in block:
                 pending.pop(int(r["task_index"]))
             last_commit = time.monotonic()

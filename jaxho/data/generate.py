@@ -10,6 +10,7 @@ rerunning the same command after a crash continues from the last commit.
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -19,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, config_from_dict
+from ..interrupt import deferred, end_pool, spawning_ignores_ctrl_c, worker_ignores_signals
+from .lock import WriterLock
 from .store import Store, StoreError, status_code
 
 _PLANNERS: dict[str, Any] = {}
@@ -99,6 +102,7 @@ def _scene_record(sol, obstacles, layout, cfg: Config) -> dict[str, Any]:
 
 
 def _init_worker(cfg_dict: dict) -> None:
+    worker_ignores_signals()  # the owner stops on Ctrl-C and ends its workers (jaxho.interrupt)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     _planner(cfg_dict)
@@ -118,14 +122,15 @@ class _LocalExecutor:
         self.task = task
 
     def submit(self, *args):
-        return self.pool.submit(self.task, *args)
+        with spawning_ignores_ctrl_c():  # a worker spawned now inherits it: Ctrl-C never reaches it, even at start-up
+            return self.pool.submit(self.task, *args)
 
     def wait(self, futures):
         done, _ = wait(futures, return_when=FIRST_COMPLETED)
         return done
 
     def close(self):
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        end_pool(self.pool)  # attempts still running are not wanted: their workers are ended, not waited for
 
 
 class _DaskExecutor:
@@ -138,36 +143,59 @@ class _DaskExecutor:
         self._own = not hasattr(address, "submit")
         self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
         self.task = task
+        self._submitted: set = set()
 
     def submit(self, *args):
-        return self.client.submit(self.task, *args, pure=False)
+        fut = self.client.submit(self.task, *args, pure=False)
+        self._submitted.add(fut)
+        return fut
 
     def wait(self, futures):
         from distributed import wait as dwait
 
         done, _ = dwait(list(futures), return_when="FIRST_COMPLETED")
+        self._submitted.difference_update(done)
         return done
 
     def close(self):
+        self.client.cancel(list(self._submitted))  # the cluster stops what this run still had on it
+        self._submitted.clear()
         if self._own:
             self.client.close()
 
 
 def generate(out: str | Path, cfg: Config, n: int | None = None, seed: int | None = None, workers: int = 1,
              scheduler: Any = None, progress: bool = True, on_commit: Callable[[Store], None] | None = None,
-             scenes: bool = False) -> Store:
+             scenes: bool = False, wait: bool = False, say: Callable[[str], None] | None = None) -> Store:
     """Fill the store at ``out`` until it holds ``n`` successes (default ``cfg.data``'s values).
 
     ``scheduler``: a Dask scheduler address (or ``distributed.Client``); default a local process pool
     of ``workers``. Rerunning on the same ``out`` resumes; another config or seed is refused.
     ``scenes``: a scene store (see :func:`solve_attempt`): obstacles included, the ``[obstacles]``
     section part of the store's identity; a store of the other kind is refused.
+
+    The run holds the store's writer lock (:class:`~jaxho.data.lock.WriterLock`): while another process
+    writes the store, this one is refused (:class:`~jaxho.data.lock.StoreLockedError`), or with ``wait``
+    waits for it. ``say`` (default: a line on stderr) hears of the wait and of a lock taken over from a
+    writer that died. Ctrl-C or SIGTERM (:mod:`jaxho.interrupt`) stops the workers; every commit is whole.
     """
     n = int(cfg.data.n_success if n is None else n)
     seed = int(cfg.data.seed if seed is None else seed)
     if n < 1 or workers < 1:
         raise ValueError("n and workers must be >= 1")
     store = Store.open(out, cfg, seed, create=True, **({"extra": scene_fields(cfg), "scenes": True} if scenes else {}))
+    with WriterLock(store.path).acquire(wait=wait, say=say or _stderr):
+        # opened again under the lock: the counters as the last writer left them
+        return _fill(Store.open(store.path, cfg, seed), cfg, n, seed, workers, scheduler, progress, on_commit, scenes)
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _fill(store: Store, cfg: Config, n: int, seed: int, workers: int, scheduler: Any, progress: bool,
+          on_commit: Callable[[Store], None] | None, scenes: bool) -> Store:
+    """:func:`generate`'s work, under the store's writer lock."""
     if store.is_scenes != scenes:
         raise StoreError(f"{store.path} is {'a scene' if store.is_scenes else 'an obstacle-free'} store; "
                          f"{'drop' if store.is_scenes else 'add'} --scenes or use a new --out")
@@ -203,19 +231,21 @@ def generate(out: str | Path, cfg: Config, n: int | None = None, seed: int | Non
                 i += 1
             due = len(block) >= cfg.data.commit_every or time.monotonic() - last_commit >= cfg.data.commit_seconds
             if block and (due or ok >= n):
-                store.commit(block)
+                with deferred():  # a signal now is raised once the block is committed
+                    store.commit(block)
                 for r in block:
                     pending.pop(int(r["task_index"]))
                 successes = store.successes
                 last_commit = time.monotonic()
                 if on_commit:
                     on_commit(store)
-            bar(store, len(pending) + len(running), solved_here, time.monotonic() - t_start)
+            bar(store, len(running), len(pending), ex.workers, solved_here, time.monotonic() - t_start)
             if successes >= n:
                 break
     finally:
-        ex.close()
-        bar(store, 0, solved_here, time.monotonic() - t_start, close=True)
+        with deferred():  # a second Ctrl-C does not cut the clean-up short
+            ex.close()
+            bar(store, 0, 0, ex.workers, solved_here, time.monotonic() - t_start, close=True)
     return store
 
 
@@ -229,16 +259,30 @@ def _progress(n: int, store: Store, enabled: bool):
 
     last = [0.0]
 
-    def update(store: Store, in_flight: int, solved_here: int, elapsed: float, close: bool = False):
+    def update(store: Store, submitted: int, waiting: int, workers: int, solved_here: int, elapsed: float,
+               close: bool = False):
         if not close and time.monotonic() - last[0] < 1.0:
             return
         last[0] = time.monotonic()
         bar.n = store.successes
         tried = store.committed
         fail = 1 - store.successes / tried if tried else 0.0
-        bar.set_postfix_str(f"attempts {tried} (+{in_flight} in flight), failures {100 * fail:.1f}%, "
-                            f"{solved_here / max(elapsed, 1e-9):.2f} solves/s", refresh=True)
+        bar.set_postfix_str(progress_counts(tried, submitted, waiting, workers) +
+                            f", failures {100 * fail:.1f}%, {solved_here / max(elapsed, 1e-9):.2f} solves/s", refresh=True)
         if close:
             bar.close()
 
     return update
+
+
+def progress_counts(stored: int, submitted: int, waiting: int, workers: int) -> str:
+    """The attempts of a run as its progress line counts them: ``stored`` (committed), ``submitted`` to the workers
+    (of which at most ``workers`` are being solved, the rest queued), and ``waiting``: solved, but stored only
+    once every earlier attempt is (attempts are committed in order)."""
+    solving = min(submitted, workers)
+    parts = [f"attempts {stored} stored", f"{solving} solving on {workers} worker{'s' if workers != 1 else ''}"]
+    if submitted > solving:
+        parts.append(f"{submitted - solving} queued")
+    if waiting:
+        parts.append(f"{waiting} solved, waiting for an earlier one")
+    return ", ".join(parts)

@@ -27,6 +27,7 @@ from ..config import REFLECTION_AXES, Config, NLPConfig, TrainingConfig, config_
 from ..cost import objective, symmetric_axes
 from ..data.store import StoreError
 from ..errors import ConfigError
+from ..interrupt import deferred
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
@@ -559,7 +560,8 @@ class RobotRun:
                 if stop_after is not None and done_here >= stop_after:
                     break
                 rec = self.epoch(K, train_d)
-                self.save(K)
+                with deferred():  # Ctrl-C or SIGTERM (jaxho.interrupt) now: raised once the epoch is saved
+                    self.save(K)
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(f"P_tf {rec['p_tf']:.2f} | train {rec['train']:.4f} | val {rec['val']:.4f} "
