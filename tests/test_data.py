@@ -21,8 +21,8 @@ def killed_and_resumed(tmp_path_factory):
     out = tmp / "store"
     cmd = [sys.executable, "-m", "jaxho.cli", "generate", "--n", str(N), "--seed", str(SEED), "--workers", "2",
            "--out", str(out), "--config", str(cfg_path)]
-    before, _ = kill_mid_run_then_resume(cmd, out, wait=240)
-    state = {"committed": before.committed, "successes": before.successes}
+    before, rerun = kill_mid_run_then_resume(cmd, out, wait=240)
+    state = {"committed": before.committed, "successes": before.successes, "rerun_stderr": rerun.stderr}
     return out, cfg, cfg_path, state
 
 
@@ -38,6 +38,16 @@ def test_kill_mid_run_then_resume_gives_exactly_n_gap_free(killed_and_resumed):
     assert ds.seed == SEED and ds.config.fingerprint() == cfg.fingerprint()
     assert np.all(np.isfinite(ds.lam_x)) and np.all(np.isfinite(ds.lam_g))  # duals for every attempt
     assert np.any(ds.lam_g != 0)
+
+
+def test_the_rerun_after_a_kill_takes_the_dead_writers_lock_over_and_says_so(killed_and_resumed):
+    out, _, _, before = killed_and_resumed
+    said = [line for line in before["rerun_stderr"].replace("\r", "\n").splitlines() if "took over" in line]
+    assert len(said) == 1 and said[0].startswith(f"took over the writer lock of {out}: its holder, pid "), said
+    assert "ended without releasing it" in said[0]
+    from jaxho.data.lock import WriterLock
+
+    assert WriterLock(out).holder() is None  # and the rerun, ending normally, released it
 
 
 def test_stored_trajectories_satisfy_the_dynamics(killed_and_resumed):

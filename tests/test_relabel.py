@@ -46,6 +46,27 @@ def test_kill_then_resume_gives_every_attempt_once_with_its_split(relabelled, sm
     assert f"round {prov['round']}" in stdout and "replaced" in stdout
 
 
+def test_sigterm_during_relabel_stops_in_one_line_and_resumes_to_the_same_store(relabelled, small_store, tmp_path):
+    """``kill PID`` (SIGTERM to the main process alone): its workers are ended, the commits kept, the resume equal."""
+    import signal
+
+    from test_interrupts import _committed, assert_same_store, assert_stopped, signal_mid_run
+
+    ref, _, cfg_path, *_ = relabelled
+    out = tmp_path / "again"
+    cmd = [sys.executable, "-m", "jaxho.cli", "relabel", "--data", str(small_store), "--out", str(out),
+           "--workers", "2", "--config", str(cfg_path)]
+    run, children = signal_mid_run(cmd, lambda _: _committed(out) >= 2, signal.SIGTERM, group=False)
+    line = assert_stopped(run, "relabel", signal.SIGTERM, children)
+    kept, src = Store.open(out), Store.open(small_store)
+    assert 2 <= kept.committed < src.committed
+    assert line == (f"jaxho relabel: stopped by SIGTERM; {out} keeps {kept.committed} of {src.committed} attempts; "
+                    "rerun the same command to resume")
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert_same_store(out, ref)
+
+
 def test_relabelled_trajectories_satisfy_the_dynamics(relabelled):
     out, cfg, *_ = relabelled
     ds = load(out)
