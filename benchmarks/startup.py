@@ -7,9 +7,12 @@ Each number comes from fresh processes (a process is what a user starts), timed 
 * the surrogate's first ``predict`` for a batch size the process has not seen, with JAX's
   persistent compilation cache empty (the first process on a machine) and filled (every later
   one), and the steady-state latency of the same call (median of repeats);
-* the steady-state latency with float32 and bfloat16 matrix products, and what ``"auto"`` chose.
+* the steady-state latency with float32 and bfloat16 matrix products, and what ``"auto"`` chose;
+* the first warm solve of a fresh process against the cold solve of the same task before it (the guess's
+  input fitter is compiled by ``Surrogate.load``, and kept in the persistent cache like the networks), with the
+  cache empty and filled, and the later warm starts' inference + guess time.
 
-    python benchmarks/startup.py [--reps 5] [--sizes 1 3 64 1024]
+    python benchmarks/startup.py [--reps 5] [--sizes 1 3 64 1024] [--tasks 3]
 
 Writes ``benchmarks/results/startup.{md,json}``.
 """
@@ -53,6 +56,23 @@ print("RESULT " + json.dumps(out))
 """
 
 
+#: a user's first session: build the planner, load the model, then each task cold and warm
+WARM_PROBE = r"""
+import json, time
+import jaxho
+cfg = jaxho.load_config()
+planner = jaxho.HandoverPlanner(cfg)
+t = time.perf_counter(); sur = jaxho.Surrogate.load(); load = time.perf_counter() - t
+rows = []
+for task in jaxho.sample_tasks(TASKS, seed=cfg.benchmark.seed, cfg=cfg):
+    cold = planner.solve(task)
+    warm = planner.solve(task, init=sur)
+    rows.append({"cold_s": cold.total_time, "warm_s": warm.total_time, "init_s": warm.init_time,
+                 "cold_ok": cold.success, "warm_ok": warm.success})
+print("RESULT " + json.dumps({"build_s": planner.build_time, "load_s": load, "rows": rows}))
+"""
+
+
 #: every process starts in an empty directory, as a user's would (not beside the source tree)
 CWD = tempfile.mkdtemp(prefix="jaxho-startup-")
 
@@ -69,6 +89,12 @@ def _probe(sizes, matmuls, reps, env) -> dict:
     return json.loads(next(line for line in r.stdout.splitlines() if line.startswith("RESULT "))[7:])
 
 
+def _warm_probe(tasks: int, env) -> dict:
+    r = subprocess.run([sys.executable, "-c", WARM_PROBE.replace("TASKS", str(tasks))], env=env, check=True,
+                       capture_output=True, text=True, cwd=CWD)
+    return json.loads(next(line for line in r.stdout.splitlines() if line.startswith("RESULT "))[7:])
+
+
 def jaxho_file() -> str:
     r = subprocess.run([sys.executable, "-c", "import jaxho; print(jaxho.__file__)"], check=True, capture_output=True,
                        text=True, cwd=CWD)
@@ -79,6 +105,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 3, 64, 1024])
+    ap.add_argument("--tasks", type=int, default=3, help="tasks of the first-warm-solve probe (the first is the one that counts)")
     ap.add_argument("--installed", action="store_true", help="say in the table that jaxho was installed from a wheel")
     args = ap.parse_args()
     single_thread()
@@ -94,6 +121,8 @@ def main() -> None:
         empty = _probe(args.sizes, matmuls, args.reps, env)  # fills the cache
         filled = _probe(args.sizes, matmuls, args.reps, env)
         off = _probe(args.sizes, matmuls, args.reps, {**env, "JAXHO_CACHE_DIR": "off"})
+        first = {"empty": _warm_probe(args.tasks, {**env, "JAXHO_CACHE_DIR": str(cache / "warm")})}
+        first["filled"] = _warm_probe(args.tasks, {**env, "JAXHO_CACHE_DIR": str(cache / "warm")})
     finally:
         shutil.rmtree(cache, ignore_errors=True)
 
@@ -116,10 +145,20 @@ def main() -> None:
         "`cache off`: no persistent cache; `empty`: the first process with the cache on (it fills it); "
         "`filled`: a later process.\n",
         markdown_table(["tasks", "matmul", "first, cache off [s]", "first, cache empty [s]", "first, cache filled [s]",
-                        "steady [ms]"], lat_rows),
+                        "steady [ms]"], lat_rows), "",
+        "A fresh process planning its first tasks (planner built, model loaded, then each task cold and warm): the first "
+        "warm solve against the cold solve of the same task just before it, and the later warm starts' inference + "
+        "guess. `Surrogate.load` compiles the guess's input fitter (its time is in the load column).\n",
+        markdown_table(["cache", "build [s]", "Surrogate.load [s]", "first warm: inference + guess [ms]",
+                        "first warm, total [s]", "cold, same task [s]", "later warm: inference + guess, median [ms]"],
+                       [[k, f"{v['build_s']:.2f}", f"{v['load_s']:.2f}", f"{1e3 * v['rows'][0]['init_s']:.0f}",
+                         f"{v['rows'][0]['warm_s']:.3f}", f"{v['rows'][0]['cold_s']:.3f}",
+                         f"{1e3 * statistics.median(r['init_s'] for r in v['rows'][1:]):.0f}" if len(v["rows"]) > 1 else "-"]
+                        for k, v in first.items()]),
     ])
     write("startup", md, {"machine": machine(), "args": vars(args), "cli_s": cli, "import_s": imp, "import_heavy_s": heavy,
-                          "cache_off": off, "cache_empty": empty, "cache_filled": filled})
+                          "cache_off": off, "cache_empty": empty, "cache_filled": filled,
+                          "first_warm_solve": first})
 
 
 if __name__ == "__main__":

@@ -17,21 +17,36 @@ from .layout import NU_UAV, NU_UGV, NX_UAV, NX_UGV, Layout
 from .tasks import SLICES, validate_task
 
 
-@lru_cache(maxsize=8)
 def _input_fitter(cfg: Config):
-    """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step."""
+    """Compiled ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step, for ``cfg``'s
+    robots, RK2 sub-steps and horizon. Compiled once per process, on first use (:func:`prepare`), and kept in JAX's
+    persistent compilation cache (:func:`jaxho.runtime.enable_compilation_cache`), as the surrogate's networks are."""
+    return _fitter(cfg.uav, cfg.ugv, cfg.nlp.substeps, cfg.nlp.horizon)
+
+
+def prepare(cfg: Config) -> None:
+    """Compile the guess's input fitter now (``Surrogate.load`` and ``NearestMission.from_store`` do), so that the
+    first warm start of a process costs what the later ones do."""
+    _input_fitter(cfg)
+
+
+@lru_cache(maxsize=8)
+def _fitter(uav, ugv, substeps: int, N: int):
     import jax
 
-    from .dynamics import discrete_steps, refine_inputs, uav_inputs_from_states, ugv_inputs_from_states
+    from .dynamics import refine_inputs, uav_inputs_from_states, uav_step, ugv_inputs_from_states, ugv_step
+    from .runtime import enable_compilation_cache
 
-    uav_step, ugv_step = discrete_steps(cfg)
+    enable_compilation_cache()
+    uav_fine, ugv_fine = uav_step(uav, substeps), ugv_step(ugv, substeps)
 
     def fit(xa, xg, dt):
-        ua = refine_inputs(uav_step, xa, uav_inputs_from_states(xa, dt, cfg.uav), dt)
-        ug = refine_inputs(ugv_step, xg, ugv_inputs_from_states(xg, dt, cfg.ugv), dt)
+        ua = refine_inputs(uav_fine, xa, uav_inputs_from_states(xa, dt, uav), dt)
+        ug = refine_inputs(ugv_fine, xg, ugv_inputs_from_states(xg, dt, ugv), dt)
         return ua, ug
 
-    return jax.jit(fit)
+    shapes = [jax.ShapeDtypeStruct(shape, np.float64) for shape in ((N + 1, NX_UAV), (N + 1, NX_UGV), (N,))]
+    return jax.jit(fit).lower(*shapes).compile()
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,9 @@ class NearestMission:
         self.keys = encoder_input(self.tasks, cfg.nlp, obstacles, self.obstacle_slots)
         self._keys_sq = np.sum(self.keys ** 2, axis=1)
         self.indices = np.arange(n) if indices is None else np.asarray(indices)
+        from .guess import prepare
+
+        prepare(cfg)  # the guess built from a retrieved mission: compiled now, not in the first warm start
 
     @classmethod
     def from_store(cls, path: str | Path | list, split: str = "train") -> NearestMission:

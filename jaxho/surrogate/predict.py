@@ -116,7 +116,8 @@ class Surrogate:
         (:func:`jaxho.resources.shipped_models`), anything else a model directory.
 
         Turns on JAX's persistent compilation cache (:func:`jaxho.runtime.enable_compilation_cache`),
-        so a process after the first does not compile the networks again.
+        so a process after the first does not compile the networks again, and compiles the guess's input
+        fitter for the model's problem (:func:`jaxho.guess.prepare`).
         """
         path = model_path(path)
         weights, meta = load_model(path)
@@ -137,6 +138,9 @@ class Surrogate:
             assign(m, weights[r], f"{path}: the config in meta.json does not fit weights/ ({r} network)")
         sur = cls(models, norm_tau, norm_y, cfg, meta, path.resolve())
         sur.fingerprint = weights_fingerprint(weights)
+        from ..guess import prepare
+
+        prepare(cfg)  # the guess built from a prediction: compiled now, so that a first warm start is not slower
         return sur
 
     #: a hash of the weights (:func:`~jaxho.surrogate.checkpoint.weights_fingerprint`); set by :meth:`load`
