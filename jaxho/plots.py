@@ -3,13 +3,20 @@ training curves, an expert store's summary.
 
 Figures are :class:`matplotlib.figure.Figure` objects, drawn without ``pyplot``: importing this
 module never chooses or switches matplotlib's backend for the user's process, and nothing is left
-open in a global figure registry. Each function returns its figure (a notebook displays it) and
-saves it first when given a ``path`` (``Figure.savefig`` needs no backend).
+open in a global figure registry. Each function returns its figure and saves it first when given a
+``path`` (``Figure.savefig`` needs no backend).
+
+A figure made without ``pyplot`` is not known to IPython's inline backend, which registers its PNG
+formatter only once ``pyplot`` has been imported, so a notebook would show ``<Figure size ... with 2
+Axes>`` in its place. So every figure here is an :class:`InlineFigure`, which renders itself as a PNG
+(``_repr_png_``): the last expression of a notebook cell, ``IPython.display.display(fig)`` and any
+IPython kernel show it as an image, whatever the backend.
 """
 
 from __future__ import annotations
 
 import inspect
+import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,6 +29,15 @@ from matplotlib.figure import Figure
 from .states import COLUMNS
 
 STYLES = {"cold": "-", "warm": "-", "prediction": "--"}
+
+
+class InlineFigure(Figure):
+    """A :class:`matplotlib.figure.Figure` that IPython displays as its PNG (see the module's docstring)."""
+
+    def _repr_png_(self) -> bytes:
+        buf = io.BytesIO()
+        self.savefig(buf, format="png", bbox_inches="tight")
+        return buf.getvalue()
 
 
 def _finish(fig: Figure, path: str | Path | None, dpi: int) -> Figure:
@@ -46,7 +62,7 @@ def plot_mission(solutions: Sequence | object, path: str | Path | None = None, l
     if obstacles is None:
         obstacles = getattr(sols[0], "obstacles", None)
     obstacles = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=float).reshape(-1, 5)
-    fig = Figure(figsize=(13, 6) if obstacles is not None else (7, 6))
+    fig = InlineFigure(figsize=(13, 6) if obstacles is not None else (7, 6))
     ax = fig.add_subplot(1, 2 if obstacles is not None else 1, 1, projection="3d")
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -131,7 +147,7 @@ def raincloud(res: dict[str, Any], path: str | Path | None = None) -> Figure:
     from .benchmark import mean_ci
 
     cold, warm = res["cold"], res["warm"]
-    fig = Figure(figsize=(6, 5))
+    fig = InlineFigure(figsize=(6, 5))
     ax = fig.subplots()
     rng = np.random.default_rng(0)
     data = [[r.iterations for r in cold if r.success], [r.iterations for r in warm if r.success]]
@@ -162,7 +178,7 @@ def sources_figure(res: dict[str, Any], path: str | Path | None = None) -> Figur
     task (box plots) and speedup over cold."""
     labels = ["cold", *res["sources"]]
     its = [[r.iterations for r in res["variants"][k] if r.success] for k in labels]
-    fig = Figure(figsize=(12, 4.8))
+    fig = InlineFigure(figsize=(12, 4.8))
     ax = fig.subplots(1, 2)
     horizontal = ({"orientation": "horizontal"} if "orientation" in inspect.signature(ax[0].boxplot).parameters
                   else {"vert": False})  # matplotlib >= 3.10 renamed the argument
@@ -189,7 +205,7 @@ def sources_figure(res: dict[str, Any], path: str | Path | None = None) -> Figur
 def plot_history(history: dict[str, list[dict]], path: str | Path | None = None) -> Figure:
     """Training curves of every robot: losses, the validation position error (the export rule's
     number, where recorded), learning-rate scale and P_tf per epoch."""
-    fig = Figure(figsize=(14, 3.5))
+    fig = InlineFigure(figsize=(14, 3.5))
     ax = fig.subplots(1, 3)
     for r, hist in history.items():
         ep = [h["epoch"] for h in hist]
@@ -215,7 +231,7 @@ def plot_store_summary(ds, path: str | Path | None = None) -> Figure:
     IPOPT iterations and solve times, and how often each node ``k = 0 .. N-1`` is the handover index."""
     ok = ds.success.astype(bool)
     N = ds.config.nlp.horizon
-    fig = Figure(figsize=(12, 3.2))
+    fig = InlineFigure(figsize=(12, 3.2))
     ax = fig.subplots(1, 3)
     ax[0].hist(ds.iterations[ok], bins=40)
     ax[0].set_xlabel("iterations")
@@ -233,7 +249,7 @@ def plot_replans(res, path: str | Path | None = None, period: float | None = Non
     and every plan made on the way (thin; the obstacles where they started and ended); and each replan's
     solve time by its start, with the cold solve on the same states where it was made and the replan period
     ``period`` (a horizontal line, if given)."""
-    fig = Figure(figsize=(12, 5))
+    fig = InlineFigure(figsize=(12, 5))
     ax = fig.subplots(1, 2)
     for plan in res.plans:
         ax[0].plot(plan.x_uav[:, 0], plan.x_uav[:, 1], "-", color="tab:blue", lw=0.5, alpha=0.35)
@@ -285,7 +301,7 @@ def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = Non
     t = np.asarray(res.t)
     frames = np.searchsorted(t, np.arange(t[0], t[-1], 1.0 / fps))
     starts = np.array([p.t0 for p in res.plans])
-    fig = Figure(figsize=(6, 6))
+    fig = InlineFigure(figsize=(6, 6))
     ax = fig.add_subplot()
     pos = np.concatenate([res.x_uav[:, :2], res.x_ugv[:, :2]])
     lo, hi = pos.min(0) - 0.7, pos.max(0) + 0.7

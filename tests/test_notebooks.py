@@ -1,10 +1,12 @@
-"""The notebooks run top to bottom (small sizes), so they never rot.
+"""The notebooks run top to bottom (small sizes), so they never rot, and every cell that draws shows its figure.
 
 Each runs in its own process (its own kernel); the selected ones run two at a time, as the CI machine has
 two cores and a notebook's solves use one.
 """
 
 import json
+import os
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -16,22 +18,28 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 MODEL = Path(__file__).resolve().parents[1] / "models" / "default" / "meta.json"
 NAMES = ["quickstart", "surrogate", "benchmark", "scenes", "closed_loop"]
 
-#: executes one notebook in a fresh kernel; prints the error outputs of its code cells as JSON
+#: a cell that draws: it calls one of jaxho.plots' figures, or shows an image
+PLOT_CELL = re.compile(r"\b(plot_\w+|raincloud|sources_figure|Image)\(")
+
+#: executes one notebook in a fresh kernel, headless; prints, as JSON, the error outputs of its code cells and, for
+#: each code cell, its source and the MIME types of its outputs
 RUNNER = """
 import json, sys
 import nbformat
 from nbclient import NotebookClient
 nb = nbformat.read(sys.argv[1], as_version=4)
 NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": sys.argv[2]}}).execute()
-print(json.dumps([o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-                  if o.get("output_type") == "error"]))
+code = [c for c in nb.cells if c.cell_type == "code"]
+print(json.dumps({"errors": [o for c in code for o in c.get("outputs", []) if o.get("output_type") == "error"],
+                  "cells": [[c.source, sorted({m for o in c.get("outputs", []) for m in o.get("data", {})})] for c in code]}))
 """
 
 
 def _execute(name: str, workdir: Path) -> subprocess.CompletedProcess:
     workdir.mkdir(parents=True, exist_ok=True)
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}  # as a fresh headless kernel starts
     return subprocess.run([sys.executable, "-c", RUNNER, str(NOTEBOOKS / f"{name}.ipynb"), str(workdir)],
-                          capture_output=True, text=True, timeout=900)
+                          capture_output=True, text=True, timeout=900, env=env)
 
 
 @pytest.fixture(scope="session")
@@ -51,5 +59,9 @@ def test_notebook_runs(name, executed):
         assert MODEL.is_file(), "the shipped model models/default is missing"
     run = executed[name]
     assert run.returncode == 0, f"{name}.ipynb failed:\n{run.stderr[-4000:]}"
-    errors = json.loads(run.stdout.strip().splitlines()[-1])
-    assert not errors, errors
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    assert not result["errors"], result["errors"]
+    plots = [(src, mimes) for src, mimes in result["cells"] if PLOT_CELL.search(src)]
+    assert plots, f"{name}.ipynb has no cell that draws"
+    for src, mimes in plots:  # each shows its figure as an image, not as '<Figure size ... with 2 Axes>'
+        assert "image/png" in mimes, (name, src, mimes)

@@ -8,6 +8,7 @@ DRAW_A_MISSION = """
 import sys
 from types import SimpleNamespace
 import matplotlib
+import matplotlib.figure
 import jaxho
 
 cfg = jaxho.load_config()
@@ -18,7 +19,7 @@ guess = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], handover_index=cfg.n
 fig = jaxho.plot_mission(guess, sys.argv[1], labels=["cold"], title="cold start")
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 assert "matplotlib.pyplot" not in sys.modules
-assert type(fig).__name__ == "Figure"
+assert isinstance(fig, matplotlib.figure.Figure)
 """
 
 
@@ -84,3 +85,28 @@ def test_a_scene_figure_draws_every_obstacle_from_above_at_the_handover(tmp_path
     np.testing.assert_allclose([c for c, _ in filled], [c for c, _ in expected])
     assert len(circles) == 3  # and the moving one where it starts
     assert len(jaxho.plot_mission(SimpleNamespace(**{**vars(plan), "obstacles": None})).axes) == 1
+
+
+SHOW_IN_IPYTHON = """
+import sys
+from types import SimpleNamespace
+from IPython.core.interactiveshell import InteractiveShell
+import jaxho
+
+shell = InteractiveShell.instance()  # a plain IPython session: no inline backend, no pyplot
+cfg = jaxho.load_config()
+task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
+layout = jaxho.Layout(cfg.nlp.horizon)
+w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+fig = jaxho.plot_mission(SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], handover_index=20), labels=["cold"])
+data, _ = shell.display_formatter.format(fig)
+assert "image/png" in data and data["image/png"][:4] == b"\\x89PNG", sorted(data)
+assert "matplotlib.pyplot" not in sys.modules
+"""
+
+
+def test_a_figure_is_shown_as_an_image_by_ipython_without_pyplot():
+    """IPython's inline formatter for figures exists only once pyplot is imported; jaxho's figures render themselves."""
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    run = subprocess.run([sys.executable, "-c", SHOW_IN_IPYTHON], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
