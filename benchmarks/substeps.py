@@ -42,8 +42,8 @@ def run(sol) -> dict:
     f = sol.fidelity
     return {"success": sol.success, "status": sol.status, "iterations": sol.iterations, "time": sol.solve_time,
             "cost": sol.cost["total"], "mission_time": sol.mission_time,
-            "step_uav": float(f.max_step_uav[0]), "step_ugv": float(f.max_step_ugv[0]),
-            "open_loop_uav": float(f.open_loop_uav[0]), "open_loop_ugv": float(f.open_loop_ugv[0])}
+            "step_uav": f.max_step_uav, "step_ugv": f.max_step_ugv,
+            "open_loop_uav": f.open_loop_uav, "open_loop_ugv": f.open_loop_ugv}
 
 
 def stats(rows: list[dict], base: list[dict]) -> dict:

@@ -43,7 +43,7 @@ _API = {
     "uav_ode": "dynamics", "uav_step": "dynamics", "ugv_ode": "dynamics", "ugv_step": "dynamics",
     "Guess": "guess", "cold_start": "guess",
     "complementarity": "handover", "distance_sq": "handover",
-    "Fidelity": "feasibility",
+    "Fidelity": "feasibility", "PlanFidelity": "feasibility",
     "Layout": "layout",
     "build_nlp": "ocp", "variable_bounds": "ocp",
     "HandoverPlanner": "planner", "Solution": "planner",

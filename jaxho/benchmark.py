@@ -79,8 +79,8 @@ def record(i, sol, failed: bool = False, cfg=None) -> Run:
         run.start_uav, run.start_ugv = start["uav"], start["ugv"]
     if cfg is not None:
         f = sol.fidelity
-        run.fidelity_uav, run.fidelity_ugv = float(f.max_step_uav[0]), float(f.max_step_ugv[0])
-        run.open_loop_uav, run.open_loop_ugv = float(f.open_loop_uav[0]), float(f.open_loop_ugv[0])
+        run.fidelity_uav, run.fidelity_ugv = f.max_step_uav, f.max_step_ugv
+        run.open_loop_uav, run.open_loop_ugv = f.open_loop_uav, f.open_loop_ugv
     if sol.obstacles is not None:
         run.obstacles = len(sol.obstacles)
         if sol.success:

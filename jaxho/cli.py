@@ -80,7 +80,7 @@ def cmd_solve(args) -> int:
     fid = sol.fidelity
     print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
           f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
-          f"{'yes' if bool(fid.faithful()[0]) else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
+          f"{'yes' if fid.faithful() else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
     if args.plot:
         from .plots import plot_mission
 
@@ -94,9 +94,9 @@ def cmd_solve(args) -> int:
             "x_uav": sol.x_uav.tolist(), "x_ugv": sol.x_ugv.tolist(), "u_uav": sol.u_uav.tolist(),
             "u_ugv": sol.u_ugv.tolist(), "dt": sol.dt.tolist(), "eps": sol.eps.tolist(),
             "kappa": sol.kappa.tolist(), "nu": sol.nu.tolist(),
-            "fidelity": {"max_step_uav": float(fid.max_step_uav[0]), "max_step_ugv": float(fid.max_step_ugv[0]),
-                         "open_loop_uav": float(fid.open_loop_uav[0]), "open_loop_ugv": float(fid.open_loop_ugv[0]),
-                         "step_uav": fid.step_uav[0].tolist(), "step_ugv": fid.step_ugv[0].tolist()},
+            "fidelity": {"max_step_uav": fid.max_step_uav, "max_step_ugv": fid.max_step_ugv,
+                         "open_loop_uav": fid.open_loop_uav, "open_loop_ugv": fid.open_loop_ugv,
+                         "step_uav": fid.step_uav.tolist(), "step_ugv": fid.step_ugv.tolist()},
         }, indent=1, default=float))
     return 0 if sol.success else 1
 

@@ -42,7 +42,22 @@ from .tasks import SLICES
 
 @dataclass
 class Report:
-    """Per-trajectory results, each ``(B,)``."""
+    """Per-trajectory results of :func:`check`, each ``(B,)``; every figure is >= 0, 0 where it holds exactly.
+    Units (also :data:`UNITS`):
+
+    - ``defect_uav``, ``defect_ugv``: the largest ``|x_{k+1} - f_RK(x_k, u_k, dt_k)|`` over the steps and the state's
+      entries, in that entry's unit: m (position), rad (attitude), m/s (velocity), rad/s (body rates).
+    - ``state_violation``: how far the furthest state entry lies outside its box, in the entry's unit (as above).
+    - ``input_violation``: how far the furthest input lies outside its box: N for a rotor thrust
+      (``[0, uav.thrust_max]``) or the UGV's force, rad for the UGV's heading ``zeta``. Without given inputs they are
+      derived from the states (unclipped), so this is the thrust (N) beyond the rotors' limit that the trajectory
+      would need: a figure of tens of newtons says that its accelerations are far from flyable.
+    - ``dt_violation``: s, how far the furthest step lies outside ``[nlp.dt_min, nlp.dt_max]``.
+    - ``handover_distance``: m, the UAV's distance from the point ``nlp.handover_height`` above the UGV at the
+      handover node ``handover_index`` (a node index, no unit).
+    - ``start_error``, ``goal_error``: the largest ``|x - task|`` over both robots' start (node 0) or goal (node N)
+      entries, in the entry's unit (as for the defects).
+    """
 
     defect_uav: np.ndarray
     defect_ugv: np.ndarray
@@ -53,6 +68,13 @@ class Report:
     handover_index: np.ndarray
     start_error: np.ndarray
     goal_error: np.ndarray
+
+    #: each field's unit (see the class's docstring)
+    UNITS = {"defect_uav": "the state entry's: m, rad, m/s or rad/s", "defect_ugv": "the state entry's: m or m/s",
+             "state_violation": "the state entry's: m, rad, m/s or rad/s",
+             "input_violation": "N (rotor thrust, UGV force) or rad (UGV heading zeta)", "dt_violation": "s",
+             "handover_distance": "m", "handover_index": "node index", "start_error": "the state entry's: m, rad, m/s or rad/s",
+             "goal_error": "the state entry's: m, rad, m/s or rad/s"}
 
     def __len__(self) -> int:
         return len(self.defect_uav)
@@ -207,6 +229,50 @@ class Fidelity:
         """NaN everywhere: the fidelity of plans that have no finite values (a solve that crashed)."""
         nan = np.full((B, N), np.nan)
         return cls(nan, nan.copy(), np.full(B, np.nan), np.full(B, np.nan), tolerance)
+
+    def plan(self, i: int) -> PlanFidelity:
+        """Plan ``i``'s figures, as numbers (:class:`PlanFidelity`)."""
+        return PlanFidelity(self.step_uav[i].copy(), self.step_ugv[i].copy(), float(self.open_loop_uav[i]),
+                            float(self.open_loop_ugv[i]), self.tolerance)
+
+
+@dataclass
+class PlanFidelity:
+    """One plan's :class:`Fidelity` (what ``Solution.fidelity`` holds), its figures as numbers, in metres:
+    ``step_uav (N,)``, ``step_ugv (N,)`` the one-step position errors, ``open_loop_uav``, ``open_loop_ugv`` the
+    open-loop end errors (floats), and the largest one-step errors :attr:`max_step_uav`, :attr:`max_step_ugv`
+    (floats). NaN for a plan without finite values."""
+
+    step_uav: np.ndarray
+    step_ugv: np.ndarray
+    open_loop_uav: float
+    open_loop_ugv: float
+    tolerance: float
+
+    @property
+    def max_step_uav(self) -> float:
+        """The largest one-step UAV position error (m)."""
+        return float(np.max(self.step_uav))
+
+    @property
+    def max_step_ugv(self) -> float:
+        """The largest one-step UGV position error (m)."""
+        return float(np.max(self.step_ugv))
+
+    @property
+    def max_step(self) -> float:
+        """The largest one-step position error of either robot (m)."""
+        return max(self.max_step_uav, self.max_step_ugv) if np.isfinite(self.max_step_uav + self.max_step_ugv) \
+            else float("nan")
+
+    def faithful(self, tol: float | None = None) -> bool:
+        """Every one-step position error at most ``tol`` (default :attr:`tolerance`), as :meth:`Fidelity.faithful`."""
+        return bool(self.max_step <= (self.tolerance if tol is None else tol))
+
+    def summary(self) -> str:
+        """The one line of :meth:`Fidelity.summary`."""
+        return (f"max one-step error UAV {100 * self.max_step_uav:.2f} cm, UGV {100 * self.max_step_ugv:.2f} cm; "
+                f"open-loop end error UAV {100 * self.open_loop_uav:.1f} cm, UGV {100 * self.open_loop_ugv:.1f} cm")
 
 
 @lru_cache(maxsize=8)

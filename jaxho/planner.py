@@ -22,7 +22,7 @@ from .states import position_rmse
 from .tasks import validate_task
 
 if TYPE_CHECKING:
-    from .feasibility import Fidelity
+    from .feasibility import PlanFidelity
 
 SUCCESS = "Solve_Succeeded"
 
@@ -71,10 +71,10 @@ class Solution:
         return float(np.sum(self.dt))
 
     @property
-    def fidelity(self) -> Fidelity:
-        """How far this plan is from the continuous dynamics (docs/formulation.md §6), one plan of a
-        :class:`~jaxho.feasibility.Fidelity`: ``fidelity.max_step_uav[0]`` is the largest one-step UAV
-        position error (m), ``fidelity.open_loop_uav[0]`` the open-loop end error. NaN for a solve
+    def fidelity(self) -> PlanFidelity:
+        """How far this plan is from the continuous dynamics (docs/formulation.md §6), a
+        :class:`~jaxho.feasibility.PlanFidelity`: ``fidelity.max_step_uav`` is the largest one-step UAV
+        position error (m, a float), ``fidelity.open_loop_uav`` the open-loop end error. NaN for a solve
         without finite values. Computed on first access (outside every timing) and cached until the
         plan's states, inputs or steps change."""
         from .feasibility import Fidelity, fidelity
@@ -85,9 +85,9 @@ class Solution:
         if self._fidelity is None or self._fidelity[0] != key:
             cfg = self.cfg or load_config()
             if not all(np.all(np.isfinite(a)) for a in arrays):
-                value = Fidelity.undefined(1, cfg.nlp.horizon, cfg.fidelity.tolerance)
+                value = Fidelity.undefined(1, cfg.nlp.horizon, cfg.fidelity.tolerance).plan(0)
             else:
-                value = fidelity(*(a[None] for a in arrays), cfg=cfg)
+                value = fidelity(*(a[None] for a in arrays), cfg=cfg).plan(0)
             self._fidelity = (key, value)
         return self._fidelity[1]
 

@@ -17,7 +17,7 @@ def test_without_feedback_or_disturbance_the_plant_flies_the_plans_inputs_like_t
     f = fly(plan, cfg, feedback=False, disturbances=False)
     fid = plan.fidelity  # the plan's inputs integrated from its start by an independent fine RK4 (§6)
     end_uav = np.linalg.norm(f.x_uav[-1, :3] - plan.x_uav[-1, :3])
-    assert end_uav == pytest.approx(float(fid.open_loop_uav[0]), abs=2e-3)
+    assert end_uav == pytest.approx(fid.open_loop_uav, abs=2e-3)
     np.testing.assert_allclose(f.x_ugv[-1, :2], plan.x_ugv[-1, :2], atol=1e-6)  # RK2 is exact for the UGV
     assert np.all(np.diff(f.t) <= 1 / cfg.closed_loop.rate + 1e-12)
     assert set(np.round(Plan.of(plan).times, 9)) <= set(np.round(f.t, 9))  # inputs switch at the plan's nodes
@@ -26,7 +26,7 @@ def test_without_feedback_or_disturbance_the_plant_flies_the_plans_inputs_like_t
 def test_with_feedback_and_no_disturbance_the_flight_keeps_to_the_plan_within_the_models_own_error(cfg, plan):
     f = fly(plan, cfg, disturbances=False)
     xa, xg = f.at(Plan.of(plan).times)
-    step = float(plan.fidelity.max_step_uav[0])  # the RK2 model's largest one-step error on this plan
+    step = plan.fidelity.max_step_uav  # the RK2 model's largest one-step error on this plan
     err = np.linalg.norm(xa[:, :3] - plan.x_uav[:, :3], axis=1)
     assert err.max() <= 2.0 * step and err[-1] <= step
     np.testing.assert_allclose(xg[:, :2], plan.x_ugv[:, :2], atol=1e-3)

@@ -167,9 +167,9 @@ def test_a_perturbed_input_is_reported_unfaithful_at_its_step(cfg, solved):
     assert int(np.argmax(bad.step_ugv[0])) == k and bad.step_ugv[0, k] > 1e-3
     # on a solved plan the perturbed step's error changes, the others stay as they were
     s = copy.deepcopy(sol)
-    before = s.fidelity.step_uav[0].copy()
+    before = s.fidelity.step_uav.copy()
     s.u_uav[k] += 1.0
-    after = s.fidelity.step_uav[0]  # the cache follows the plan's arrays
+    after = s.fidelity.step_uav  # the cache follows the plan's arrays
     assert abs(after[k] - before[k]) > 1e-2
     np.testing.assert_array_equal(np.delete(after, k), np.delete(before, k))
 
@@ -192,12 +192,16 @@ def test_every_solution_carries_its_fidelity(cfg, solved):
     _, sol = solved[0]
     f = sol.fidelity
     assert f is sol.fidelity  # computed once
-    np.testing.assert_array_equal(f.step_uav, fidelity(*_plan(sol), cfg=cfg).step_uav)
+    np.testing.assert_array_equal(f.step_uav, fidelity(*_plan(sol), cfg=cfg).step_uav[0])
+    for name in ("max_step_uav", "max_step_ugv", "max_step", "open_loop_uav", "open_loop_ugv"):  # one plan: numbers
+        assert type(getattr(f, name)) is float, name
+    assert f.max_step_uav == float(np.max(f.step_uav)) and type(f.faithful()) is bool
+    assert f.step_uav.shape == (cfg.nlp.horizon,)
     text = sol.summary()
     assert "fidelity:" in text and "max one-step error UAV" in text and "open-loop end error" in text
     nan = copy.deepcopy(sol)
     nan.x_uav[:] = np.nan
-    assert np.all(np.isnan(nan.fidelity.step_uav)) and not nan.fidelity.faithful()[0]
+    assert np.all(np.isnan(nan.fidelity.step_uav)) and not nan.fidelity.faithful() and np.isnan(nan.fidelity.max_step)
 
 
 def test_the_benchmark_records_fidelity(cfg, solved):
@@ -205,8 +209,8 @@ def test_the_benchmark_records_fidelity(cfg, solved):
 
     runs = [bm.record(i, sol, cfg=cfg) for i, (_, sol) in enumerate(solved)]
     for r, (_, sol) in zip(runs, solved):
-        assert r.fidelity_uav == pytest.approx(float(sol.fidelity.max_step_uav[0]), abs=0)
-        assert r.open_loop_uav == pytest.approx(float(sol.fidelity.open_loop_uav[0]), abs=0)
+        assert r.fidelity_uav == pytest.approx(sol.fidelity.max_step_uav, abs=0)
+        assert r.open_loop_uav == pytest.approx(sol.fidelity.open_loop_uav, abs=0)
     S = bm.summary(runs)
     steps = [r.fidelity_uav for r in runs]
     assert S["fidelity_uav_median"] == pytest.approx(np.median(steps)) and S["fidelity_uav_max"] == max(steps)
@@ -252,10 +256,10 @@ def test_two_substeps_solve_with_the_same_api_and_come_within_centimetres(cfg, p
     for task in sample_tasks(2, 777, cfg):
         sol = planner2.solve(task)
         assert sol.success, sol.status
-        one = planner.solve(task).fidelity.max_step_uav[0]  # the default NLP on the same task
-        worst.append(sol.fidelity.max_step_uav[0])
+        one = planner.solve(task).fidelity.max_step_uav  # the default NLP on the same task
+        worst.append(sol.fidelity.max_step_uav)
         # benchmarks/substeps.py, 20 tasks: median 2.0 cm, max 3.7 cm (3 of 20 above 3 cm); default 9.2 / 24.7 cm
-        assert worst[-1] <= 0.04 and worst[-1] < one / 3 and sol.fidelity.max_step_ugv[0] < 1e-6
+        assert worst[-1] <= 0.04 and worst[-1] < one / 3 and sol.fidelity.max_step_ugv < 1e-6
         # the checks use the same discrete step: the plan satisfies it, not the one-step RK2
         r = check(task[None], *_plan(sol)[:2], sol.dt[None], *_plan(sol)[2:4], cfg=cfg2)
         assert r.worst[0] < 1e-6
