@@ -43,6 +43,8 @@ def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, cap
     assert "worst RK2 defect" in text
     assert (out / "table1_iterations.png").stat().st_size > 10_000
     assert (out / "table1_mission.png").stat().st_size > 10_000
+    written = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("written: "))
+    assert sorted(written[len("written: "):].split(", ")) == sorted(str(p) for p in out.iterdir())  # every file, once
     fig = tmp_path / "demo.png"
     assert main(["demo", "--model", str(tmp_path / "m"), "--out", str(fig)]) == 0
     printed = capsys.readouterr().out
@@ -71,7 +73,8 @@ def test_the_scenes_benchmark_writes_its_table_with_the_clearance(tmp_path, caps
         assert runs[label][0]["iterations"] < runs["cold"][0]["iterations"], label
     assert abs(runs["oracle"][0]["cost_total"] / runs["cold"][0]["cost_total"] - 1) < 1e-3
     assert (out / "table1_scenes_mission.png").stat().st_size > 10_000
-    capsys.readouterr()
+    written = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("written: "))
+    assert sorted(written[len("written: "):].split(", ")) == sorted(str(p) for p in out.iterdir())
     assert main(["benchmark", "--workers", "2"]) == 2
     assert "--workers and --free-model go with --scenes" in capsys.readouterr().err
 
