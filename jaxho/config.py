@@ -15,6 +15,7 @@ import json
 import math
 import numbers
 import tomllib
+import traceback
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -454,53 +455,58 @@ def _build(cls, raw: Mapping[str, Any], section: str):
     if missing:
         raise ConfigError(f"config [{section}]: missing key(s) {sorted(missing)}")
     vals = {}
-    name = None
+    for name, f in names.items():
+        v = raw[name]
+        kinds = _SCALARS.get(f.type)
+        if kinds is not None and (not isinstance(v, kinds) or (f.type != "bool" and isinstance(v, bool))):
+            raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
+        _check_numbers(section, name, f.type, v)
+        if cls is WarmConfig and name == "presets":
+            vals[name] = _presets(v)
+            continue
+        if cls is WarmConfig and name == "race":
+            if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
+                raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
+            vals[name] = tuple(tuple(str(a) for a in axes) for axes in v)
+            continue
+        if cls is ClosedLoopConfig and name == "termination":
+            items = v.items() if isinstance(v, Mapping) else v
+            if not isinstance(items, (Iterable,)) or not all(isinstance(i, (list, tuple)) and len(i) == 2 for i in items):
+                raise ConfigError(f"config [{section}]: termination = {v!r} must be a table of IPOPT options")
+            vals[name] = tuple(sorted((str(k), val) for k, val in items))
+            continue
+        if cls is InferenceConfig and name == "reflections":
+            vals[name] = per_robot_reflections(v, f"config [{section}]")
+            continue
+        if cls is InferenceConfig and name == "fuse":
+            vals[name] = per_robot_weights(v, f"config [{section}] fuse")
+            continue
+        if isinstance(v, (list, tuple)):
+            v = _tuple(v)
+        elif f.type == "float":
+            v = float(v)
+        elif f.type == "int":
+            v = int(v)
+        elif f.type == "bool":
+            v = bool(v)
+        vals[name] = v
+    return cls(**vals)
+
+
+def _build_named(cls, raw: Mapping[str, Any], section: str):
+    """:func:`_build`, with a value of another kind than its key's (a string where numbers go, a list in a table's
+    place) a :class:`ConfigError` naming the section and the key, not a ``TypeError`` from deep inside."""
     try:
-        for name, f in names.items():
-            v = raw[name]
-            kinds = _SCALARS.get(f.type)
-            if kinds is not None and (not isinstance(v, kinds) or (f.type != "bool" and isinstance(v, bool))):
-                raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
-            _check_numbers(section, name, f.type, v)
-            if cls is WarmConfig and name == "presets":
-                vals[name] = _presets(v)
-                continue
-            if cls is WarmConfig and name == "race":
-                if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
-                    raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
-                vals[name] = tuple(tuple(str(a) for a in axes) for axes in v)
-                continue
-            if cls is ClosedLoopConfig and name == "termination":
-                items = v.items() if isinstance(v, Mapping) else v
-                if not isinstance(items, (Iterable,)) or not all(isinstance(i, (list, tuple)) and len(i) == 2 for i in items):
-                    raise ConfigError(f"config [{section}]: termination = {v!r} must be a table of IPOPT options")
-                vals[name] = tuple(sorted((str(k), val) for k, val in items))
-                continue
-            if cls is InferenceConfig and name == "reflections":
-                vals[name] = per_robot_reflections(v, f"config [{section}]")
-                continue
-            if cls is InferenceConfig and name == "fuse":
-                vals[name] = per_robot_weights(v, f"config [{section}] fuse")
-                continue
-            if isinstance(v, (list, tuple)):
-                v = _tuple(v)
-            elif f.type == "float":
-                v = float(v)
-            elif f.type == "int":
-                v = int(v)
-            elif f.type == "bool":
-                v = bool(v)
-            vals[name] = v
-    except (TypeError, ValueError, ArithmeticError, AttributeError) as e:  # a value of another kind than the key's
-        if isinstance(e, ConfigError):
-            raise
-        raise ConfigError(f"config [{section}]: {name} = {raw.get(name)!r} is not a value of its kind ({e})") from None
-    try:
-        return cls(**vals)
-    except (TypeError, ValueError, ArithmeticError) as e:  # a section's own check tripped over a value of another kind
-        if isinstance(e, ConfigError):
-            raise
-        raise ConfigError(f"config [{section}]: its values do not fit together ({e})") from None
+        return _build(cls, raw, section)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError, ArithmeticError, AttributeError) as e:
+        frames = [f for f, _ in traceback.walk_tb(e.__traceback__)]
+        own = next((f for f in frames if f.f_code is _build.__code__), None)
+        checks = any(f.f_code.co_name == "__post_init__" for f in frames)
+        key = None if own is None or checks else own.f_locals.get("name")
+        what = f"{key} = {raw.get(key)!r} is not a value of its kind" if key else "its values do not fit together"
+        raise ConfigError(f"config [{section}]: {what} ({e})") from None
 
 
 def _check_numbers(section: str, name: str, kind: str, v) -> None:
@@ -598,7 +604,7 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
     missing = set(_SECTIONS) - set(raw)
     if missing:
         raise ConfigError(f"config: missing section(s) {sorted(missing)}")
-    return Config(**{name: _build(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
+    return Config(**{name: _build_named(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
 
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour

@@ -27,7 +27,6 @@ from ..config import REFLECTION_AXES, Config, NLPConfig, TrainingConfig, config_
 from ..cost import objective, symmetric_axes
 from ..data.store import StoreError
 from ..errors import ConfigError
-from ..interrupt import deferred
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
@@ -548,6 +547,8 @@ class RobotRun:
 
     def _epochs(self, train_d: Prepared, start: int, progress: bool, stop_after: int | None) -> None:
         """Epochs ``start .. training.epochs`` (at most ``stop_after`` of them), each saved, with a progress bar."""
+        from ..interrupt import deferred
+
         t = self.cfg.training
         bar = None
         if progress and start <= t.epochs:
