@@ -18,20 +18,21 @@ from .tasks import SLICES, validate_task
 
 
 def _input_fitter(cfg: Config):
-    """Compiled ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step, for ``cfg``'s
-    robots, RK2 sub-steps and horizon. Compiled once per process, on first use (:func:`prepare`), and kept in JAX's
-    persistent compilation cache (:func:`jaxho.runtime.enable_compilation_cache`), as the surrogate's networks are."""
-    return _fitter(cfg.uav, cfg.ugv, cfg.nlp.substeps, cfg.nlp.horizon)
+    """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step, for ``cfg``'s
+    robots and RK2 sub-steps (one per process; its programs kept in JAX's persistent compilation cache,
+    :func:`jaxho.runtime.enable_compilation_cache`, as the surrogate's networks are). :func:`prepare` compiles it."""
+    return _fitter(cfg.uav, cfg.ugv, cfg.nlp.substeps)
 
 
 def prepare(cfg: Config) -> None:
-    """Compile the guess's input fitter now (``Surrogate.load`` and ``NearestMission.from_store`` do), so that the
-    first warm start of a process costs what the later ones do."""
-    _input_fitter(cfg)
+    """Compile the input fitter for ``cfg``'s horizon now (``Surrogate.load`` and ``NearestMission`` do): the first warm
+    start of a process then costs what the later ones do, not the ~1 s of tracing and compiling."""
+    N = cfg.nlp.horizon
+    _input_fitter(cfg)(np.zeros((N + 1, NX_UAV)), np.zeros((N + 1, NX_UGV)), np.full(N, cfg.nlp.dt_max))
 
 
 @lru_cache(maxsize=8)
-def _fitter(uav, ugv, substeps: int, N: int):
+def _fitter(uav, ugv, substeps: int):
     import jax
 
     from .dynamics import refine_inputs, uav_inputs_from_states, uav_step, ugv_inputs_from_states, ugv_step
@@ -45,8 +46,7 @@ def _fitter(uav, ugv, substeps: int, N: int):
         ug = refine_inputs(ugv_fine, xg, ugv_inputs_from_states(xg, dt, ugv), dt)
         return ua, ug
 
-    shapes = [jax.ShapeDtypeStruct(shape, np.float64) for shape in ((N + 1, NX_UAV), (N + 1, NX_UGV), (N,))]
-    return jax.jit(fit).lower(*shapes).compile()
+    return jax.jit(fit)
 
 
 @dataclass(frozen=True)

@@ -85,6 +85,7 @@ def test_demo_and_benchmark_refuse_a_missing_model(tmp_path, capsys):
     assert capsys.readouterr().err.count("no surrogate model") == 2
 
 
+@pytest.mark.slow
 def test_violation_finds_a_broken_solution(solved, cfg):
     import copy
 

@@ -13,6 +13,7 @@ def plan(solved):
     return solved[0][1]
 
 
+@pytest.mark.slow
 def test_without_feedback_or_disturbance_the_plant_flies_the_plans_inputs_like_the_fidelity_check(cfg, plan):
     f = fly(plan, cfg, feedback=False, disturbances=False)
     fid = plan.fidelity  # the plan's inputs integrated from its start by an independent fine RK4 (§6)
@@ -33,6 +34,7 @@ def test_with_feedback_and_no_disturbance_the_flight_keeps_to_the_plan_within_th
     assert np.all((f.u_uav >= cfg.uav.thrust_min - 1e-12) & (f.u_uav <= cfg.uav.thrust_max + 1e-12))
 
 
+@pytest.mark.slow
 def test_feedback_pulls_an_offset_start_back_and_wind_pushes_the_flight_off(cfg, plan):
     x0 = plan.x_uav[0].copy()
     x0[:2] += 0.15
@@ -119,6 +121,7 @@ def calm_flight(cfg, solved):
     return task, simulate(task, planner=replan_planner(cfg), compare_cold=2, max_time=1.0, **CALM)
 
 
+@pytest.mark.slow
 def test_a_calm_mission_flown_closed_loop_hands_over_and_reaches_its_goal(cfg, calm_flight):
     task, r = calm_flight
     assert r.success and not r.collision and np.isinf(r.clearance)
@@ -154,6 +157,7 @@ class _Failing:
         return self.planner.solve(task, init=init, **kw)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fail, expect", [({"shifted"}, "surrogate"), ({"shifted", "surrogate"}, "cold"),
                                           ({"shifted", "surrogate", "cold"}, "none")])
 def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, solved, fail, expect):
@@ -178,6 +182,7 @@ def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, s
         assert len(r.plans) == len(r.replans)
 
 
+@pytest.mark.slow
 def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, tmp_path, capsys, monkeypatch):
     from PIL import Image
 

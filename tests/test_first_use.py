@@ -17,11 +17,11 @@ from jaxho import guess
 cfg = jaxho.load_config()
 planner = jaxho.HandoverPlanner(cfg)
 sur = jaxho.Surrogate.load()
-after_load = guess._fitter.cache_info()
+fit = guess._input_fitter(cfg)
+compiled = fit._cache_size()
 task = jaxho.sample_tasks(1, seed=cfg.benchmark.seed, cfg=cfg)[0]
 g = planner.guess(task, sur)
-after_guess = guess._fitter.cache_info()
-print("RESULT " + json.dumps({"load": [after_load.misses, after_load.currsize], "guess": [after_guess.misses, after_guess.hits],
+print("RESULT " + json.dumps({"fitters": guess._fitter.cache_info().currsize, "compiled": [compiled, fit._cache_size()],
                               "source": g.source, "cache": sorted(os.listdir(sys.argv[1]))}))
 """
 
@@ -36,8 +36,8 @@ def test_the_guess_is_compiled_when_the_model_loads_and_kept_in_the_persistent_c
                          timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(next(ln for ln in run.stdout.splitlines() if ln.startswith("RESULT "))[7:])
-    assert out["load"] == [1, 1]  # Surrogate.load compiled the input fitter for the model's problem ...
-    assert out["guess"] == [1, 1]  # ... and the first warm start used it: no compilation of its own
+    assert out["fitters"] == 1 and out["compiled"][0] == 1  # Surrogate.load compiled the fitter for the model's problem
+    assert out["compiled"][1] == 1  # ... and the first warm start used that program: it compiled nothing of its own
     assert any(name.startswith("jit_fit-") for name in out["cache"]), out["cache"]  # kept for the next process
 
 

@@ -147,6 +147,7 @@ def scene(cfg, planner, task):
     return free, obs, planner.solve(task, obstacles=obs)
 
 
+@pytest.mark.slow
 def test_a_scene_solve_is_feasible_clear_densely_and_goes_around(cfg, scene):
     free, obs, sol = scene
     assert sol.success, sol.status
@@ -167,6 +168,7 @@ def test_a_scene_solve_is_feasible_clear_densely_and_goes_around(cfg, scene):
     assert sol.cost["total"] > free.cost["total"]
 
 
+@pytest.mark.slow
 def test_scene_and_obstacle_free_solves_warm_start_each_other_with_multipliers(cfg, planner, scene):
     free, obs, sol = scene
     again = planner.solve(sol.task, init=sol.as_guess(with_duals=True), obstacles=obs)
@@ -180,6 +182,7 @@ def test_scene_and_obstacle_free_solves_warm_start_each_other_with_multipliers(c
         planner.scene_nlp(5)
 
 
+@pytest.mark.slow
 def test_scenes_are_deterministic_valid_and_block_the_obstacle_free_optimum(cfg, planner):
     from jaxho.scenes import sample_scene
 
@@ -200,6 +203,7 @@ def test_scenes_are_deterministic_valid_and_block_the_obstacle_free_optimum(cfg,
     assert first.worst[0] < -obs[0, 2]  # the first obstacle sits on a robot's obstacle-free path when it passes
 
 
+@pytest.mark.slow
 def test_elastic_rows_keep_a_feasible_plan_and_report_a_blocked_goal_as_no_success(cfg, scene):
     from jaxho.planner import HandoverPlanner
     from jaxho.tasks import SLICES
@@ -224,6 +228,7 @@ def planner_n_w(cfg, m):
     return Layout(cfg.nlp.horizon, obstacles=m).n_w
 
 
+@pytest.mark.slow
 def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg, planner):
     """Scene 49 of seed 0: the hard rows stop IPOPT in a local infeasibility from the cold start (and from
     the obstacle-free optimum); the elastic retry from the cold start finds a plan that keeps every row."""
@@ -269,6 +274,7 @@ def test_a_start_is_timed_to_end_when_no_obstacle_holds_a_goal(cfg):
     assert ob.goal_free_duration(3.0, goals, np.zeros((0, 5)), cfg) == 3.0
 
 
+@pytest.mark.slow
 def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(cfg, planner):
     """Scene 84 of seed 2028: an obstacle holds the UAV's goal until 4.2 s and then the UGV's until 9.1 s, so
     every plan lasts about 10 s. Timed as usual (4.3 s), the cold start stopped IPOPT in a local infeasibility

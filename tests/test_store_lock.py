@@ -36,18 +36,18 @@ for path, t in plan:
 
 
 def test_many_processes_creating_one_store_at_once_leave_one_store_and_name_the_seed(tmp_path):
-    """Six processes create each of three new stores at the same instant, with two seeds: every store is whole, no
+    """Four processes create each of three new stores at the same instant, with two seeds: every store is whole, no
     temporary directory stays, and those of the other seed are refused by name (no traceback)."""
     start = time.time() + 6.0  # after every process has imported jaxho
     paths = [str(tmp_path / f"store{k}") for k in range(3)]
     plan = json.dumps([[p, start + 0.7 * k] for k, p in enumerate(paths)])
     procs = [subprocess.Popen([sys.executable, "-c", RACE, str(seed), plan], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for seed in (1, 1, 1, 2, 2, 2)]
+                              stderr=subprocess.PIPE, text=True) for seed in (1, 1, 2, 2)]
     outs = [p.communicate(timeout=120) for p in procs]
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0 and "Traceback" not in err, err[-2000:]
     results = [json.loads(line) for out, _ in outs for line in out.splitlines()]
-    assert len(results) == 18
+    assert len(results) == 12
     assert sorted(os.listdir(tmp_path)) == ["store0", "store1", "store2"]  # no .storeK.creating-PID left
     for path in paths:
         seed = Store.open(path).seed

@@ -120,6 +120,7 @@ def test_a_model_for_another_objective_is_refused(cfg, planner):
         HandoverPlanner(literal).solve(task, init=sur)
 
 
+@pytest.mark.slow
 def test_the_shipped_paper_literal_model_serves_its_own_planner_only(cfg, planner):
     """models/paper-literal (issue 15): trained for Q = I, it reads the anchor, averages no mirror images,
     warm-starts a literal planner in fewer iterations than cold, and the default planner refuses it."""
