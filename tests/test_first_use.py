@@ -18,16 +18,17 @@ cfg = jaxho.load_config()
 planner = jaxho.HandoverPlanner(cfg)
 sur = jaxho.Surrogate.load()
 fit = guess._input_fitter(cfg)
-compiled = fit._cache_size()
+compiled, networks = fit._cache_size(), sur._run._cache_size()
 task = jaxho.sample_tasks(1, seed=cfg.benchmark.seed, cfg=cfg)[0]
 g = planner.guess(task, sur)
 print("RESULT " + json.dumps({"fitters": guess._fitter.cache_info().currsize, "compiled": [compiled, fit._cache_size()],
+                              "networks": [networks, sur._run._cache_size()],
                               "source": g.source, "cache": sorted(os.listdir(sys.argv[1]))}))
 """
 
 
 @pytest.mark.slow
-def test_the_guess_is_compiled_when_the_model_loads_and_kept_in_the_persistent_cache(tmp_path):
+def test_a_first_warm_start_compiles_nothing_and_the_guess_is_kept_in_the_persistent_cache(tmp_path):
     import json
 
     cache = tmp_path / "cache"
@@ -38,6 +39,7 @@ def test_the_guess_is_compiled_when_the_model_loads_and_kept_in_the_persistent_c
     out = json.loads(next(ln for ln in run.stdout.splitlines() if ln.startswith("RESULT "))[7:])
     assert out["fitters"] == 1 and out["compiled"][0] == 1  # Surrogate.load compiled the fitter for the model's problem
     assert out["compiled"][1] == 1  # ... and the first warm start used that program: it compiled nothing of its own
+    assert out["networks"][0] == 2 and out["networks"][1] == 2  # both networks, for one task, compiled at load only
     assert any(name.startswith("jit_fit-") for name in out["cache"]), out["cache"]  # kept for the next process
 
 

@@ -116,8 +116,8 @@ class Surrogate:
         (:func:`jaxho.resources.shipped_models`), anything else a model directory.
 
         Turns on JAX's persistent compilation cache (:func:`jaxho.runtime.enable_compilation_cache`),
-        so a process after the first does not compile the networks again, and compiles the guess's input
-        fitter for the model's problem (:func:`jaxho.guess.prepare`).
+        so a process after the first does not compile the networks again, and compiles what a warm start of
+        one task runs (:meth:`warm_up`).
         """
         path = model_path(path)
         weights, meta = load_model(path)
@@ -138,10 +138,19 @@ class Surrogate:
             assign(m, weights[r], f"{path}: the config in meta.json does not fit weights/ ({r} network)")
         sur = cls(models, norm_tau, norm_y, cfg, meta, path.resolve())
         sur.fingerprint = weights_fingerprint(weights)
-        from ..guess import prepare
-
-        prepare(cfg)  # the guess built from a prediction: compiled now, so that a first warm start is not slower
+        sur.warm_up()
         return sur
+
+    def warm_up(self) -> None:
+        """Compile what a warm start of one task runs: the networks for one task (with the configured mirror images)
+        and the guess's input fitter (:func:`jaxho.guess.prepare`). :meth:`load` does it, so that the first warm
+        start of a process costs what the later ones do; with JAX's persistent cache filled, it is a fraction of a
+        second of :meth:`load`."""
+        from ..guess import prepare
+        from ..tasks import sample_task
+
+        self.predict(sample_task(0, 0, self.cfg)[None])
+        prepare(self.cfg)
 
     #: a hash of the weights (:func:`~jaxho.surrogate.checkpoint.weights_fingerprint`); set by :meth:`load`
     fingerprint: str | None = None
