@@ -75,17 +75,28 @@ def received() -> int | None:
 
 @contextlib.contextmanager
 def deferred() -> Iterator[None]:
-    """A signal that arrives inside the block (under :func:`signals_raise`) is raised when the block has ended,
-    so that what the block writes is written whole. Nests."""
+    """A signal that arrives inside the block is raised when the block has ended, so that what the block writes is
+    written whole. Nests. Under :func:`signals_raise` it is raised as :class:`Interrupted`; elsewhere (``generate``
+    called from Python, a notebook) SIGINT is held back the same way and then handed to the handler that was in
+    place (``KeyboardInterrupt`` by default)."""
+    own = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not _handler
+    old = signal.signal(signal.SIGINT, _handler) if own else None
     _depth[0] += 1
     try:
         yield
     finally:
         _depth[0] -= 1
+        if own:
+            signal.signal(signal.SIGINT, old)
         if _depth[0] == 0 and _pending:
             signum = _pending[0]
             _pending.clear()
-            raise Interrupted(signum)
+            if not own:
+                raise Interrupted(signum)
+            if callable(old):
+                old(signum, None)  # Python's default: KeyboardInterrupt
+            elif old == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 def worker_ignores_signals() -> None:
