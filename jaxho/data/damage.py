@@ -19,23 +19,20 @@ if TYPE_CHECKING:
     from .store import Store
 
 
-def _chunk_file(store: Store, name: str, i: int):
-    """The file of chunk ``i`` (along the attempts) of array ``name``."""
-    arr = store.group[name]
-    key = arr.metadata.encode_chunk_key((i,) + (0,) * (arr.ndim - 1))
-    return store.path / name / key
+def _chunk_file(store: Store, name: str, arr, i: int):
+    """The file of chunk ``i`` (along the attempts) of array ``name`` (``arr``, opened)."""
+    return store.path / name / arr.metadata.encode_chunk_key((i,) + (0,) * (arr.ndim - 1))
 
 
-def _chunks(store: Store, name: str, n: int) -> range:
+def _chunks(arr, n: int) -> range:
     """The chunks along the attempts that hold the first ``n`` attempts (none for an array of empty rows)."""
-    arr = store.group[name]
     if n == 0 or 0 in arr.shape[1:]:
         return range(0)
     return range(-(-n // arr.chunks[0]))
 
 
-def _attempts(store: Store, name: str, i: int, n: int) -> str:
-    c = store.group[name].chunks[0]
+def _attempts(arr, i: int, n: int) -> str:
+    c = arr.chunks[0]
     return f"attempts {i * c}-{min((i + 1) * c, n) - 1}"
 
 
@@ -44,10 +41,11 @@ def missing_chunk(store: Store) -> str | None:
     n = store.committed
     names = list(store.spec) if store.group.attrs.get("every_chunk_written") else ["task"]
     for name in names:
-        for i in _chunks(store, name, n):
-            f = _chunk_file(store, name, i)
+        arr = store.group[name]
+        for i in _chunks(arr, n):
+            f = _chunk_file(store, name, arr, i)
             if not f.is_file():
-                return f"array {name!r} has no chunk file {f.relative_to(store.path)} ({_attempts(store, name, i, n)})"
+                return f"array {name!r} has no chunk file {f.relative_to(store.path)} ({_attempts(arr, i, n)})"
     return None
 
 
@@ -62,13 +60,13 @@ def read_checked(store: Store, name: str) -> np.ndarray:
     try:
         return np.asarray(arr[:n])
     except Exception as e:  # a codec's error on a truncated or overwritten chunk: find the chunk, name it
-        for i in _chunks(store, name, n):
-            c = arr.chunks[0]
+        c = arr.chunks[0]
+        for i in _chunks(arr, n):
             try:
                 arr[i * c:min((i + 1) * c, n)]
             except Exception as e2:  # noqa: BLE001
-                f = _chunk_file(store, name, i)
+                f = _chunk_file(store, name, arr, i)
                 raise StoreError(f"{store.path}: chunk file {f.relative_to(store.path)} of array {name!r} "
-                                 f"({_attempts(store, name, i, n)}) cannot be read ({type(e2).__name__}: {e2}); the "
+                                 f"({_attempts(arr, i, n)}) cannot be read ({type(e2).__name__}: {e2}); the "
                                  "store is damaged (restore it from a copy, or generate a new one)") from None
         raise StoreError(f"{store.path}: array {name!r} cannot be read ({type(e).__name__}: {e})") from None
