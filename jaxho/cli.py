@@ -539,6 +539,8 @@ def _kept(args) -> str:
         if args.command == "generate":
             from .data import Store
 
+            if not (Path(args.out) / "zarr.json").is_file():
+                return f"nothing was stored in {args.out}; rerun the command"
             st = Store.open(args.out)
             return f"{st.path} keeps its {st.committed} committed attempts ({st.successes} successes); {rerun}"
         if args.command == "relabel":

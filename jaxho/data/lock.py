@@ -56,6 +56,14 @@ def _read(fh) -> dict | None:
     return out if isinstance(out, dict) else None
 
 
+def _command() -> str:
+    """This process's command line as a user would type it (``jaxho generate ...``; a script's own name otherwise)."""
+    prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
+    if prog in ("jaxho", "cli.py", "__main__.py"):
+        prog = "jaxho"
+    return " ".join([prog, *sys.argv[1:]])[:200]
+
+
 class WriterLock:
     """The writer lock of the store at ``path`` (the directory must exist); a context manager.
 
@@ -65,7 +73,7 @@ class WriterLock:
 
     def __init__(self, path: str | Path, command: str | None = None):
         self.path = Path(path) / LOCK_NAME
-        self.command = command if command is not None else " ".join(["jaxho", *sys.argv[1:]])[:200]
+        self.command = command if command is not None else _command()
         self._fh = None
         #: the record of a writer that died holding the lock, if :meth:`acquire` took it over
         self.took_over: dict | None = None
