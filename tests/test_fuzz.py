@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -72,6 +72,10 @@ def _assert_valid_task(arr):
 
 @FUZZ
 @given(tasks)
+@example("")
+@example({})
+@example(np.full(32, 1 + 1j))
+@example([[1.0] * 32, [1.0] * 31])
 def test_random_tasks_are_valid_or_named(task):
     try:
         out = validate_task(task, CFG)
@@ -90,6 +94,8 @@ def test_random_tasks_are_valid_or_named(task):
 
 @FUZZ
 @given(obstacles)
+@example([["a", 1, 1, 1, 1]])
+@example([[1.0, 1.0, 0.3], [1.0, 1.0, 0.3, 0.0, 0.0]])
 def test_random_obstacle_arrays_are_valid_or_named(obs):
     try:
         out = validate_obstacles(obs, TASK, CFG)
@@ -158,6 +164,11 @@ task_files = st.one_of(json_values.map(json.dumps), tasks.map(lambda t: json.dum
 
 @FUZZ
 @given(config_texts())
+@example("[ugv]\nstate_min = false\n")  # holes the fuzzing found (each raised a TypeError or let NaN through)
+@example("[data]\nsplit = false\n")
+@example("[warm]\npresets = false\n")
+@example("[nlp]\ndt_min = nan\n")
+@example("[uav]\nstate_max = [1.0, \"a\"]\n")
 def test_random_config_files_load_or_are_named(text):
     with tempfile.TemporaryDirectory() as d:
         path = _file(Path(d), "cfg.toml", text)
