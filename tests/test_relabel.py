@@ -149,7 +149,8 @@ def test_fine_tuning_from_a_model_records_the_round_and_its_start(relabelled, tm
     refit = Surrogate.load(train(out, tmp_path / "refit", cfg=frozen, progress=False, init="default")["model"])
     assert refit.meta["norm_y"] != shipped.meta["norm_y"]
     tasks = jaxho.sample_tasks(3, seed=5)
-    a, b = shipped.predict(tasks), refit.predict(tasks)
+    # float32 products: with "auto" an AMX machine multiplies in bfloat16, whose rounding (~0.02 m) hides the exactness
+    a, b = shipped.predict(tasks, matmul="float32"), refit.predict(tasks, matmul="float32")
     np.testing.assert_allclose(b.x_uav, a.x_uav, atol=2e-3)
     np.testing.assert_allclose(b.x_ugv, a.x_ugv, atol=2e-3)
     np.testing.assert_allclose(b.dt, a.dt, atol=1e-4)
