@@ -12,8 +12,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import numbers
 import tomllib
+import traceback
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -483,6 +485,7 @@ def _build(cls, raw: Mapping[str, Any], section: str):
         kinds = _SCALARS.get(f.type)
         if kinds is not None and (not isinstance(v, kinds) or (f.type != "bool" and isinstance(v, bool))):
             raise ConfigError(f"config [{section}]: {name} = {v!r} must be a{'n' if f.type == 'int' else ''} {f.type}")
+        _check_numbers(section, name, f.type, v)
         if cls is WarmConfig and name == "presets":
             vals[name] = _presets(v)
             continue
@@ -518,6 +521,37 @@ def _build(cls, raw: Mapping[str, Any], section: str):
             v = bool(v)
         vals[name] = v
     return cls(**vals)
+
+
+def _build_named(cls, raw: Mapping[str, Any], section: str):
+    """:func:`_build`, with a value of another kind than its key's (a string where numbers go, a list in a table's
+    place) a :class:`ConfigError` naming the section and the key, not a ``TypeError`` from deep inside."""
+    try:
+        return _build(cls, raw, section)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError, ArithmeticError, AttributeError) as e:
+        frames = [f for f, _ in traceback.walk_tb(e.__traceback__)]
+        own = next((f for f in frames if f.f_code is _build.__code__), None)
+        checks = any(f.f_code.co_name == "__post_init__" for f in frames)
+        key = None if own is None or checks else own.f_locals.get("name")
+        what = f"{key} = {raw.get(key)!r} is not a value of its kind" if key else "its values do not fit together"
+        raise ConfigError(f"config [{section}]: {what} ({e})") from None
+
+
+def _check_numbers(section: str, name: str, kind: str, v) -> None:
+    """A float is finite; a ``tuple[float, ...]`` key is a list of finite numbers (of the fixed length, if the type
+    has one). Else a :class:`ConfigError` naming the key."""
+    def bad(x) -> bool:
+        return isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(x)
+
+    if kind == "float" and not math.isfinite(v):
+        raise ConfigError(f"config [{section}]: {name} = {v!r} must be a finite number")
+    if kind.startswith("tuple[float"):
+        n = None if kind.endswith("...]") else kind.count("float")
+        if not isinstance(v, (list, tuple)) or (n is not None and len(v) != n) or any(bad(x) for x in v):
+            size = f"{n} " if n is not None else ""
+            raise ConfigError(f"config [{section}]: {name} = {v!r} must be a list of {size}finite numbers")
 
 
 #: the Python types a TOML value of a scalar field may have (an int is a float too)
@@ -600,7 +634,7 @@ def config_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
     missing = set(_SECTIONS) - set(raw)
     if missing:
         raise ConfigError(f"config: missing section(s) {sorted(missing)}")
-    return Config(**{name: _build(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
+    return Config(**{name: _build_named(cls, raw[name], name) for name, cls in _SECTIONS.items()}, source=source)
 
 
 #: keys added after results were first stored, with the value that reproduces the older behaviour

@@ -17,18 +17,33 @@ from .config import Config
 from .layout import Layout
 
 
-@lru_cache(maxsize=8)
 def _input_fitter(cfg: Config):
-    """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step."""
+    """Jitted ``(x_uav, x_ugv, dt) -> (u_uav, u_ugv)``: inverse dynamics refined on each RK2 step, for ``cfg``'s
+    robots and RK2 sub-steps (one per process; its programs kept in JAX's persistent compilation cache,
+    :func:`jaxho.runtime.enable_compilation_cache`, as the surrogate's networks are). :func:`prepare` compiles it."""
+    return _fitter(cfg.uav, cfg.ugv, cfg.nlp.substeps)
+
+
+def prepare(cfg: Config) -> None:
+    """Compile the input fitter for ``cfg``'s horizon now (``Surrogate.load`` and ``NearestMission`` do): the first warm
+    start of a process then costs what the later ones do, not the ~1 s of tracing and compiling."""
+    N = cfg.nlp.horizon
+    _input_fitter(cfg)(np.zeros((N + 1, NX_UAV)), np.zeros((N + 1, NX_UGV)), np.full(N, cfg.nlp.dt_max))
+
+
+@lru_cache(maxsize=8)
+def _fitter(uav, ugv, substeps: int):
     import jax
 
-    from .dynamics import discrete_steps, refine_inputs, uav_inputs_from_states, ugv_inputs_from_states
+    from .dynamics import refine_inputs, uav_inputs_from_states, uav_step, ugv_inputs_from_states, ugv_step
+    from .runtime import enable_compilation_cache
 
-    uav_step, ugv_step = discrete_steps(cfg)
+    enable_compilation_cache()
+    uav_fine, ugv_fine = uav_step(uav, substeps), ugv_step(ugv, substeps)
 
     def fit(xa, xg, dt):
-        ua = refine_inputs(uav_step, xa, uav_inputs_from_states(xa, dt, cfg.uav), dt)
-        ug = refine_inputs(ugv_step, xg, ugv_inputs_from_states(xg, dt, cfg.ugv), dt)
+        ua = refine_inputs(uav_fine, xa, uav_inputs_from_states(xa, dt, uav), dt)
+        ug = refine_inputs(ugv_fine, xg, ugv_inputs_from_states(xg, dt, ugv), dt)
         return ua, ug
 
     return jax.jit(fit)

@@ -551,6 +551,8 @@ class RobotRun:
 
     def _epochs(self, train_d: Prepared, start: int, progress: bool, stop_after: int | None) -> None:
         """Epochs ``start .. training.epochs`` (at most ``stop_after`` of them), each saved, with a progress bar."""
+        from ..interrupt import deferred
+
         t = self.cfg.training
         bar = None
         if progress and start <= t.epochs:
@@ -563,7 +565,8 @@ class RobotRun:
                 if stop_after is not None and done_here >= stop_after:
                     break
                 rec = self.epoch(K, train_d)
-                self.save(K)
+                with deferred():  # Ctrl-C or SIGTERM (jaxho.interrupt) now: raised once the epoch is saved
+                    self.save(K)
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(f"P_tf {rec['p_tf']:.2f} | train {rec['train']:.4f} | val {rec['val']:.4f} "
