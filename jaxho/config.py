@@ -389,6 +389,22 @@ class ClosedLoopConfig:
 
 
 @dataclass(frozen=True)
+class CodegenConfig:
+    """The NLP's functions as compiled C (:mod:`jaxho.compiled`): on or off, the compiler and its flags."""
+
+    enabled: bool  # false: CasADi's virtual machine (as do JAXHO_CODEGEN=off and JAXHO_CACHE_DIR=off)
+    compiler: str  # the C compiler's command (may hold words, e.g. "ccache gcc"); looked up on PATH
+    flags: tuple[str, ...]  # its flags ("-fPIC -shared" and the output are added)
+    timeout: float  # s: a compile that runs longer is abandoned (the virtual machine serves)
+
+    def __post_init__(self):
+        _need(bool(self.compiler.strip()), "codegen", "compiler must name a command")
+        _need(isinstance(self.flags, tuple) and all(isinstance(f, str) for f in self.flags), "codegen",
+              f"flags = {self.flags!r} must be a list of strings")
+        _need(self.timeout > 0, "codegen", f"timeout = {self.timeout} must be positive")
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -405,6 +421,7 @@ class Config:
     relabel: RelabelConfig
     obstacles: ObstaclesConfig
     closed_loop: ClosedLoopConfig
+    codegen: CodegenConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -441,7 +458,7 @@ _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": Ipop
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
              "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
              "fidelity": FidelityConfig, "relabel": RelabelConfig, "obstacles": ObstaclesConfig,
-             "closed_loop": ClosedLoopConfig}
+             "closed_loop": ClosedLoopConfig, "codegen": CodegenConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -585,7 +602,7 @@ _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps",), "data"
                                                       "obstacles": ("retry_slack_weight",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop", "codegen")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:

@@ -8,9 +8,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
 
+from . import compiled
 from .config import Config, load_config
 from .cost import cost_dict, objective
 from .errors import ConfigError
@@ -167,7 +167,7 @@ class HandoverPlanner:
             opts.update(_prefixed(ipopt))
         opts.update(solver_options or {})
         self.options = opts
-        self.solver = ca.nlpsol("handover", "ipopt", self.nlp.problem(), opts)
+        self.solver = compiled.nlpsol("handover", "ipopt", self.nlp.problem(), opts, self.cfg.codegen)
         self._solvers: dict[str, Any] = {"cold": self.solver}
         self.backend = backend
         self._scenes: dict[tuple[int, bool], NLP] = {}  # scene NLPs by obstacle count and elasticity, built on first use
@@ -184,7 +184,7 @@ class HandoverPlanner:
             nlp = self.scene_nlp(obstacles, retry) if obstacles else self.nlp
             extra = _prefixed(self.cfg.warm.options(preset))
             name = f"handover_{preset}" + (f"_{obstacles}obstacles" if obstacles else "") + ("_elastic" if retry else "")
-            self._solvers[key] = ca.nlpsol(name, "ipopt", nlp.problem(), {**self.options, **extra})
+            self._solvers[key] = compiled.nlpsol(name, "ipopt", nlp.problem(), {**self.options, **extra}, self.cfg.codegen)
         return self._solvers[key]
 
     def scene_nlp(self, m: int, retry: bool = False) -> NLP:

@@ -9,6 +9,8 @@
 * :func:`enable_compilation_cache` points JAX's persistent compilation cache at
   ``$JAXHO_CACHE_DIR`` (default ``~/.cache/jaxho/jax``) unless the user set one, so that a second
   process does not compile the surrogate's networks again.
+* :func:`nlp_cache_dir` is where :mod:`jaxho.compiled` keeps the NLP's compiled functions: beside JAX's
+  cache (``~/.cache/jaxho/nlp``, or ``$JAXHO_CACHE_DIR/nlp``), off with it (``JAXHO_CACHE_DIR=off``).
 """
 
 from __future__ import annotations
@@ -76,6 +78,18 @@ def cache_dir() -> Path:
         return Path(env).expanduser().resolve()
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return (base / "jaxho" / "jax").resolve()
+
+
+def nlp_cache_dir() -> Path | None:
+    """Where :mod:`jaxho.compiled` keeps compiled NLP functions: ``$JAXHO_CACHE_DIR/nlp`` or
+    ``~/.cache/jaxho/nlp`` (beside JAX's ``~/.cache/jaxho/jax``); ``None`` when ``JAXHO_CACHE_DIR`` is ``"off"``."""
+    env = os.environ.get("JAXHO_CACHE_DIR")
+    if env and env.lower() == "off":
+        return None
+    if env:
+        return Path(env).expanduser().resolve() / "nlp"
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return (base / "jaxho" / "nlp").resolve()
 
 
 def enable_compilation_cache() -> Path | None:

@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -6,6 +7,11 @@ import pytest
 import jaxho  # noqa: F401  (enables float64 JAX before anything else)
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+# the NLP's functions in CasADi's virtual machine (jaxho.compiled), in this process and the ones it starts: a test
+# process would otherwise compile each NLP it builds (tens of seconds) into the user's cache; tests/test_compiled.py
+# turns it on in a cache of its own
+os.environ.setdefault("JAXHO_CODEGEN", "off")
 
 #: session fixtures that generate expert stores (tens of seconds): a test that needs one is slow
 SLOW_FIXTURES = {"small_store", "killed_and_resumed", "scene_store"}
