@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -520,8 +521,19 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _say_on_stderr() -> None:
+    """jaxho's own lines (``jaxho.compiled``: compiling the NLP's functions once, or why it cannot) on stderr."""
+    log = logging.getLogger("jaxho")
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _say_on_stderr()
     try:
         return args.func(args)
     except JaxhoError as e:

@@ -15,10 +15,13 @@ loads it instead of compiling. Processes that need the same library at once (``j
 workers) take turns on a lock file; the one that compiles writes a temporary file and renames it into
 place, so no process ever loads a half-written library.
 
-Off (the virtual machine, as before) with ``[codegen] enabled = false``, ``JAXHO_CODEGEN=off`` or
-``JAXHO_CACHE_DIR=off``, for a problem of MX expressions (the ``callback`` backend: JAX callbacks cannot be
-generated as C), and, with one line on the ``jaxho`` logger saying why, where there is no compiler or
-compiling (or loading) fails.
+The problem may be of SX expressions (``build_nlp``'s translated NLP, fully expanded: large C, a minute to
+compile) or of MX expressions over SX functions (e.g. ``map``-ped stage functions: the derivatives stay
+per stage, so the C is smaller and compiles several times faster; the arithmetic is then that of the MX
+graph, not the SX one's). Off (the virtual machine, as before) with ``[codegen] enabled = false``,
+``JAXHO_CODEGEN=off`` or ``JAXHO_CACHE_DIR=off``, for a problem that calls a Python callback (the ``callback``
+backend's JAX dynamics have no C code), and, with one line on the ``jaxho`` logger saying why, where there is
+no compiler or compiling (or loading) fails.
 """
 
 from __future__ import annotations
@@ -99,9 +102,11 @@ def nlpsol(name: str, solver: str, problem: Mapping[str, Any], options: Mapping[
     settings = settings or load_config().codegen
     if not enabled(settings):
         return _vm(name, solver, problem, options, "off")
-    if not all(isinstance(problem[k], ca.SX) for k in ("x", "f", "g") if k in problem) or \
-            ("p" in problem and not isinstance(problem["p"], ca.SX)):
-        return _vm(name, solver, problem, options, "the problem is not made of SX expressions (a JAX callback)")
+    kind = type(problem["x"])
+    if kind not in (ca.SX, ca.MX) or not all(isinstance(v, kind) for k, v in problem.items() if k in ("p", "f", "g")):
+        return _vm(name, solver, problem, options, "the problem is not made of SX or MX expressions alone")
+    if kind is ca.MX and any(f.class_name() == "CallbackInternal" for f in _oracle(problem).find_functions()):
+        return _vm(name, solver, problem, options, "the problem calls a Python callback (a JAX function), which has no C code")
     command = shlex.split(settings.compiler)
     if not command or shutil.which(command[0]) is None:
         return _vm(name, solver, problem, options, f"no C compiler ({settings.compiler!r} is not on PATH)", say=True)
@@ -139,9 +144,7 @@ def nlpsol(name: str, solver: str, problem: Mapping[str, Any], options: Mapping[
 
 def cache_key(problem: Mapping[str, Any], solver: str, options: Mapping[str, Any], settings: CodegenConfig) -> str:
     """The hash a compiled library is filed under: everything the generated code and its compilation depend on."""
-    x, p = problem["x"], problem.get("p", ca.SX(0, 1))
-    oracle = ca.Function("nlp", [x, p], [problem.get("f", ca.SX(0)), problem.get("g", ca.SX(0, 1))],
-                         ["x", "p"], ["f", "g"])
+    oracle = _oracle(problem)
     deriving = {}
     for k, v in sorted(options.items()):
         plugin, _, sub = k.partition(".")
@@ -156,6 +159,13 @@ def cache_key(problem: Mapping[str, Any], solver: str, options: Mapping[str, Any
     return h.hexdigest()[:24]
 
 
+def _oracle(problem: Mapping[str, Any]) -> ca.Function:
+    """``(x, p) -> (f, g)``, as nlpsol builds its oracle (absent entries empty)."""
+    kind = type(problem["x"])
+    return ca.Function("nlp", [problem["x"], problem.get("p", kind(0, 1))],
+                       [problem.get("f", kind(0)), problem.get("g", kind(0, 1))], ["x", "p"], ["f", "g"])
+
+
 class _CompileError(RuntimeError):
     pass
 
@@ -163,7 +173,7 @@ class _CompileError(RuntimeError):
 def _compile(vm: ca.Function, library: Path, command: list[str], settings: CodegenConfig) -> float:
     """Generate ``vm``'s functions as C and compile them into ``library`` (a temporary name, then renamed)."""
     t0 = time.perf_counter()
-    log.info("compiling the NLP's functions to %s (once; tens of seconds)", library)
+    log.info("jaxho: compiling the NLP's functions to C, once for this problem and machine (about a minute): %s", library)
     build = Path(tempfile.mkdtemp(prefix=".build-", dir=library.parent))
     try:
         gen = ca.CodeGenerator("nlp.c", {})
@@ -201,7 +211,7 @@ def _load(name, solver, library: Path, options, problem, key, action: str = "loa
     except RuntimeError as e:
         log.debug("cannot load %s: %s", library, _first_line(e))
         return None
-    if s.size1_in(0) != problem["x"].numel() or s.size1_in(1) != problem.get("p", ca.SX(0, 1)).numel():
+    if s.size1_in(0) != problem["x"].numel() or s.size1_in(1) != (problem["p"].numel() if "p" in problem else 0):
         log.debug("%s does not fit the problem (%d, %d variables)", library, s.size1_in(0), s.size1_in(1))
         return None
     BUILDS.append(Build(action, key, library, time.perf_counter() - t0 if seconds is None else seconds))

@@ -137,10 +137,40 @@ def test_the_switches_that_turn_it_off(cache, monkeypatch):
             assert not compiled.enabled(load_config().codegen)
             compiled.nlpsol("tiny", "ipopt", tiny(), OPTS)
             assert compiled.BUILDS[-1].action == "vm" and compiled.BUILDS[-1].reason == "off"
-    x = ca.MX.sym("x", 2)  # MX (what the callback backend builds): no C for a JAX callback
-    compiled.nlpsol("mx", "ipopt", {"x": x, "f": ca.sumsqr(x - 1)}, OPTS)
-    assert compiled.BUILDS[-1].action == "vm" and "SX" in compiled.BUILDS[-1].reason
     assert not list(cache.glob("*.so"))
+
+
+class Twice(ca.Callback):
+    def __init__(self):
+        ca.Callback.__init__(self)
+        self.construct("twice", {"enable_fd": True})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def eval(self, arg):
+        return [2 * arg[0]]
+
+
+def test_mx_problems_compile_unless_they_call_python(cache):
+    x, p = ca.MX.sym("x", 3, 4), ca.MX.sym("p")
+    xs = ca.SX.sym("xs", 3)
+    stage = ca.Function("stage", [xs], [ca.sumsqr(xs - 1) + xs[0] * xs[1] ** 2])
+    prob = {"x": ca.vec(x), "p": p, "f": p * ca.sum2(stage.map(4)(x)), "g": ca.sum1(ca.vec(x))}
+    s = compiled.nlpsol("mapped", "ipopt", prob, OPTS)
+    assert compiled.BUILDS[-1].action == "compiled"
+    vm = ca.nlpsol("mapped_vm", "ipopt", prob, OPTS)
+    args = dict(x0=np.zeros(12), p=1.0, lbg=-1, ubg=1)
+    r, rv = s(**args), vm(**args)
+    assert s.stats()["iter_count"] == vm.stats()["iter_count"] and np.allclose(np.asarray(r["x"]), np.asarray(rv["x"]), atol=1e-12)
+    cb = Twice()  # a Python callback (what the callback backend builds around JAX): no C for it
+    y = ca.MX.sym("y", 2)
+    compiled.nlpsol("cb", "ipopt", {"x": y, "f": ca.sumsqr(cb(y) - 1)}, OPTS)
+    assert compiled.BUILDS[-1].action == "vm" and "callback" in compiled.BUILDS[-1].reason
+    assert len(list(cache.glob("*.so"))) == 1
 
 
 def test_codegen_settings_are_checked():
