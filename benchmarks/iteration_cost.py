@@ -24,7 +24,8 @@ corrections included, and how many solves), once with IPOPT's timing statistics
 Times are CPU time of this single-threaded process (user + system), so that other work on a shared
 machine slows the wall clock more than them; the solver call's wall time is reported beside. The
 headline variants ``vm`` and ``compiled`` are also timed with the statistics off (a third solve).
-Every variant's iterations and optimum are compared with ``vm``'s, task by task.
+Every variant's iterations and optimum are compared with ``vm``'s, task by task. IPOPT's wall-clock limit
+(``[ipopt] max_wall_time``) is lifted here, so that a busy machine cannot cut a solve short.
 """
 
 from __future__ import annotations
@@ -76,6 +77,8 @@ VARIANTS: dict[str, tuple[bool, dict, dict]] = {
 DEFAULT_VARIANTS = ["vm", "compiled", "compiled -O0", "compiled -O2", "AMD", "AMF", "PORD", "METIS", "QAMD",
                     "no scaling", "iterative scaling", "no permuting", "memory 5 %", "memory 100 %", "pivtol 1e-8"]
 FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
+#: IPOPT's wall-clock limit lifted: on a busy machine it would stop solves by the clock, not by the algorithm
+UNLIMITED = {"max_wall_time": 1e20}
 _TIMER = re.compile(r"^\s*([A-Za-z][\w ]*?)\.*:\s*([\d.]+)\s*\(sys:\s*([\d.]+)\s*wall:\s*([\d.]+)\)", re.M)
 
 
@@ -100,7 +103,7 @@ class Runner:
 
         def planner(**extra):
             before = len(compiled.BUILDS)
-            p = jaxho.HandoverPlanner(cfg, ipopt={**ipopt, **extra})
+            p = jaxho.HandoverPlanner(cfg, ipopt={**ipopt, **UNLIMITED, **extra})
             self._check(compiled.BUILDS[before:])
             return p
 
@@ -234,7 +237,7 @@ def main() -> None:
     runners = {}
     for name in names:
         t0 = time.perf_counter()
-        runners[name] = Runner(name, cfg, logs, headline=name in ("vm", "compiled"))
+        runners[name] = Runner(name, cfg, logs, headline=args.reps > 0 and name in ("vm", "compiled"))
         runners[name].prepare(m)
         print(f"{name}: planners ready in {time.perf_counter() - t0:.1f} s "
               f"({', '.join(sorted({b.action for b in runners[name].builds}))})", file=sys.stderr, flush=True)
@@ -263,14 +266,15 @@ def main() -> None:
         meta = json.loads(b.path.with_suffix(".json").read_text())
         loads = [x.seconds for x in runners[name].builds if x.action == "loaded"]
         here = any(x.action == "compiled" for x in runners[name].builds)
-        libs.append([" ".join(meta["flags"]), meta["compile_seconds"], "this run" if here else meta["made"],
+        libs.append([" ".join(meta["flags"]), meta["compile_seconds"], meta.get("compile_cpu_seconds") or "-",
+                     "this run" if here else meta["made"],
                      os.path.getsize(b.path) / 1e6, 1e3 * float(np.median(loads)) if loads else float("nan")])
     stream = cfg.benchmark.scene_seed if args.scene_seed is None else args.scene_seed
     nlp = runners["vm"].counting.scene_nlp(m).layout if m else runners["vm"].counting.layout
     info = {"args": vars(args), "names": names, "n": len(items), "scenes": m,
             "what": f"scenes with {m} obstacles (stream {stream})" if m else f"tasks (seed {args.seed})",
             "config": _shown(cfg.source), "nlp": [nlp.n_w, nlp.n_g], "machine": machine(), "casadi": ca.__version__,
-            "libraries": libs, "build_time": {n: r.build_time for n, r in runners.items()}}
+            "libraries": libs, "build_time": {n: r.build_time for n, r in runners.items()}, "wall_limit_lifted": True}
     md, agree = render(info, recs)
     write(args.name or ("iteration_cost" + (f"_scenes{m}" if m else "")), md, {**info, "agreement": agree, "records": recs})
 
@@ -315,7 +319,9 @@ def render(info: dict, recs: dict) -> tuple[str, dict]:
           f"off, {reps} solve(s) of each task; `plain x vm`: its ratio, and the median [min, max] of the tasks' own "
           "ratios). `same it`: tasks whose iterations equal the virtual machine's; `max rel dJ`: the largest relative change "
           "of the optimum's cost against it. Factorisations and solves per iteration are counted in a separate solve "
-          "(IPOPT's detailed log).\n",
+          "(IPOPT's detailed log). "
+          + ("IPOPT's wall-clock limit is lifted.\n" if info.get("wall_limit_lifted") else
+             "IPOPT's wall-clock limit was [ipopt] max_wall_time (no solve reached it).\n"),
           markdown_table(["variant", "same it", "max rel dJ", "success", "mean it", "ms/it", "wall ms/it", "x vm",
                           "plain ms/it", "plain x vm", "factorisations/it", "solves/it", "ms/factorisation"], summary),
           "\n## Where an iteration's time goes (CPU ms per iteration)\n",
@@ -327,7 +333,8 @@ def render(info: dict, recs: dict) -> tuple[str, dict]:
     if info["libraries"]:
         bt = info["build_time"]
         md += ["\n## Compiled libraries\n",
-               markdown_table(["flags", "compile [s]", "compiled", "library [MB]", "load [ms]"], info["libraries"]),
+               markdown_table(["flags", "compile wall [s]", "compile CPU [s]", "compiled", "library [MB]", "load [ms]"],
+                              [r if len(r) == 6 else [r[0], r[1], "-", *r[2:]] for r in info["libraries"]]),
                f"\nPlanner build time: virtual machine {bt['vm']:.2f} s, compiled (cached) {bt['compiled']:.2f} s."
                if "compiled" in bt else ""]
     return "\n".join(md), agree

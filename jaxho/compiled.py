@@ -44,6 +44,11 @@ from typing import Any
 
 import casadi as ca
 
+try:
+    import resource
+except ImportError:  # Windows
+    resource = None
+
 from .config import CodegenConfig, load_config
 from .runtime import nlp_cache_dir
 
@@ -183,6 +188,7 @@ def _compile(vm: ca.Function, library: Path, command: list[str], settings: Codeg
         source = gen.generate(f"{build}{os.sep}")
         target = build / library.name
         cmd = [*command, *settings.flags, "-fPIC", "-shared", source, "-o", str(target), "-lm"]
+        children = resource.getrusage(resource.RUSAGE_CHILDREN) if resource else None
         try:
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=settings.timeout)
         except subprocess.TimeoutExpired:
@@ -192,8 +198,12 @@ def _compile(vm: ca.Function, library: Path, command: list[str], settings: Codeg
         if run.returncode != 0 or not target.exists():
             raise _CompileError(f"{command[0]} exit {run.returncode}: {_first_line(run.stderr or run.stdout)}")
         seconds = time.perf_counter() - t0
+        cpu = None
+        if children is not None:  # the compiler's own CPU time (on a busy machine its wall time says little)
+            now = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = round(now.ru_utime + now.ru_stime - children.ru_utime - children.ru_stime, 3)
         meta = {"casadi": ca.__version__, "compiler": _compiler_identity(settings.compiler), "flags": list(settings.flags),
-                "compile_seconds": round(seconds, 3), "source_bytes": os.path.getsize(source),
+                "compile_seconds": round(seconds, 3), "compile_cpu_seconds": cpu, "source_bytes": os.path.getsize(source),
                 "functions": vm.get_function(), "made": time.strftime("%Y-%m-%dT%H:%M:%S")}
         (build / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
         os.replace(build / "meta.json", library.with_suffix(".json"))
