@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -568,8 +569,19 @@ def _kept(args) -> str:
     return "nothing was written"
 
 
+def _say_on_stderr() -> None:
+    """jaxho's own lines (``jaxho.compiled``: compiling the NLP's functions once, or why it cannot) on stderr."""
+    log = logging.getLogger("jaxho")
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _say_on_stderr()
     from . import interrupt
 
     try:
