@@ -67,12 +67,12 @@ def test_the_scenes_benchmark_writes_its_table_with_the_clearance(tmp_path, caps
         assert rs[0]["success"] and rs[0]["clearance"] >= -0.01, label
     # the same model in both rows: the same start, the same solve
     assert runs["scenes model"][0]["iterations"] == runs["obstacle-free model"][0]["iterations"]
-    # the oracle starts at the scene's cold optimum: with the warm preset's small mu it converges sooner, to
-    # that optimum; the cold options' mu_init = 0.1 leaves it, and how far it then wanders (here to one 1.7 %
-    # cheaper, in more iterations than cold) depends on the solver build: only "no worse" is asserted
+    # the oracle starts at the scene's cold optimum: with the warm preset's small mu it converges sooner (39 vs
+    # 321 iterations here); both rows may move on to a slightly cheaper optimum nearby (-0.19 % with mu3; the cold
+    # options' mu_init = 0.1 leaves the start further, -1.7 % in 418 iterations): asserted is "no worse"
     assert runs["oracle"][0]["iterations"] < runs["cold"][0]["iterations"]
-    assert abs(runs["oracle"][0]["cost_total"] / runs["cold"][0]["cost_total"] - 1) < 1e-3
-    assert runs["oracle, cold options"][0]["cost_total"] <= runs["cold"][0]["cost_total"] * (1 + 1e-3)
+    for label in ("oracle", "oracle, cold options"):
+        assert runs[label][0]["cost_total"] <= runs["cold"][0]["cost_total"] * (1 + 1e-4), label
     assert (out / "table1_scenes_mission.png").stat().st_size > 10_000
     written = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("written: "))
     assert sorted(written[len("written: "):].split(", ")) == sorted(str(p) for p in out.iterdir())
