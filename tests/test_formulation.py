@@ -221,3 +221,42 @@ def test_a_failed_solve_says_why(cfg, mesh):
     assert "why: " in sol.summary()
     names = planner.formulation.row_names(planner.layout)
     assert len(names) == (680 if mesh == "phases" else 720) and len(set(names)) == len(names)
+
+
+@pytest.mark.slow
+def test_the_shipped_two_phase_config_and_model_plan_together():
+    """configs/two-phase.toml by name and models/two-phase: the model predicts its own formulation's missions (its
+    positions within 0.15 m of the optimum it leads to, median over the nodes), the warm solve succeeds in fewer
+    iterations than cold to the same optimum; the default planner refuses the model."""
+    import jaxho
+    from jaxho.errors import ConfigError
+    from jaxho.surrogate import Surrogate
+
+    cfg = jaxho.load_config("two-phase")
+    assert cfg.nlp.mesh == "phases" and cfg.nlp.handover_node == 20
+    sur = Surrogate.load("two-phase")
+    assert mismatch(sur.cfg, cfg) is None
+    planner = jaxho.HandoverPlanner(cfg)
+    task = sample_tasks(3, 2026, cfg)[1]
+    cold = planner.solve(task)
+    warm = planner.solve(task, init=sur)
+    assert cold.success and warm.success and warm.info.get("fallback") is None
+    assert warm.iterations < cold.iterations
+    assert warm.cost["total"] == pytest.approx(cold.cost["total"], rel=1e-3)
+    pred = sur.predict(task)
+    assert np.median(np.linalg.norm(pred.x_uav[0, :, :3] - warm.x_uav[:, :3], axis=1)) < 0.15
+    with pytest.raises(ConfigError, match="another formulation"):
+        jaxho.HandoverPlanner(jaxho.load_config()).solve(task, init=sur)
+
+
+def test_a_shipped_config_loads_by_name(tmp_path, monkeypatch):
+    import jaxho
+    from jaxho.errors import ConfigError
+
+    assert jaxho.load_config("two-phase") == jaxho.load_config(jaxho.resources.config_dir() / "two-phase.toml")
+    assert jaxho.load_config("per-node").nlp.mesh == "per-node"
+    with pytest.raises(ConfigError, match=r"no config file nope and no shipped config of that name \(shipped: .*two-phase"):
+        jaxho.load_config("nope")
+    monkeypatch.chdir(tmp_path)  # a file of that name here wins over the shipped one
+    (tmp_path / "two-phase").write_text("[nlp]\nhorizon = 30\n")
+    assert jaxho.load_config("two-phase").nlp.horizon == 30
