@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from .config import Config
-from .layout import Layout
+from .layout import NX_UAV, NX_UGV, Layout
 
 
 def _input_fitter(cfg: Config):
