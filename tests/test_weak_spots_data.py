@@ -41,6 +41,9 @@ def test_relabel_refuses_no_workers_and_a_target_ahead_of_its_source(cfg, tmp_pa
         relabel(src.path, None, tmp_path / "out", workers=0, progress=False)
     (done,) = relabel(src.path, None, tmp_path / "out", progress=False)  # nothing to relabel: an empty relabelled store
     assert done.committed == 0 and done.attrs["provenance"]["kind"] == "relabel"
-    done.group.update_attributes({"committed": 1})  # as if it held an attempt its source does not
+    # as if it held an attempt its source does not: one really written (a count raised alone is damage, refused
+    # by Store.open before relabel could compare the counts)
+    target = Store.open(done.path)
+    target.commit([{**{n: np.zeros(s, d) for n, (s, d) in target.spec.items()}, "task_index": 0, "success": False}])
     with pytest.raises(StoreError, match=r"out holds 1 attempts, its source .*src only 0"):
         relabel(src.path, None, tmp_path / "out", progress=False)
