@@ -79,7 +79,7 @@ def test_the_plant_flies_a_plans_inputs_to_where_an_independent_integration_ends
     for k in range(len(plan.dt)):
         xa = _rk4(uav, xa, plan.u_uav[k], plan.dt[k], cfg.fidelity.substeps)
     np.testing.assert_allclose(f.x_uav[-1], xa, rtol=0, atol=3e-8)
-    assert np.linalg.norm(f.x_uav[-1, :3] - plan.x_uav[-1, :3]) == pytest.approx(float(plan.fidelity.open_loop_uav[0]), abs=3e-8)
+    assert np.linalg.norm(f.x_uav[-1, :3] - plan.x_uav[-1, :3]) == pytest.approx(plan.fidelity.open_loop_uav, abs=3e-8)
 
 
 @pytest.mark.slow

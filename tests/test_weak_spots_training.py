@@ -158,7 +158,7 @@ def test_damaged_training_checkpoints_are_refused_by_name(small_store, plateau_c
     meta.write_text(json.dumps(kept))
     for f in [f for f in (out / "ckpt-uav" / "1" / "state").rglob("*") if f.is_file()]:  # the arrays and their index
         f.unlink()
-    with pytest.raises(CheckpointError, match=r"cannot restore training checkpoint .*ckpt-uav/1"):
+    with pytest.raises(CheckpointError, match=r"training checkpoint .*ckpt-uav/1 \(epoch 1\) is damaged: .*no other epoch is kept here"):
         train(small_store, out, cfg=plateau_cfg, progress=False, robots=["uav"])
 
 
