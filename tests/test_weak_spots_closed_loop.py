@@ -207,6 +207,35 @@ def test_replans_are_skipped_exactly_while_a_robot_or_a_goal_is_within_a_centime
     assert r.replans[-1].status == "clear"
 
 
+@pytest.mark.parametrize("robot, where, moving", [("ugv", "start", False), ("uav", "start", True), ("ugv", "goal", False),
+                                                   ("uav", "goal", False)])
+def test_the_skip_rule_is_a_centimetre_of_the_true_surface(cfg, robot, where, moving):
+    """The rule each replan of :func:`jaxho.simulate` applies (docs/formulation.md §10), at gaps around its
+    threshold that the flown scene above may not sample: the estimates shrunk where a robot is within the margin
+    (``_within_margins``), then validated; refused (a "skipped" replan) exactly where the robot's start (or, for a
+    standing obstacle, its goal) is nearer than 1 cm to the true surface, its own radius included."""
+    from jaxho.closed_loop import _within_margins, replan_planner
+    from jaxho.obstacles import ObstacleError, robot_radius, validate_obstacles
+    from jaxho.tasks import SLICES
+
+    pcfg = replan_planner(cfg).cfg
+    points = {"ugv_start": (0.0, 0.0), "uav_start": (5.0, 0.0), "ugv_goal": (0.0, 5.0), "uav_goal": (5.0, 5.0)}
+    task = _task(points["ugv_start"], (*points["uav_start"], 1.0), points["ugv_goal"], (*points["uav_goal"], 1.0))
+    p = task[SLICES[f"{robot}_{where}"]][:2]
+    radius = 0.35
+    for gap in (0.0, 0.005, 0.009, 0.011, 0.02, 0.04, 0.1, 0.5):
+        centre = p + np.array([1.0, 1.0]) / np.sqrt(2) * (radius + robot_radius(cfg, robot) + gap) * (1 if p[1] < 2 else -1)
+        obs = np.array([[*centre, radius, *((0.2, 0.0) if moving else (0.0, 0.0))]])
+        rows, _ = _within_margins(obs, task, pcfg)
+        try:
+            validate_obstacles(rows, task, pcfg)
+            refused = False
+        except ObstacleError:
+            refused = True
+        assert refused == (gap < 0.01), (robot, where, gap, rows)
+        assert 0 < rows[0, 2] <= radius
+
+
 @pytest.mark.slow
 def test_every_replan_is_told_the_obstacles_where_they_are_then(cfg, blind_flight):
     """The obstacles a replan is posed with are their true centres and velocities at its time (the moving one turned
