@@ -138,7 +138,7 @@ def test_bad_guesses_raise(planner, cfg):
     w[3] = np.nan
     with pytest.raises(ValueError, match="entry 3"):
         planner.solve(task, init=Guess(w))
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="init must be None, a Guess, a Solution, a surrogate or a prediction, got str"):
         planner.solve(task, init="cold")
 
 

@@ -65,7 +65,7 @@ def test_normalizer_round_trip_and_floor():
     np.testing.assert_allclose(z[:, [0, 1, 3]].std(0), 1, atol=1e-12)
     m = Normalizer.from_dict(json.loads(json.dumps(n.to_dict())))
     np.testing.assert_array_equal(m.mean, n.mean)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="normalisation statistics are malformed"):
         Normalizer.from_dict({"mean": [0.0, 1.0], "std": [1.0, 0.0]})
 
 
