@@ -213,7 +213,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=0, help="M > 0: scenes with M obstacles in their scene NLP")
     ap.add_argument("--scene-seed", type=int, default=None, help="scene stream (default [benchmark] scene_seed)")
     ap.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=sorted(VARIANTS), metavar="NAME",
-                    help=f"variants to measure, from {sorted(VARIANTS)} (vm always)")
+                    help="variants to measure, from " + str(sorted(VARIANTS)).replace("%", "%%") + " (vm always)")
     ap.add_argument("--reps", type=int, default=1, help="solves of each task with the statistics off (vm and compiled)")
     ap.add_argument("--fresh-cache", action="store_true", help="compile into a new cache (measures every compile)")
     ap.add_argument("--name", default=None, help="result file name (default iteration_cost[_scenesM])")
