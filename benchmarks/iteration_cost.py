@@ -256,19 +256,21 @@ def main() -> None:
         print(f"task {j + 1}/{len(items)} (index {index}): vm {vm['iterations']} it, "
               + ", ".join(f"{n} {recs[n]['time'][-1]['iterations']}" for n in names[1:]), file=sys.stderr, flush=True)
 
-    libs = []
-    for name in names:
+    libs, seen = [], set()
+    for name in names:  # every library once (a scene run has two: the obstacle-free NLP's and the scene NLP's)
         if not runners[name].compiled:
             continue
-        b = next((b for b in runners[name].builds if b.path is not None), None)
-        if b is None or any(r[0] == " ".join(VARIANTS[name][1].get("flags", cfg.codegen.flags)) for r in libs):
-            continue
-        meta = json.loads(b.path.with_suffix(".json").read_text())
-        loads = [x.seconds for x in runners[name].builds if x.action == "loaded"]
-        here = any(x.action == "compiled" for x in runners[name].builds)
-        libs.append([" ".join(meta["flags"]), meta["compile_seconds"], meta.get("compile_cpu_seconds") or "-",
-                     "this run" if here else meta["made"],
-                     os.path.getsize(b.path) / 1e6, 1e3 * float(np.median(loads)) if loads else float("nan")])
+        for b in runners[name].builds:
+            if b.path is None or b.path in seen:
+                continue
+            seen.add(b.path)
+            meta = json.loads(b.path.with_suffix(".json").read_text())
+            same = [x for r in runners.values() for x in r.builds if x.path == b.path]
+            loads = [x.seconds for x in same if x.action == "loaded"]
+            here = any(x.action == "compiled" for x in same)
+            libs.append([" ".join(meta["flags"]), meta["compile_seconds"], meta.get("compile_cpu_seconds") or "-",
+                         "this run" if here else meta["made"],
+                         os.path.getsize(b.path) / 1e6, 1e3 * float(np.median(loads)) if loads else float("nan")])
     stream = cfg.benchmark.scene_seed if args.scene_seed is None else args.scene_seed
     nlp = runners["vm"].counting.scene_nlp(m).layout if m else runners["vm"].counting.layout
     info = {"args": vars(args), "names": names, "n": len(items), "scenes": m,
