@@ -54,7 +54,7 @@ def run_variant(name: str, changes: dict, tasks: np.ndarray, moved: np.ndarray, 
             row.update(mission_time=sol.mission_time, handover_time=float(np.sum(sol.dt[:sol.handover_index])),
                        handover_index=sol.handover_index, cost=sol.cost["total"],
                        cost_per_node=cost_dict(sol.x_uav, sol.kappa, sol.dt, per_node)["total"],
-                       max_step_uav=float(fid.max_step_uav[0]), open_loop_uav=float(fid.open_loop_uav[0]),
+                       max_step_uav=float(fid.max_step_uav), open_loop_uav=float(fid.open_loop_uav),
                        **{f"flown_{k}": v for k, v in flown(sol, cfg).items() if k != "mission_time"})
             near = planner.solve(other)
             if near.success:

@@ -180,7 +180,7 @@ def test_phases_optima_keep_their_rows_and_are_faithful(phases_cfg, phases_solve
         r = ref.cost_np(sol.x_uav, sol.kappa, sol.dt, phases_cfg)
         assert sol.cost["total"] == pytest.approx(sum(r.values()), rel=1e-12)
         # uniform steps keep every step close to the continuous dynamics (docs/formulation.md §2.2: ~0.1-0.4 cm)
-        assert sol.fidelity.max_step_uav[0] < 0.01
+        assert sol.fidelity.max_step_uav < 0.01
 
 
 @pytest.mark.slow

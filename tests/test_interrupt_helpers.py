@@ -23,15 +23,21 @@ def test_a_signal_during_a_deferred_block_is_raised_when_the_block_is_done():
 
 
 def test_outside_the_command_line_ctrl_c_in_a_commit_is_a_keyboardinterrupt_after_it():
-    """generate() called from Python or a notebook: the default handler's KeyboardInterrupt, once the block is whole."""
+    """generate() called from Python or a notebook: the default handler's KeyboardInterrupt, once the block is whole.
+    (Python's own handler installed first: a process started in the background, ``cmd &``, inherits SIGINT
+    ignored, and an ignored Ctrl-C stays ignored inside the block too.)"""
     steps = []
-    with pytest.raises(KeyboardInterrupt):
-        with interrupt.deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-            steps.append("the commit finished")
-    assert steps == ["the commit finished"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupt.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                steps.append("the commit finished")
+        assert steps == ["the commit finished"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_ctrl_c_is_130_and_sigterm_143():
