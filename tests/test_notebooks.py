@@ -74,7 +74,8 @@ def test_notebook_runs(name, executed):
 #: what each notebook must print (regular expression: least number of matches): its results, and where it shows
 #: a refusal (the scenes notebook catches ObstacleError itself), each of the refusals
 SHOWS = {
-    "quickstart": {r"Solve_Succeeded": 1, r"worst UAV defect \d": 1, r"handover at k = \d+": 1},
+    "quickstart": {r"Solve_Succeeded": 2, r"worst UAV defect \d": 1, r"handover at k = \d+": 1,
+                   r"iterations: per-node \d+, two-phase \d+": 1},
     "surrogate": {r"task 0: cold \d+ it .* warm \d+ it": 1, r"task 1: cold \d+ it .* warm \d+ it": 1},
     "benchmark": {r"\| average iterations \| \d": 1, r"speedup \(ratio of mean times": 1},
     "scenes": {r"refused: obstacles\[0\]\.radius is -0\.2: it must be > 0": 1, r"refused: obstacles\[0\]\.x is nan": 1,
