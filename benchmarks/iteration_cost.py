@@ -73,6 +73,10 @@ VARIANTS: dict[str, tuple[bool, dict, dict]] = {
     # IPOPT's other linear solver in CasADi's wheel, and its inertia-free curvature test (fewer factorisations)
     "SPRAL": (True, {}, {"linear_solver": "spral", "spral_order": "metis", "spral_scaling": "none"}),
     "inertia-free": (True, {}, {"neg_curv_test_tol": 1e-8}),
+    # IPOPT's inertia correction: the last iteration's Hessian perturbation tried first, decreased less (default
+    # perturb_dec_fact 1/3), or a larger first one (default 1e-4): fewer refactorisations, other steps
+    "perturbation kept": (True, {}, {"perturb_dec_fact": 0.9}),
+    "perturbation 1e-2": (True, {}, {"first_hessian_perturbation": 1e-2}),
 }
 DEFAULT_VARIANTS = ["vm", "compiled", "compiled -O0", "compiled -O2", "AMD", "AMF", "PORD", "METIS", "QAMD",
                     "no scaling", "iterative scaling", "no permuting", "memory 5 %", "memory 100 %", "pivtol 1e-8"]
