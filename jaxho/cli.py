@@ -197,7 +197,7 @@ def cmd_train(args) -> int:
 
     cfg = load_config(args.config) if args.config else None
     res = train(args.data, args.out, cfg=cfg, epochs=args.epochs, stop_after=args.stop_after,
-                robots=[args.robot] if args.robot else None, init=args.init)
+                robots=[args.robot] if args.robot else None, init=args.init, finish=args.finish)
     for r, hist in res["history"].items():
         if hist:
             print(f"{r}: epoch {hist[-1]['epoch']}, train {hist[-1]['train']:.5f}, val {hist[-1]['val']:.5f}")
@@ -476,6 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=_count, default=None, help="K_max (default: config training.epochs); above a finished run's, it extends that run")
     t.add_argument("--stop-after", type=_count, default=None, help="end this call after so many epochs")
     t.add_argument("--robot", choices=["uav", "ugv"], help="train only this network (run both at once: two processes)")
+    t.add_argument("--finish", action="store_true", help="train nothing: end a run stopped before K_max at its saved "
+                   "epochs and export its best weights")
     t.add_argument("--init", default=None, help="start from this model's weights and statistics (fine-tuning; "
                    "a model directory or shipped name)")
     t.add_argument("--config", help="config TOML (default: the store's problem with the [surrogate] and [training] of configs/default.toml)")

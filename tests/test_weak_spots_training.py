@@ -206,3 +206,30 @@ def test_weights_that_do_not_fit_the_model_are_refused_naming_the_paths(tiny_cfg
     missing.pop(gone)
     with pytest.raises(CheckpointError, match=rf"checkpoint does not fit the model \(missing \['{gone}"):
         assign(model, missing, "uav weights")
+
+
+@pytest.mark.slow
+def test_a_run_finished_early_exports_its_best_so_far_and_can_still_go_on(small_store, plateau_cfg, straight, tmp_path):
+    """``finish``: a run stopped on purpose at epoch 2 of 4 exports the best of its 2 epochs (the uninterrupted run's
+    numbers: the runs are deterministic), trains nothing, and taken on to 4 afterwards is the uninterrupted run."""
+    want_out, want = straight
+    out = tmp_path / "run"
+    with pytest.raises(CheckpointError, match="holds no finished epoch: there is no run to finish"):
+        train(small_store, out, cfg=plateau_cfg, progress=False, finish=True)
+    assert not train(small_store, out, cfg=plateau_cfg, progress=False, stop_after=2)["finished"]
+    res = train(small_store, out, cfg=plateau_cfg, progress=False, finish=True)
+    assert res["finished"]
+    _, meta = load_model(res["model"])
+    assert meta["finished_early"] == {"uav": 2, "ugv": 2}
+    for r in ("uav", "ugv"):
+        first_two = want["history"][r][:2]
+        best = min(first_two, key=lambda h: h["val_position_m"])["epoch"]
+        assert res["exported_epoch"][r] == best and len(res["history"][r]) == 2, r
+    assert Surrogate.load(res["model"]).predict(np.asarray(_task(plateau_cfg))).x_uav.shape[1] == 41
+    _same_run(out, train(small_store, out, cfg=plateau_cfg, progress=False), want_out, want)
+
+
+def _task(cfg):
+    from jaxho.tasks import sample_tasks
+
+    return sample_tasks(1, 3, cfg)[0]

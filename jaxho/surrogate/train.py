@@ -153,7 +153,8 @@ def _identity(cfg: Config) -> dict:
 
 
 def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, epochs: int | None = None,
-          progress: bool = True, stop_after: int | None = None, robots=None, init: str | Path | None = None) -> dict[str, Any]:
+          progress: bool = True, stop_after: int | None = None, robots=None, init: str | Path | None = None,
+          finish: bool = False) -> dict[str, Any]:
     """Train the subnetworks on the store at ``data`` (or several, see :func:`jaxho.data.load`); checkpoints and the model go to ``out``.
 
     Each robot's network is trained on its own (its own optimizer, plateau schedule and checkpoints
@@ -164,7 +165,10 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     network's K_max it extends that run from its last epoch (its optimizer, plateau and best weights
     kept, P_tf following the new K_max), and each network counts as finished at its own run's K_max,
     so one network can be extended alone. ``stop_after`` ends
-    this call after that many epochs per network. Without ``cfg``, the store's own config is used
+    this call after that many epochs per network. ``finish`` ends a run stopped on purpose before its K_max:
+    no epoch is trained, each network counts as finished at its last saved epoch and the model is exported
+    with its best weights so far (its checkpoints stay, so the run can still be taken on to K_max later).
+    Without ``cfg``, the store's own config is used
     with the ``[surrogate]`` and ``[training]`` sections of ``configs/default.toml``.
 
     ``init`` (a model directory or shipped name) starts the networks from that model's weights and keeps
@@ -183,7 +187,7 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         cfg = ds.config.replace(surrogate=shipped["surrogate"], training=shipped["training"])
     if epochs is not None:
         cfg = cfg.replace(training={"epochs": int(epochs)})
-    robots = tuple(robots or ROBOTS)
+    robots = tuple(ROBOTS) if finish else tuple(robots or ROBOTS)
     unknown = set(robots) - set(ROBOTS)
     if unknown:
         raise ValueError(f"unknown robots {sorted(unknown)}; choose from {list(ROBOTS)}")
@@ -254,13 +258,16 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     histories, t_run = {}, time.perf_counter()
     for r in robots:
         pos_std = norm_y.std[ROBOTS[r][COLUMNS[r]["position"]]].astype(np.float32)
-        histories[r] = RobotRun(r, out, cfg, meta_base).train(models[r], train_d, val_d, pos_std, progress, stop_after)
+        histories[r] = RobotRun(r, out, cfg, meta_base).train(models[r], train_d, val_d, pos_std, progress, stop_after,
+                                                              finish=finish)
+        if finish and not histories[r]:
+            raise CheckpointError(f"{out / f'ckpt-{r}'} holds no finished epoch: there is no run to finish")
     result = {"history": histories, "out": str(out), "train_time_this_run": time.perf_counter() - t_run,
               "dataset_fingerprint": fingerprint, "finished": False}
     # export once every network has finished (possibly trained by another process)
     final = {}
     for r in ROBOTS:
-        if r in robots and histories[r] and histories[r][-1]["epoch"] >= t.epochs:
+        if r in robots and histories[r] and (finish or histories[r][-1]["epoch"] >= t.epochs):
             final[r] = (models[r], histories[r])
         elif r not in robots:
             done = _finished_elsewhere(r, cfg, out / f"ckpt-{r}", fingerprint, init_fp)
@@ -268,6 +275,8 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
                 final[r] = done
     if len(final) == len(ROBOTS):
         model_dir = out / "model"
+        if finish:
+            extra["finished_early"] = {r: h[-1]["epoch"] for r, (_, h) in final.items()}
         exported = {r: (_restore_best(r, m, h, cfg, out, fingerprint, init_fp) if t.restore_best else h[-1]["epoch"])
                     for r, (m, h) in final.items()}
         export(model_dir, {r: m for r, (m, _) in final.items()}, cfg, norm_tau, norm_y, fingerprint,
@@ -439,9 +448,9 @@ class RobotRun:
         return self.meta_base.get("init_fingerprint")
 
     def train(self, model: SubNet, train_d: Prepared, val_d: Prepared, pos_std: np.ndarray, progress: bool = True,
-              stop_after: int | None = None) -> list[dict]:
+              stop_after: int | None = None, finish: bool = False) -> list[dict]:
         """Train ``model`` up to ``training.epochs`` (at most ``stop_after`` epochs in this call), resuming from
-        ``out/ckpt-<robot>``; the run's history, one record per epoch.
+        ``out/ckpt-<robot>``; the run's history, one record per epoch. ``finish``: resume only, train nothing.
 
         ``pos_std``: the z-score standard deviations of the network's position outputs (see :func:`evaluate`).
         """
@@ -461,7 +470,8 @@ class RobotRun:
         self.history = []
         try:
             start = self.resume()
-            self._epochs(train_d, start, progress, stop_after)
+            if not finish:
+                self._epochs(train_d, start, progress, stop_after)
         finally:
             self.ckpts.close()
             self.best.close()
