@@ -3,7 +3,7 @@
     python benchmarks/fatrop.py [--config FILE] [--n 5] [--seed 4242] [--timeout 30] [--max-iter 1000]
                                 [--boundary bounds equalities] [--cost nlp stagewise] [--name NAME]
 
-The planner's NLP (``jaxho.ocp.build_nlp`` of ``--config``: the per-node mesh by default, the two phases with
+The planner's NLP (``jaxho.formulation.build_nlp`` of ``--config``: the per-node mesh by default, the two phases with
 ``configs/two-phase.toml``), with FATROP's structure detection ``auto`` (it reads the stages from the
 constraint Jacobian's sparsity and the ``equality`` flags), cold (the planner's cold start) and warm from
 IPOPT's optimum. IPOPT is the planner's (``HandoverPlanner(cfg).solve``); both run CasADi's virtual machine
@@ -69,7 +69,7 @@ def stagewise_cost(nlp, cfg):
 def _fatrop_child(config, boundary, cost, task, w0, warm, conn, max_iter):
     import casadi as ca
 
-    from jaxho.ocp import build_nlp, variable_bounds
+    from jaxho.formulation import build_nlp, variable_bounds
 
     os.chdir(tempfile.mkdtemp(prefix="jaxho-fatrop-"))
     cfg = _config(config, boundary)

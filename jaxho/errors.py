@@ -21,3 +21,7 @@ class ConfigError(JaxhoError, ValueError):
 
 class TaskError(JaxhoError, ValueError):
     """A task (or task file) of the wrong shape, with non-finite entries or outside its state box."""
+
+
+class StoreError(JaxhoError, RuntimeError):
+    """A store that is missing, damaged, or made with another config or seed (:mod:`jaxho.data.store`)."""

@@ -3,7 +3,8 @@
 A :class:`Guess` is a flat primal start ``w0`` in the layout of :mod:`jaxho.layout`, optionally with
 multipliers, and the time it took to make. What every start shares lives here (the inputs' fit, the
 timing and push-out around obstacles, the handover's placement); each formulation
-(:mod:`jaxho.formulation`) makes its cold start and its starts from trajectories with them.
+(:mod:`jaxho.formulation`) makes its cold start and its starts from trajectories with them
+(:func:`jaxho.formulation.cold_start`, :func:`jaxho.formulation.from_trajectories`).
 """
 
 from __future__ import annotations
@@ -116,22 +117,3 @@ def fit_inputs(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config
     ug[:, 0] = np.clip(ug[:, 0], g.force_min, g.force_max)
     ug[:, 1] = np.clip(ug[:, 1], g.zeta_min, g.zeta_max)
     return ua, ug
-
-
-def cold_start(task: np.ndarray, cfg: Config, layout: Layout | None = None, obstacles: np.ndarray | None = None) -> Guess:
-    """The cold start of the formulation of ``cfg`` (:meth:`jaxho.formulation.Formulation.cold_start`; the
-    per-node mesh's is docs/formulation.md §2's fixed baseline). ``layout`` is accepted for older callers and
-    must be the formulation's."""
-    from .formulation import formulation
-
-    return formulation(cfg).cold_start(task, obstacles)
-
-
-def from_trajectories(task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, cfg: Config,
-                      layout: Layout | None = None, source: str = "trajectory", init_time: float = 0.0,
-                      obstacles: np.ndarray | None = None) -> Guess:
-    """A full NLP start from predicted (or retrieved) states and steps, docs/formulation.md §5, in the
-    formulation of ``cfg`` (:meth:`jaxho.formulation.Formulation.start`)."""
-    from .formulation import formulation
-
-    return formulation(cfg).start(task, x_uav, x_ugv, dt, source=source, init_time=init_time, obstacles=obstacles)

@@ -93,26 +93,3 @@ def dynamics_gaps(cfg: Config, backend: str, s: dict[str, Any], F: dict, keep: l
         keep.append(cb)
         Xa_next, Xg_next = cb(Xa, Xg, Ua, Ug, T)
     return xa[1:, :].T - Xa_next, xg[1:, :].T - Xg_next
-
-
-def build_nlp(cfg: Config, backend: str = "translate", obstacles: int = 0) -> NLP:
-    """Variables, constraints and cost of docs/formulation.md §2 in the formulation of ``cfg``
-    (:mod:`jaxho.formulation`, by ``nlp.mesh``), in its layout (:mod:`jaxho.layout`).
-
-    ``obstacles = m > 0`` builds the scene NLP of ``m`` obstacles (§2.1): ``p`` is the task followed by
-    ``m`` rows ``[x, y, radius, vx, vy]``; the node times ``t_0..t_N`` join ``w`` (after the stages) with
-    the rows ``t_k+1 - t_k - dt_k = 0``, and :func:`jaxho.obstacles.scene_rows` (``>= 0``) come last.
-    """
-    from .formulation import formulation
-
-    return formulation(cfg).build_nlp(backend, obstacles)
-
-
-def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout, handed_over: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """``lbw, ubw`` for a task in the formulation of ``cfg`` (:meth:`jaxho.formulation.Formulation.bounds`): the
-    boxes of docs/formulation.md §1, the formulation's own and, with ``boundary = "bounds"``, the task's start
-    and goal states as fixed variables. ``handed_over``: the parcel is already on the UAV (a replan after the
-    handover, §10): no handover is left and each robot flies to its goal alone, in the same NLP."""
-    from .formulation import formulation
-
-    return formulation(cfg).bounds(task, layout, handed_over)

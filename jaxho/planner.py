@@ -14,12 +14,12 @@ from . import compiled
 from .config import Config, load_config
 from .cost import cost_dict
 from .errors import ConfigError
-from .formulation import Formulation, differs_in_mesh, formulation, mismatch
+from .formulation import Formulation, build_nlp, differs_in_mesh, formulation, mismatch
 from .formulation.base import worst_row
 from .guess import Guess
 from .handover import handover_index
 from .layout import Layout
-from .ocp import NLP, build_nlp
+from .ocp import NLP
 from .states import position_rmse
 from .tasks import validate_task
 
@@ -299,7 +299,7 @@ class HandoverPlanner:
         hard-row scene in a local infeasibility that the slacks lead it out of): a success there has every
         slack <= ``obstacles.slack_tol``, ``init_source`` ends in ``+elastic`` and ``info["elastic_retry"]``
         holds the failed attempt's status (``elastic=False``: no such retry). ``handed_over``: the parcel is already on the UAV (a replan
-        after the handover): no handover is left in the plan (:func:`jaxho.ocp.variable_bounds`), any
+        after the handover): no handover is left in the plan (:func:`jaxho.formulation.variable_bounds`), any
         start's ``kappa``, ``eps`` and ``nu`` are set to 0. Bad input raises ``ValueError``; a failed
         solve returns ``success=False`` with IPOPT's status.
         """

@@ -228,7 +228,7 @@ def test_the_benchmark_records_fidelity(cfg, solved):
 def test_translated_substep_nlp_equals_the_reference(cfg):
     import casadi as ca  # noqa: F401
 
-    from jaxho.ocp import build_nlp, variable_bounds
+    from jaxho.formulation import build_nlp, variable_bounds
 
     cfg2 = cfg.replace(nlp={"substeps": 2})
     nlp, hand = build_nlp(cfg2), ref.HandwrittenNLP(cfg2)

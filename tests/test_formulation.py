@@ -5,9 +5,8 @@ import numpy as np
 import pytest
 
 from jaxho import reference as ref
-from jaxho.formulation import PerNode, Phases, formulation, mismatch
+from jaxho.formulation import PerNode, Phases, build_nlp, formulation, mismatch, variable_bounds
 from jaxho.handover import distance_sq
-from jaxho.ocp import build_nlp, variable_bounds
 from jaxho.tasks import SLICES, sample_tasks
 
 TOL = 1e-6  # IPOPT's optima hold their rows to its tolerance (tol 1e-8, constraint violation well below 1e-6)

@@ -3,9 +3,8 @@ import numpy as np
 import pytest
 
 from jaxho import reference as ref
-from jaxho.guess import cold_start
+from jaxho.formulation import build_nlp, cold_start, variable_bounds
 from jaxho.layout import FIELDS, Layout
-from jaxho.ocp import build_nlp, variable_bounds
 from jaxho.tasks import sample_tasks
 
 

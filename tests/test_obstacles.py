@@ -7,7 +7,7 @@ import pytest
 from jaxho import obstacles as ob
 from jaxho import reference as ref
 from jaxho.feasibility import check, clearance
-from jaxho.ocp import build_nlp, variable_bounds
+from jaxho.formulation import build_nlp, variable_bounds
 from jaxho.tasks import sample_tasks
 
 
@@ -279,7 +279,7 @@ def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(cfg, planner):
     """Scene 84 of seed 2028: an obstacle holds the UAV's goal until 4.2 s and then the UGV's until 9.1 s, so
     every plan lasts about 10 s. Timed as usual (4.3 s), the cold start stopped IPOPT in a local infeasibility
     and the elastic retry too; timed to end when both goals are free, it is solved."""
-    from jaxho.guess import cold_start
+    from jaxho.formulation import cold_start
     from jaxho.scenes import sample_scene
 
     task, obs = sample_scene(2028, 84, cfg, planner)

@@ -80,7 +80,7 @@ def test_reported_cost_equals_an_independent_recomputation(cfg, solved):
 def test_handwritten_reference_nlp_reaches_the_same_optimum(cfg, solved):
     hand = ref.HandwrittenNLP(cfg)
     solver = hand.solver({"print_time": False, "ipopt.sb": "yes", **cfg.ipopt.options()})
-    from jaxho.guess import cold_start
+    from jaxho.formulation import cold_start
     from jaxho.layout import Layout
 
     task, sol = solved[0]

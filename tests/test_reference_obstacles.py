@@ -8,7 +8,7 @@ from kkt import kkt
 
 from jaxho import obstacles as ob
 from jaxho import reference as ref
-from jaxho.ocp import build_nlp, variable_bounds
+from jaxho.formulation import build_nlp, variable_bounds
 from jaxho.tasks import sample_tasks
 
 

@@ -9,8 +9,8 @@ import pytest
 from kkt import kkt
 
 from jaxho import reference as ref
+from jaxho.formulation import build_nlp, variable_bounds
 from jaxho.layout import Layout
-from jaxho.ocp import build_nlp, variable_bounds
 from jaxho.tasks import sample_tasks
 
 
@@ -75,7 +75,7 @@ def test_an_equality_boundary_optimum_is_the_references_and_one_of_the_same_prob
     One problem, two statements: the default (bounds) planner's optimum is a KKT point of the equalities NLP too,
     its start and goal bounds' multipliers becoming the 32 rows' (the two formulations' IPOPT paths end at
     different local optima on this task, 61.08 and 62.06)."""
-    from jaxho.guess import cold_start
+    from jaxho.formulation import cold_start
     from jaxho.planner import HandoverPlanner
 
     task, bounds_sol = solved[0]

@@ -3,8 +3,8 @@ import pytest
 
 from jaxho.data import load
 from jaxho.feasibility import check
-from jaxho.guess import Guess, from_trajectories
-from jaxho.ocp import variable_bounds
+from jaxho.formulation import from_trajectories, variable_bounds
+from jaxho.guess import Guess
 from jaxho.planner import HandoverPlanner
 from jaxho.tasks import sample_task
 

@@ -6,7 +6,8 @@ import types
 import numpy as np
 import pytest
 
-from jaxho.guess import Guess, from_trajectories
+from jaxho.formulation import from_trajectories
+from jaxho.guess import Guess
 from jaxho.planner import HandoverPlanner
 from jaxho.tasks import sample_tasks
 
@@ -83,8 +84,8 @@ def test_multipliers_of_the_wrong_size_are_refused(planner, cfg):
 
 
 def test_an_unknown_layout_field_and_an_unknown_backend_are_refused(cfg):
+    from jaxho.formulation import build_nlp
     from jaxho.layout import Layout
-    from jaxho.ocp import build_nlp
 
     with pytest.raises(KeyError, match=r"unknown NLP field 'speed'; fields: \['x_uav'"):
         Layout(cfg.nlp.horizon).index("speed")

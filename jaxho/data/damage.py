@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .store import StoreError
+from ..errors import StoreError
 
 if TYPE_CHECKING:
     from .store import Store

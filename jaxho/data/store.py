@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, config_from_stored
-from ..errors import JaxhoError
+from ..errors import StoreError
 
 FORMAT = "jaxho-expert-store/1"
 IDENTITY_SECTIONS = ("uav", "ugv", "nlp", "ipopt", "tasks")
@@ -74,10 +74,6 @@ def fields(cfg: Config) -> dict[str, tuple[tuple[int, ...], str]]:
         "lam_x": ((L.n_w,), "f8"),
         "lam_g": ((L.n_g,), "f8"),
     }
-
-
-class StoreError(JaxhoError, RuntimeError):
-    """A store that is missing, damaged, or made with another config or seed."""
 
 
 def _zarr():

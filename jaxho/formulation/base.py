@@ -91,7 +91,7 @@ class Formulation:
         raise NotImplementedError
 
     def build_nlp(self, backend: str = "translate", obstacles: int = 0):
-        """Variables, rows and cost, in this formulation's layout (:func:`jaxho.ocp.build_nlp` says what a
+        """Variables, rows and cost, in this formulation's layout (:func:`jaxho.formulation.build_nlp` says what a
         scene NLP adds)."""
         from ..obstacles import WIDTH as OB_WIDTH
         from ..obstacles import scene_rows
