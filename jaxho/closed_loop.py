@@ -7,6 +7,12 @@ reproduces a plan). :func:`simulate` flies a mission closed loop: every ``replan
 the previous plan moved on node for node (:func:`shifted_start`), then the surrogate, then the cold start;
 the plan is kept when every start fails, next to an obstacle, and while a handover that flying the plan
 meets ends the current step. After the handover the UAV flies on to its goal while the UGV brakes to rest.
+
+Time passes while a replan is solved (:class:`Latency`, ``closed_loop.latency``): a replan posed at ``t`` starts
+from the states predicted at ``t + L`` (the plan in force flown on calm), the robots fly the plan in force
+meanwhile, and the new plan takes over at ``t + L`` only if it was solved by its deadline (else a miss: the plan
+in force is kept). ``latency="none"`` is the idealised loop, each replan adopted at the instant it is posed.
+The loop's pieces are :class:`_Mission`'s methods: the world step, the decision to replan, the replan, the record.
 """
 
 from __future__ import annotations
@@ -121,11 +127,13 @@ def _grid(plan: Plan, duration: float, rate: float, t0: float | None = None) -> 
 
 @dataclass
 class Replan:
-    """One replan: when, which start succeeded (``"shifted"``, ``"surrogate"``, ``"cold"``; ``"none"``: the
-    previous plan is kept, ``status`` saying why: ``"committed"`` (its handover ends the current step and
-    flying it meets the tolerance), ``"clear"`` (the last leg of a scene, and the plan stays clear of the
-    obstacles), ``"skipped"`` (a robot touching an obstacle) or the last failed start's), the attempts'
-    total iterations and solve time, and with ``compare_cold`` the cold solve's on the same states."""
+    """One replan: when it was posed (``t``), which start succeeded (``"shifted"``, ``"surrogate"``, ``"cold"``;
+    ``"none"``: the previous plan is kept, ``status`` saying why: ``"committed"`` (its handover ends the current
+    step, or falls within the latency, and flying it meets the tolerance), ``"clear"`` (the last leg of a scene,
+    and the plan stays clear of the obstacles), ``"skipped"`` (a robot touching an obstacle), ``"missed"`` (the
+    solve passed its deadline, ``missed``) or the last failed start's), the attempts' total iterations and solve
+    time, ``adopted_at`` (when the new plan took over: ``t`` plus the latency; ``None``: the plan in force kept),
+    and with ``compare_cold`` the cold solve's on the same states."""
 
     t: float
     source: str
@@ -138,6 +146,8 @@ class Replan:
     cold_iterations: int = -1
     cold_status: str = ""
     note: str = ""
+    adopted_at: float | None = None
+    missed: bool = False
 
 
 @dataclass
@@ -157,6 +167,8 @@ class ClosedLoop:
     plans: list[Plan]
     obstacles: np.ndarray  # (len(t), m, 2) the obstacles' true centres at the flight's samples
     radii: np.ndarray  # (m,)
+    latency: float = 0.0  # s: from a replan's posing to its adoption (0: the idealised loop)
+    clock: str = "none"  # how a replan's deadline was judged: "measured", "iterations", "none" (Latency)
 
     def summary(self) -> str:
         warm = [r for r in self.replans if r.source != "none"]
@@ -171,7 +183,23 @@ class ClosedLoop:
             both = [r for r in self.replans if np.isfinite(r.cold_solve_time) and r.source != "none"]
             ratio = np.median([r.cold_solve_time / r.solve_time for r in both]) if both else np.nan
             line += f"; cold on the same states: median {np.median(cold):.3f} s (median ratio {ratio:.1f}x)"
+        if self.clock != "none":
+            posed = [r for r in self.replans[1:] if r.attempts]
+            missed = sum(r.missed for r in posed)
+            adopted = sum(r.adopted_at is not None for r in self.replans[1:])
+            line += (f"\nlatency {self.latency:g} s ({self.clock}): {len(posed)} replans solved, {adopted} adopted "
+                     f"{self.latency:g} s after posing, {missed} missed the deadline"
+                     f" ({100 * missed / max(len(posed), 1):.0f} %)")
         return line
+
+    def timeline(self) -> str:
+        """One line per replan: posed at, adopted at (or why the plan in force was kept), solve time, iterations."""
+        lines = [f"{'posed':>7} {'adopted':>8} {'solve':>8} {'it':>5}  outcome"]
+        for r in self.replans:
+            adopted = f"{r.adopted_at:8.2f}" if r.adopted_at is not None else f"{'-':>8}"
+            what = "MISSED, plan kept" if r.missed else (r.source if r.source != "none" else f"kept ({r.status})")
+            lines.append(f"{r.t:7.2f} {adopted} {r.solve_time:7.3f}s {r.iterations:5d}  {what}")
+        return "\n".join(lines)
 
 
 def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout=None, obstacles=None, duals: bool = False,
@@ -294,11 +322,280 @@ def _clip_task(task: np.ndarray, cfg: Config) -> tuple[np.ndarray, bool]:
     return clipped, bool(np.any(clipped != task))
 
 
+@dataclass(frozen=True)
+class Latency:
+    """Time in the loop (docs/formulation.md §10): a replan posed at ``t`` is adopted at ``t + seconds`` if it is
+    solved by then. ``clock``: how "by then" is judged: ``"measured"`` (the attempts' measured wall time, init
+    included, against ``seconds``; the default ``latency = "period"``), ``"iterations"`` (a fixed latency: their
+    IPOPT iterations against ``iterations``, 0 = no budget, in time unless every start fails: deterministic) or
+    ``"none"`` (the idealised loop: ``seconds = 0``, adopted at once, nothing judged)."""
+
+    seconds: float
+    clock: str
+    iterations: int = 0
+
+    @classmethod
+    def of(cls, latency, cfg: Config) -> Latency:
+        """From ``latency`` (``None``: ``closed_loop.latency``; see :func:`jaxho.config.latency_value`)."""
+        from .config import latency_value
+
+        c = cfg.closed_loop
+        v = latency_value(c.latency if latency is None else latency)
+        if v == "none":
+            return cls(0.0, "none")
+        if v == "period":
+            return cls(float(c.replan_period), "measured")
+        return cls(float(v), "iterations", int(c.deadline_iterations))
+
+    def late(self, time: float, iterations: int) -> bool:
+        """Whether attempts that took ``time`` s and ``iterations`` have passed the deadline."""
+        if self.clock == "measured":
+            return time > self.seconds
+        return self.clock == "iterations" and self.iterations > 0 and iterations > self.iterations
+
+    @property
+    def note(self) -> str:
+        return {"measured": f"latency {self.seconds:g} s, measured solve times",
+                "iterations": f"latency {self.seconds:g} s fixed, " + (f"a budget of {self.iterations} iterations"
+                                                                     if self.iterations else "no iteration budget"),
+                "none": "no latency (idealised)"}[self.clock]
+
+
+@dataclass
+class _Pose:
+    """A replan as posed: at ``t`` for adoption at ``at``, from the states there (measured, or predicted by flying
+    the plan in force calm), the task, the obstacle estimates and the start made of the previous plan."""
+
+    t: float
+    at: float
+    task: np.ndarray
+    obs: np.ndarray | None
+    guess: object
+    note: str
+
+
+class _Mission:
+    """One closed-loop flight of :func:`simulate` in its pieces: the world step (:meth:`fly`), the decision to
+    replan (:meth:`final_duration`, :meth:`pose`), the replan itself (:meth:`replan`, :meth:`attempts`) and the
+    record (:meth:`adopt`, :meth:`result`). Its attributes are the loop's state."""
+
+    def __init__(self, task, obstacles, seed, surrogate, planner, compare_cold, cfg: Config, max_time, latency: Latency):
+        from .obstacles import validate_obstacles
+        from .tasks import SLICES, validate_task
+
+        c, N = cfg.closed_loop, cfg.nlp.horizon
+        self.cfg, self.c, self.N, self.latency = cfg, c, N, latency
+        self.task = task = validate_task(task, cfg)
+        self.every = int(compare_cold)
+        if self.every < 0:
+            raise ValueError(f"compare_cold must be a bool or a positive int, got {compare_cold!r}")
+        self.planner = planner or replan_planner(cfg)
+        if isinstance(surrogate, str):
+            from .surrogate import Surrogate
+
+            surrogate = Surrogate.load(surrogate)
+        self.surrogate = surrogate
+        self.max_time = 2 * N * cfg.nlp.dt_max if max_time is None else float(max_time)
+        self.pcfg = getattr(self.planner, "cfg", cfg)  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
+        self.rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
+        self.world = ObstacleWorld(self.rows0, cfg, np.random.default_rng([seed, 1]), self.max_time + c.settle_time + 1.0)
+        self.sim = Simulator(cfg, seed)
+        self.calm = Simulator(cfg, seed, disturbances=False)  # a plan flown ahead without disturbance
+        self.goal_uav = task[SLICES["uav_goal"]]
+        self.replans: list[Replan] = []
+        self.lift = np.array([0.0, 0.0, cfg.nlp.handover_height])
+        self._first_plan()
+        self.xa, self.xg = task[SLICES["uav_start"]].copy(), task[SLICES["ugv_start"]].copy()
+        self.t, self.handed, self.h_err, self.h_time, self.ugv_rest = 0.0, False, float("nan"), float("nan"), None
+        self.T, self.XA, self.XG = [np.array([0.0])], [self.xa[None]], [self.xg[None]]
+        self.min_d = np.inf
+        self.settle_until = None  # a scene's last leg: replanning goes on (moving obstacles may cross the goal) until then
+
+    def _first_plan(self) -> None:
+        """The mission's first plan, solved before it starts (the robots wait at their starts: no latency)."""
+        cfg, pcfg, rows0 = self.cfg, self.pcfg, self.rows0
+        first = None if rows0 is None else _within_margins(rows0, self.task, pcfg)[0]
+        sol, source, tries, _ = self.attempts(self.task, first, False, None, budget=False)
+        self.relax, note = 0.0, ""  # m taken off every obstacle estimate's radius for the whole mission
+        if not sol.success and first is not None and pcfg.obstacles.margin > cfg.obstacles.margin:
+            # no plan keeps the replans' margin (a passage narrower than it): the mission is flown with a plan's own
+            # margin, every replan's obstacle estimates shrunk alike (recorded in the first replan's note)
+            self.relax = pcfg.obstacles.margin - cfg.obstacles.margin
+            sol, source, more, _ = self.attempts(self.task, _within_margins(_relaxed(rows0, self.relax), self.task, pcfg)[0],
+                                                 False, None, budget=False)
+            tries, note = tries + more, f"obstacles' margin {cfg.obstacles.margin:g} m for the mission (none keeps {pcfg.obstacles.margin:g} m)"
+        if not sol.success:
+            raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
+        self.plan, self.last = Plan.of(sol, 0.0), sol
+        self.plans = [self.plan]
+        self.replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False,
+                                   tries, note=note, adopted_at=0.0))
+
+    def attempts(self, task_now, obs, handed, guess_from, budget: bool = True):
+        """Shifted plan, then the surrogate, then cold: the first success (or the last failure), as ``(solution,
+        source, tries, late)``. A scene's elastic retry (always from the cold start) is made once, after the cold
+        start's hard rows fail. With ``budget``, no start is tried once the deadline has passed, and ``late`` says
+        whether it passed before a success (:meth:`Latency.late`)."""
+        c, cfg, lat = self.c, self.cfg, self.latency
+        tries = []
+        starts = ([("shifted", guess_from)] if guess_from is not None else []) + \
+                 ([("surrogate", self.surrogate)] if self.surrogate is not None else []) + [("cold", None)]
+        sol = None
+        for name, init in starts:
+            if budget and tries and lat.late(sum(x[3] for x in tries), sum(x[2] for x in tries)):
+                return sol, "none", tries, True  # stopped at the deadline: the starts left are not tried
+            preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
+            sol = self.planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset,
+                                     elastic=name == "cold")
+            tries.append((name, sol.status, sol.iterations, sol.total_time))
+            if sol.success:
+                late = budget and lat.late(sum(x[3] for x in tries), sum(x[2] for x in tries))
+                return sol, name, tries, late
+        late = budget and lat.late(sum(x[3] for x in tries), sum(x[2] for x in tries))
+        return sol, "none", tries, late
+
+    def final_duration(self, cycle: float) -> float | None:
+        """How long the last flight lasts if the mission's last cycle has come (the plan's end is near, or the
+        last leg's end or ``max_time`` falls within the cycle), else ``None``."""
+        c, plan, t = self.c, self.plan, self.t
+        remaining = plan.end - t
+        near_end = remaining <= self.N * self.cfg.nlp.dt_min + cycle
+        if self.handed and len(self.world):  # entering the last leg, or a plan adopted in it (a dodge moves the arrival)
+            self.settle_until = _last_leg_end(self.settle_until, plan.end, near_end, c.settle_time)
+        su = self.settle_until
+        final = (near_end and su is None) or t + cycle > self.max_time or (su is not None and t + cycle > su)
+        if not final:
+            return None
+        return max(remaining, 0.0) + c.settle_time if su is None else max(su - t, 0.0)
+
+    def fly(self, duration: float) -> None:
+        """The world step: the robots fly the plan in force for ``duration`` s (disturbed), recorded, with the
+        obstacles' clearance and the handover detected on the way."""
+        from .obstacles import robot_radius
+
+        seg = self.sim.advance(self.plan, self.t, duration, self.xa, self.xg)
+        self.T.append(seg.t[1:]), self.XA.append(seg.x_uav[1:]), self.XG.append(seg.x_ugv[1:])
+        if len(self.world):
+            centres = self.world.centres(seg.t)
+            for robot, x in (("uav", seg.x_uav), ("ugv", seg.x_ugv)):
+                d = np.hypot(*(x[:, None, :2] - centres).transpose(2, 0, 1)) - self.world.rows[:, 2] - robot_radius(self.cfg, robot)
+                self.min_d = min(self.min_d, float(d.min()))
+        if not self.handed:
+            gap = _gap(seg.x_uav, seg.x_ugv, self.lift)
+            i = int(np.argmin(gap))
+            if gap[i] <= self.c.handover_tolerance:
+                self.handed, self.h_err, self.h_time = True, float(gap[i]), float(seg.t[i])
+        self.xa, self.xg, self.t = seg.x_uav[-1], seg.x_ugv[-1], float(seg.t[-1])
+
+    def pose(self) -> _Pose | Replan:
+        """The decision to replan, at the current time for adoption ``latency.seconds`` later: the states there
+        (the plan in force flown on calm from the measured ones, as the tracker would; measured, without latency),
+        the task and the obstacles as estimated now, moved on at their velocities. A kept plan's record where no
+        replan is made (a handover within the latency or ending the step, a clear last leg, a robot in an obstacle)."""
+        from .formulation import formulation
+        from .obstacles import ObstacleError, validate_obstacles
+        from .tasks import SLICES
+
+        c, pcfg, plan, t, L = self.c, self.pcfg, self.plan, self.t, self.latency.seconds
+        at = t + L
+        xa, xg = self.xa, self.xg
+        if L > 0:
+            ahead = self.calm.advance(plan, t, L, xa, xg)
+            xa, xg = ahead.x_uav[-1], ahead.x_ugv[-1]
+            if not self.handed:
+                miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, self.lift)))
+                if miss <= c.handover_tolerance:
+                    return Replan(t, "none", 0, 0.0, "committed", self.handed, [],
+                                  note=f"kept the plan: its handover falls within the latency, {miss:.3f} m flown calm")
+        fresh = self.handed and self.ugv_rest is None  # the first replan after the handover: the UGV's goal is where it can stop
+        if fresh:
+            self.ugv_rest = _stop(xg, c.ugv_stop_decel)
+        ugv_goal = self.ugv_rest if self.handed else self.task[SLICES["ugv_goal"]]
+        task_now, clipped = _clip_task(np.concatenate([xg, xa, ugv_goal, self.goal_uav]), self.cfg)
+        obs = None
+        if len(self.world):
+            obs = self.world.observe(t)
+            if L > 0:  # what is known at t, predicted to the adoption: constant velocities
+                obs[:, :2] += L * obs[:, 3:5]
+            obs = _relaxed(obs, self.relax) if self.relax else obs
+        shrunk = ""
+        if obs is not None:  # (before the last leg's check too: a goal within a standing obstacle's margin is kept to)
+            obs, shrunk = _within_margins(obs, task_now, pcfg)
+        if self.settle_until is not None and obs is not None and _clear(plan, at, self.settle_until, obs, pcfg):
+            return Replan(t, "none", 0, 0.0, "clear", self.handed, [],
+                          note="kept the plan: the last leg stays clear of the obstacles as now estimated")
+        try:
+            if obs is not None:
+                validate_obstacles(obs, task_now, pcfg)
+        except ObstacleError as e:  # a robot (nearly) inside an obstacle, or a goal held: no NLP to pose
+            return Replan(t, "none", 0, 0.0, "skipped", self.handed, [], note=f"kept the plan: {e}")
+        guess = shifted_start(self.last, at - plan.t0, task_now, pcfg, self.planner.layout, obs, c.shift_duals)
+        if not self.handed and int(np.argmax(formulation(pcfg).trajectories(guess.w0)["eps"])) == 1:
+            # the handover ends the current step: one RK2 step from the measured states cannot steer sideways, so
+            # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
+            t_h = float(plan.times[int(np.argmax(self.last.eps))])
+            ahead = self.calm.advance(plan, at, max(t_h - at, 0.0) + 0.5 * c.replan_period, xa, xg)
+            miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, self.lift)))
+            if miss <= c.handover_tolerance:
+                return Replan(t, "none", 0, 0.0, "committed", self.handed, [],
+                              note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm")
+            guess = shifted_start(self.last, at - plan.t0, task_now, pcfg, self.planner.layout, obs, c.shift_duals,
+                                  new_handover=True)
+        if fresh:
+            guess = _braking(guess, xg, c.ugv_stop_decel, self.cfg, self.planner.layout)
+        note = "; ".join(n for n in ("states clipped to the boxes" if clipped else "", shrunk) if n)
+        return _Pose(t, at, task_now, obs, guess, note)
+
+    def replan(self, pose: _Pose):
+        """The replan itself: its starts tried against the deadline, and the cold comparison on the same states
+        where asked. Returns ``(solution or None, record)``: ``None`` for a failure or a miss."""
+        new, source, tries, late = self.attempts(pose.task, pose.obs, self.handed, pose.guess)
+        note = pose.note
+        if late:
+            spent, its = sum(x[3] for x in tries), sum(x[2] for x in tries)
+            note = "; ".join(n for n in (note, f"missed the deadline: {len(tries)} start(s), {its} iterations, "
+                                               f"{spent:.3f} s ({self.latency.note}); kept the plan") if n)
+        rec = Replan(pose.t, "none" if late else source, sum(x[2] for x in tries), sum(x[3] for x in tries),
+                     "missed" if late else new.status, self.handed, tries, note=note, missed=late)
+        if self.every and len(self.replans) % self.every == 0:
+            cold = self.planner.solve(pose.task, obstacles=pose.obs, handed_over=self.handed, fallback=False)
+            rec.cold_solve_time, rec.cold_iterations, rec.cold_status = cold.solve_time, cold.iterations, cold.status
+        return (new if new.success and not late else None), rec
+
+    def adopt(self, new, rec: Replan, at: float) -> None:
+        """The record kept; a new plan takes over at ``at`` (its posing time plus the latency)."""
+        self.replans.append(rec)
+        if new is not None:
+            rec.adopted_at = at
+            self.plan, self.last = Plan.of(new, at), new
+            self.plans.append(self.plan)
+
+    def result(self) -> ClosedLoop:
+        t_all, xa_all, xg_all = np.concatenate(self.T), np.concatenate(self.XA), np.concatenate(self.XG)
+        centres = self.world.centres(t_all) if len(self.world) else np.zeros((len(t_all), 0, 2))  # the true obstacles
+        goal_err = float(np.linalg.norm(self.xa[:3] - self.goal_uav[:3]))
+        collision = self.min_d < 0.0
+        success = self.handed and goal_err <= self.c.goal_tolerance and not collision
+        return ClosedLoop(success, collision, self.h_err, self.h_time, goal_err, self.min_d, t_all, xa_all, xg_all,
+                          self.replans, self.plans, centres, self.world.rows[:, 2].copy(), self.latency.seconds,
+                          self.latency.clock)
+
+
 def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=None, compare_cold: bool | int = False,
-             cfg: Config | None = None, max_time: float | None = None, **overrides) -> ClosedLoop:
+             cfg: Config | None = None, max_time: float | None = None, latency=None, **overrides) -> ClosedLoop:
     """Fly the mission ``task`` closed loop among ``obstacles`` (rows at ``t = 0``, moving as
     :class:`~jaxho.plant.ObstacleWorld` says) with the disturbances of ``[closed_loop]`` (``overrides``
     replace its keys, e.g. ``wind_std=[0, 0, 0]``), replanning as the module's docstring says.
+
+    ``latency`` (default ``closed_loop.latency``, ``"period"``): a replan posed at ``t`` starts from the states
+    predicted at ``t + L`` and takes over then if solved in time, the robots flying the plan in force meanwhile;
+    one that is not (its deadline: :class:`Latency`) is a miss and the plan in force is kept. ``"period"``: ``L``
+    = the replan period, the attempts' measured wall time the clock; a number: a fixed ``L`` in seconds, the
+    deadline ``closed_loop.deadline_iterations`` (deterministic); ``"none"``: the idealised loop, every replan
+    adopted at the instant it is posed. No start is begun once the deadline has passed, and a solve that ends
+    after it is not used: the world is the one in which it was stopped at the deadline (only its compute is
+    spent, and its full time recorded). A replan is posed every ``max(replan_period, L)`` s (one solver), ``L``
+    before its adoption; the first plan is solved before the mission starts.
 
     ``surrogate``: a model (or its name) for the first plan and the fallback; ``None``: none. ``planner``:
     a :class:`~jaxho.HandoverPlanner` of ``cfg`` to reuse (default :func:`replan_planner`; a given one
@@ -306,147 +603,25 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     on the same states (``Replan.cold_solve_time``); an int ``k``: every ``k``-th replan. ``max_time`` (default ``2 N dt_max``) ends a
     mission that has not finished.
     """
-    from .formulation import formulation
-    from .obstacles import ObstacleError, robot_radius, validate_obstacles
-    from .tasks import SLICES, validate_task
-
     cfg = cfg or load_config()
     if overrides:
         cfg = cfg.replace(closed_loop=overrides)
-    c, N = cfg.closed_loop, cfg.nlp.horizon
-    task = validate_task(task, cfg)
-    every = int(compare_cold)
-    if every < 0:
-        raise ValueError(f"compare_cold must be a bool or a positive int, got {compare_cold!r}")
-    planner = planner or replan_planner(cfg)
-    if isinstance(surrogate, str):
-        from .surrogate import Surrogate
-
-        surrogate = Surrogate.load(surrogate)
-    max_time = 2 * N * cfg.nlp.dt_max if max_time is None else float(max_time)
-    pcfg = getattr(planner, "cfg", cfg)  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
-    rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
-    world = ObstacleWorld(rows0, cfg, np.random.default_rng([seed, 1]), max_time + c.settle_time + 1.0)
-    sim = Simulator(cfg, seed)
-    calm = Simulator(cfg, seed, disturbances=False)  # a plan flown ahead without disturbance: does it meet the handover?
-    goal_uav = task[SLICES["uav_goal"]]
-    replans: list[Replan] = []
-
-    def solve(task_now, obs, handed, guess_from):
-        """Shifted plan, then the surrogate, then cold: the first success (or the last failure). A scene's
-        elastic retry (always from the cold start) is made once, after the cold start's hard rows fail."""
-        tries = []
-        starts = ([("shifted", guess_from)] if guess_from is not None else []) + \
-                 ([("surrogate", surrogate)] if surrogate is not None else []) + [("cold", None)]
-        sol = None
-        for name, init in starts:
-            preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
-            sol = planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset,
-                                elastic=name == "cold")
-            tries.append((name, sol.status, sol.iterations, sol.total_time))
-            if sol.success:
-                return sol, name, tries
-        return sol, "none", tries
-
-    first = None if rows0 is None else _within_margins(rows0, task, pcfg)[0]
-    sol, source, tries = solve(task, first, False, None)
-    relax, note = 0.0, ""  # m taken off every obstacle estimate's radius for the whole mission
-    if not sol.success and first is not None and pcfg.obstacles.margin > cfg.obstacles.margin:
-        # no plan keeps the replans' margin (a passage narrower than it): the mission is flown with a plan's own
-        # margin, every replan's obstacle estimates shrunk alike (recorded in the first replan's note)
-        relax = pcfg.obstacles.margin - cfg.obstacles.margin
-        sol, source, more = solve(task, _within_margins(_relaxed(rows0, relax), task, pcfg)[0], False, None)
-        tries, note = tries + more, f"obstacles' margin {cfg.obstacles.margin:g} m for the mission (none keeps {pcfg.obstacles.margin:g} m)"
-    if not sol.success:
-        raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
-    plan, last = Plan.of(sol, 0.0), sol
-    plans = [plan]
-    replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False, tries,
-                          note=note))
-    xa, xg = task[SLICES["uav_start"]].copy(), task[SLICES["ugv_start"]].copy()
-    t, handed, h_err, h_time, ugv_rest = 0.0, False, float("nan"), float("nan"), None
-    T, XA, XG = [np.array([0.0])], [xa[None]], [xg[None]]
-    min_d = np.inf
-    lift = np.array([0.0, 0.0, cfg.nlp.handover_height])
-    settle_until = None  # a scene's last leg: replanning goes on (moving obstacles may cross the goal) until then
+    lat = Latency.of(latency, cfg)
+    m = _Mission(task, obstacles, seed, surrogate, planner, compare_cold, cfg, max_time, lat)
+    cycle = max(cfg.closed_loop.replan_period, lat.seconds)
     while True:
-        remaining = plan.end - t
-        near_end = remaining <= N * cfg.nlp.dt_min + c.replan_period
-        if handed and len(world):  # entering the last leg, or a plan adopted in it (a dodge moves the goal's arrival)
-            settle_until = _last_leg_end(settle_until, plan.end, near_end, c.settle_time)
-        final = (near_end and settle_until is None) or t + c.replan_period > max_time or \
-            (settle_until is not None and t + c.replan_period > settle_until)
-        if final:
-            duration = max(remaining, 0.0) + c.settle_time if settle_until is None else max(settle_until - t, 0.0)
-        seg = sim.advance(plan, t, duration if final else c.replan_period, xa, xg)
-        T.append(seg.t[1:]), XA.append(seg.x_uav[1:]), XG.append(seg.x_ugv[1:])
-        if len(world):
-            centres = world.centres(seg.t)
-            for robot, x in (("uav", seg.x_uav), ("ugv", seg.x_ugv)):
-                d = np.hypot(*(x[:, None, :2] - centres).transpose(2, 0, 1)) - world.rows[:, 2] - robot_radius(cfg, robot)
-                min_d = min(min_d, float(d.min()))
-        if not handed:
-            gap = _gap(seg.x_uav, seg.x_ugv, lift)
-            i = int(np.argmin(gap))
-            if gap[i] <= c.handover_tolerance:
-                handed, h_err, h_time = True, float(gap[i]), float(seg.t[i])
-        xa, xg, t = seg.x_uav[-1], seg.x_ugv[-1], float(seg.t[-1])
-        if final:
+        final = m.final_duration(cycle)
+        if final is not None:
+            m.fly(final)
             break
-        fresh = handed and ugv_rest is None  # the first replan after the handover: the UGV's goal is where it can stop
-        if fresh:
-            ugv_rest = _stop(xg, c.ugv_stop_decel)
-        ugv_goal = ugv_rest if handed else task[SLICES["ugv_goal"]]
-        raw = np.concatenate([xg, xa, ugv_goal, goal_uav])
-        task_now, clipped = _clip_task(raw, cfg)
-        obs = (_relaxed(world.observe(t), relax) if relax else world.observe(t)) if len(world) else None
-        shrunk = ""
-        if obs is not None:  # (before the last leg's check too: a goal within a standing obstacle's margin is kept to)
-            obs, shrunk = _within_margins(obs, task_now, pcfg)
-        if settle_until is not None and obs is not None and _clear(plan, t, settle_until, obs, pcfg):
-            replans.append(Replan(t, "none", 0, 0.0, "clear", handed, [],
-                                  note="kept the plan: the last leg stays clear of the obstacles as now estimated"))
-            continue
-        try:
-            if obs is not None:
-                validate_obstacles(obs, task_now, pcfg)
-        except ObstacleError as e:  # a robot (nearly) inside an obstacle, or a goal held: no NLP to pose
-            replans.append(Replan(t, "none", 0, 0.0, "skipped", handed, [], note=f"kept the plan: {e}"))
-            continue
-        guess = shifted_start(last, t - plan.t0, task_now, pcfg, planner.layout, obs, c.shift_duals)
-        if not handed and int(np.argmax(formulation(pcfg).trajectories(guess.w0)["eps"])) == 1:
-            # the handover ends the current step: one RK2 step from the measured states cannot steer sideways, so
-            # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
-            t_h = float(plan.times[int(np.argmax(last.eps))])
-            ahead = calm.advance(plan, t, max(t_h - t, 0.0) + 0.5 * c.replan_period, xa, xg)
-            miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, lift)))
-            if miss <= c.handover_tolerance:
-                replans.append(Replan(t, "none", 0, 0.0, "committed", handed, [],
-                                      note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm"))
-                continue
-            guess = shifted_start(last, t - plan.t0, task_now, pcfg, planner.layout, obs, c.shift_duals, new_handover=True)
-        if fresh:
-            guess = _braking(guess, xg, c.ugv_stop_decel, cfg, planner.layout)
-        new, source, tries = solve(task_now, obs, handed, guess)
-        rec = Replan(t, source, sum(x[2] for x in tries), sum(x[3] for x in tries), new.status, handed, tries,
-                     note="; ".join(n for n in ("states clipped to the boxes" if clipped else "", shrunk) if n))
-        if every and len(replans) % every == 0:
-            cold = planner.solve(task_now, obstacles=obs, handed_over=handed, fallback=False)
-            rec.cold_solve_time, rec.cold_iterations, rec.cold_status = cold.solve_time, cold.iterations, cold.status
-        replans.append(rec)
-        if new.success:
-            plan, last = Plan.of(new, t), new
-            plans.append(plan)
-    t_all, xa_all, xg_all = np.concatenate(T), np.concatenate(XA), np.concatenate(XG)
-    if len(world):  # the whole flight against the true obstacles
-        centres = world.centres(t_all)
-    else:
-        centres = np.zeros((len(t_all), 0, 2))
-    goal_err = float(np.linalg.norm(xa[:3] - goal_uav[:3]))
-    collision = min_d < 0.0
-    success = handed and goal_err <= c.goal_tolerance and not collision
-    return ClosedLoop(success, collision, h_err, h_time, goal_err, min_d, t_all, xa_all, xg_all, replans, plans,
-                      centres, world.rows[:, 2].copy())
+        if cycle - lat.seconds > 0:
+            m.fly(cycle - lat.seconds)  # to the posing time (the idealised loop: the whole period)
+        pose = m.pose()
+        new, rec = (None, pose) if isinstance(pose, Replan) else m.replan(pose)
+        if lat.seconds > 0:
+            m.fly(lat.seconds)  # the robots fly the plan in force while the replan is solved
+        m.adopt(new, rec, m.t)
+    return m.result()
 
 
-__all__ = ["ClosedLoop", "Flight", "ObstacleWorld", "Replan", "Simulator", "fly", "replan_planner", "shifted_start", "simulate"]
+__all__ = ["ClosedLoop", "Flight", "Latency", "ObstacleWorld", "Replan", "Simulator", "fly", "replan_planner", "shifted_start", "simulate"]

@@ -397,6 +397,8 @@ class ClosedLoopConfig:
     termination: tuple  # IPOPT options laid over [ipopt] for every replan, warm and cold (sorted pairs)
     ugv_stop_decel: float  # m/s^2: after the handover the UGV brakes at this rate to rest (its new goal)
     obstacle_margin: float  # m: the replans' obstacle margin (replan_planner), in place of obstacles.margin
+    latency: object  # "period", "none" or seconds >= 0: from a replan's posing to its adoption (latency_value)
+    deadline_iterations: int  # with a fixed latency: a replan that needs more IPOPT iterations misses (0: no budget)
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",
@@ -405,6 +407,7 @@ class ClosedLoopConfig:
         _need(self.obstacle_margin >= 0, "closed_loop", "obstacle_margin must be >= 0")
         _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
         _need(self.replan_period > 0, "closed_loop", "replan_period must be positive")
+        _need(self.deadline_iterations >= 0, "closed_loop", f"deadline_iterations = {self.deadline_iterations} must be >= 0")
         _need(len(self.wind_std) == 3 and min(self.wind_std) >= 0 and self.wind_tau > 0, "closed_loop",
               "wind_std needs three values >= 0 and wind_tau must be positive")
         _need(self.ugv_force_noise >= 0 and self.obstacle_change_rate >= 0 and self.obstacle_turn_max >= 0,
@@ -517,6 +520,9 @@ def _build(cls, raw: Mapping[str, Any], section: str):
                 raise ConfigError(f"config [{section}]: termination = {v!r} must be a table of IPOPT options")
             vals[name] = tuple(sorted((str(k), val) for k, val in items))
             continue
+        if cls is ClosedLoopConfig and name == "latency":
+            vals[name] = latency_value(v, f"config [{section}] latency")
+            continue
         if cls is InferenceConfig and name == "reflections":
             vals[name] = per_robot_reflections(v, f"config [{section}]")
             continue
@@ -554,6 +560,19 @@ def _build_named(cls, raw: Mapping[str, Any], section: str):
         key = None if own is None or checks else own.f_locals.get("name")
         what = f"{key} = {raw.get(key)!r} is not a value of its kind" if key else "its values do not fit together"
         raise ConfigError(f"config [{section}]: {what} ({e})") from None
+
+
+def latency_value(v, where: str = "latency"):
+    """A closed loop's latency (docs/formulation.md §10): ``"period"`` (a replan is adopted one replan period after
+    it is posed, its deadline judged by the solve's measured wall time), ``"none"`` (the idealised loop: adopted
+    at once) or a fixed number of seconds >= 0 (its deadline judged by ``closed_loop.deadline_iterations``).
+    Returns the string or a float; anything else is a :class:`ConfigError` naming ``where``."""
+    if isinstance(v, str) and v in ("period", "none"):
+        return v
+    if isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v >= 0:
+        return float(v)
+    why = "is negative" if isinstance(v, numbers.Real) and not isinstance(v, bool) and v < 0 else "is not one"
+    raise ConfigError(f'{where} = {v!r} {why}: it must be "period", "none" or a number of seconds >= 0')
 
 
 def _check_numbers(section: str, name: str, kind: str, v) -> None:

@@ -118,7 +118,7 @@ def calm_flight(cfg, solved):
     from jaxho.closed_loop import replan_planner, simulate
 
     task = solved[0][0]
-    return task, simulate(task, planner=replan_planner(cfg), compare_cold=2, max_time=1.0, **CALM)
+    return task, simulate(task, planner=replan_planner(cfg), compare_cold=2, max_time=1.0, latency="none", **CALM)
 
 
 @pytest.mark.slow
@@ -168,7 +168,7 @@ def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, s
     task, sol = solved[0]
     failed = dataclasses.replace(sol, success=False, status="Forced_Failure", iterations=7)
     failing = _Failing(planner, fail, failed)
-    r = simulate(task, planner=failing, max_time=0.45, **CALM)
+    r = simulate(task, planner=failing, max_time=0.45, latency="none", **CALM)  # (no deadline: tests/test_latency.py)
     later = r.replans[1:]
     # a scene's elastic retry (from the cold start) is asked for once a replan, with the cold start's solve
     assert failing.elastic == {name: {name == "cold"} for name in failing.elastic} and "surrogate" in failing.elastic
