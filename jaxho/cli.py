@@ -349,7 +349,7 @@ def _benchmark_scenes(args, cfg) -> int:
 
 def cmd_simulate(args) -> int:
     _one_thread()
-    from .closed_loop import simulate
+    from .closed_loop import replan_planner, simulate
     from .config import load_config
     from .planner import HandoverPlanner
     from .scenes import sample_scene
@@ -360,10 +360,11 @@ def cmd_simulate(args) -> int:
     task, obstacles = sample_scene(seed, args.index, cfg, planner)
     if args.no_obstacles:
         obstacles = None
-    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or "default", planner=planner,
-                   compare_cold=args.compare_cold, cfg=cfg)
+    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or "default", planner=replan_planner(cfg),
+                   compare_cold=args.compare_cold, cfg=cfg, latency=args.latency)
     print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
     print(res.summary())
+    print(res.timeline())
     if args.animate:
         from .plots import animate_flight
 
@@ -429,6 +430,20 @@ def _integer(lowest: int, what: str):
 
 _count = _integer(1, "a positive integer")
 _natural = _integer(0, "an integer >= 0")
+
+
+def _latency(text: str):
+    """``--latency``: "period", "none" or seconds >= 0 (:func:`jaxho.config.latency_value`)."""
+    from .config import latency_value
+    from .errors import ConfigError
+
+    try:
+        return latency_value(text if text in ("period", "none") else float(text), "--latency")
+    except (ValueError, ConfigError):
+        raise argparse.ArgumentTypeError(f'must be "period", "none" or seconds >= 0, got {text!r}') from None
+
+
+_latency.__name__ = "latency"
 
 
 def _version() -> str:
@@ -519,6 +534,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--model", default=None, help="surrogate for the first plan and the fallback (default: the shipped one)")
     c.add_argument("--no-obstacles", action="store_true", help="the scene's task in an empty world")
     c.add_argument("--compare-cold", action="store_true", help="also solve every replan cold on the same states")
+    c.add_argument("--latency", type=_latency, default=None,
+                   help='"period" (a replan adopted one period after it is posed, if solved by then: the default, '
+                        'closed_loop.latency), "none" (idealised: adopted at once) or seconds (fixed)')
     c.add_argument("--animate", default=None, help="write a GIF of the flight, seen from above, with the plans as they change")
     c.add_argument("--config", help=CONFIG_HELP)
     c.set_defaults(func=cmd_simulate)

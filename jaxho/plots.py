@@ -292,6 +292,55 @@ def plot_replans(res, path: str | Path | None = None, period: float | None = Non
     return _finish(fig, path, 120)
 
 
+def plot_latency(res, path: str | Path | None = None) -> Figure:
+    """A closed-loop flight's replans on a timeline (:func:`jaxho.closed_loop.simulate`, docs/formulation.md §10):
+    one row per replan, a bar from its posing time as long as its solve took (coloured by the start that
+    succeeded; red: a miss, grey: every start failed), a thin line to its deadline (posing time plus the
+    latency), a dot where its plan took over, a cross where the deadline passed first, and a tick for a replan
+    not made (the plan in force kept by rule). The handover time is a vertical line."""
+    fig = InlineFigure(figsize=(10, 0.9 + 0.16 * max(len(res.replans), 8)))
+    ax = fig.add_subplot()
+    L = float(getattr(res, "latency", 0.0))
+    colors = {"shifted": "tab:green", "surrogate": "tab:purple", "cold": "tab:gray"}
+    seen = set()
+
+    def once(label):
+        if label in seen:
+            return None
+        seen.add(label)
+        return label
+
+    for i, r in enumerate(res.replans):
+        if not r.attempts:  # kept by rule: nothing solved
+            kept = ", ".join(sorted({p.status for p in res.replans if not p.attempts}))
+            ax.plot([r.t], [i], "|", color="k", ms=6, label=once(f"plan kept ({kept})"))
+            continue
+        if r.missed:
+            color, label = "tab:red", "missed the deadline"
+        elif r.adopted_at is None:
+            color, label = "0.6", "every start failed"
+        else:
+            color, label = colors.get(r.source, "tab:blue"), f"solved: {r.source}"
+        ax.barh(i, r.solve_time, left=r.t, height=0.6, color=color, label=once(label))
+        if i and L > 0:
+            ax.plot([r.t, r.t + L], [i, i], "-", color="k", lw=0.6, label=once(f"latency {L:g} s (deadline)"))
+        if r.adopted_at is not None:
+            ax.plot([r.adopted_at], [i], "o", color="k", ms=3.5, label=once("adopted"))
+        elif r.missed:
+            ax.plot([r.t + L], [i], "x", color="tab:red", ms=6)
+    if np.isfinite(res.handover_time):
+        ax.axvline(res.handover_time, color="k", ls=":", lw=0.8, label="handover")
+    ax.invert_yaxis()
+    ax.set_xlabel("time [s] (bars: solve time from the posing time)")
+    ax.set_ylabel("replan")
+    solved = [r for r in res.replans[1:] if r.attempts]
+    missed = sum(r.missed for r in solved)
+    ax.set_title(f"latency {L:g} s ({getattr(res, 'clock', 'none')}): {len(solved)} replans solved, {missed} missed")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return _finish(fig, path, 120)
+
+
 def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = None) -> Path:
     """A GIF of a closed-loop flight (:func:`jaxho.closed_loop.simulate`) seen from above: both robots,
     the path flown so far, the plan in force at each frame (it changes at every replan), and the obstacles
@@ -332,10 +381,20 @@ def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = Non
         ugv_dot.set_data([res.x_ugv[k, 0]], [res.x_ugv[k, 1]])
         for c, centre in zip(circles, res.obstacles[k]):
             c.center = tuple(centre)
-        label.set_text(f"{title + ': ' if title else ''}t = {t[k]:.1f} s")
+        label.set_text(f"{title + ': ' if title else ''}t = {t[k]:.1f} s" + _replan_at(res.replans, t[k]))
         return [uav_path, ugv_path, uav_plan, ugv_plan, uav_dot, ugv_dot, *circles, label]
 
     anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     anim.save(str(path), writer=PillowWriter(fps=fps))
     return Path(path)
+
+
+def _replan_at(replans, t: float) -> str:
+    """The animation's line on the replan in progress at ``t``: posed when, adopted when (or missed), its solve time."""
+    posed = [r for r in replans[1:] if r.attempts and r.t <= t]
+    if not posed:
+        return ""
+    r = posed[-1]
+    then = "MISSED" if r.missed else (f"in at {r.adopted_at:.2f} s" if r.adopted_at is not None else "failed")
+    return f"\nreplan posed {r.t:.2f} s, solved in {r.solve_time:.2f} s, {then}"

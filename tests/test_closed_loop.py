@@ -202,10 +202,17 @@ def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, t
 
     monkeypatch.setattr(jaxho.closed_loop, "simulate", fake)
     code = main(["simulate", "--scene-seed", "16", "--index", "0", "--seed", "3", "--compare-cold",
-                 "--animate", str(tmp_path / "s.gif")])
+                 "--animate", str(tmp_path / "s.gif"), "--latency", "0.1"])
     out = capsys.readouterr().out
     assert code == 0 and "scene 0 of seed 16, 1 obstacles" in out and out.splitlines()[1].startswith("success")
     assert seen["seed"] == 3 and seen["compare_cold"] and len(seen["obstacles"]) == 1 and (tmp_path / "s.gif").is_file()
+    assert seen["latency"] == 0.1 and "posed  adopted" in out  # every replan's posing and adoption times printed
+    assert len(out.splitlines()) >= len(r.replans) + 3
+    main(["simulate", "--scene-seed", "16", "--index", "0"])
+    assert seen["latency"] is None  # the config's (closed_loop.latency)
+    with pytest.raises(SystemExit) as e:  # refused by the parser, naming the option
+        main(["simulate", "--latency", "-0.1"])
+    assert e.value.code == 2 and "--latency" in capsys.readouterr().err
 
 
 def _step_in_middle(t, dt_min, after=1):

@@ -110,3 +110,33 @@ def test_a_figure_is_shown_as_an_image_by_ipython_without_pyplot():
     env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
     run = subprocess.run([sys.executable, "-c", SHOW_IN_IPYTHON], env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
+
+
+def test_the_latency_timeline_draws_every_replan_where_and_as_it_happened(tmp_path):
+    """plot_latency: a bar per solved replan from its posing time, its solve time long; a dot at each adoption, a red
+    cross at a missed deadline (posing time plus the latency), a tick for a plan kept by rule."""
+    import numpy as np
+    from matplotlib.colors import to_rgba
+
+    from jaxho.closed_loop import ClosedLoop, Replan
+    from jaxho.plots import plot_latency
+
+    reps = [Replan(0.0, "surrogate", 80, 0.44, "Solve_Succeeded", False, [("surrogate",)], adopted_at=0.0),
+            Replan(0.0, "shifted", 21, 0.11, "Solve_Succeeded", False, [("shifted",)], adopted_at=0.2),
+            Replan(0.2, "none", 90, 0.35, "missed", False, [("shifted",)], missed=True),
+            Replan(0.4, "none", 0, 0.0, "committed", False, []),
+            Replan(0.6, "cold", 40, 0.15, "Solve_Succeeded", True, [("shifted",), ("cold",)], adopted_at=0.8)]
+    res = ClosedLoop(True, False, 0.1, 0.5, 0.01, np.inf, np.linspace(0, 1, 5), np.zeros((5, 12)), np.zeros((5, 4)),
+                     reps, [], np.zeros((5, 0, 2)), np.zeros(0), 0.2, "measured")
+    fig = plot_latency(res, tmp_path / "latency.png")
+    assert (tmp_path / "latency.png").stat().st_size > 5_000
+    ax = fig.axes[0]
+    bars = sorted(ax.patches, key=lambda b: b.get_y())
+    np.testing.assert_allclose([(b.get_x(), b.get_width()) for b in bars], [(0.0, 0.44), (0.0, 0.11), (0.2, 0.35), (0.6, 0.15)])
+    assert bars[2].get_facecolor() == to_rgba("tab:red")  # the miss
+    dots = {(float(x), float(y)) for ln in ax.lines if ln.get_marker() == "o" for x, y in ln.get_xydata()}
+    assert dots == {(0.0, 0.0), (0.2, 1.0), (0.8, 4.0)}  # where each new plan took over
+    crosses = [tuple(ln.get_xydata()[0]) for ln in ax.lines if ln.get_marker() == "x"]
+    np.testing.assert_allclose(crosses, [(0.2 + 0.2, 2.0)])
+    assert any(ln.get_marker() == "|" for ln in ax.lines)
+    assert "1 missed" in ax.get_title()
