@@ -187,9 +187,11 @@ class ClosedLoop:
             posed = [r for r in self.replans[1:] if r.attempts]
             missed = sum(r.missed for r in posed)
             adopted = sum(r.adopted_at is not None for r in self.replans[1:])
+            every = np.array([r.solve_time for r in posed]) if posed else np.array([np.nan])
             line += (f"\nlatency {self.latency:g} s ({self.clock}): {len(posed)} replans solved, {adopted} adopted "
                      f"{self.latency:g} s after posing, {missed} missed the deadline"
-                     f" ({100 * missed / max(len(posed), 1):.0f} %)")
+                     f" ({100 * missed / max(len(posed), 1):.0f} %); their solve times, misses included: median "
+                     f"{np.median(every):.3f} s, p95 {np.percentile(every, 95):.3f} s")
         return line
 
     def timeline(self) -> str:

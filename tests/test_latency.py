@@ -167,3 +167,36 @@ def test_an_iteration_budget_misses_every_replan_that_needs_more_and_the_first_p
     assert len(r.plans) == 1  # nothing took over: the robots flew the mission's first plan throughout
     f = fly(r.plans[0], cfg, duration=r.t[-1], disturbances=False)
     np.testing.assert_allclose(r.x_uav[-1], f.x_uav[-1], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_a_replan_is_told_the_obstacles_as_known_when_posed_moved_on_to_its_adoption(cfg):
+    """A moving obstacle, turning at random (2 events a second), far from the robots; a planner that records what it
+    is told. The first plan sees the obstacle where it starts; every replan posed at ``t`` sees it at its true centre
+    at ``t`` moved on ``L`` at its velocity then (the planner knows no more), not where it is at ``t``."""
+    from test_weak_spots_closed_loop import _Blind, _task
+
+    from jaxho.closed_loop import replan_planner
+
+    task = _task((0.5, 1.0), (1.0, 0.5, 1.0), (3.5, 1.0), (3.5, 2.5, 1.0))
+    obs = np.array([[7.5, -2.5, 0.3, 0.0, 0.3]])
+    blind = _Blind(replan_planner(cfg))
+    L = 0.2
+    r = simulate(task, obs, seed=3, planner=blind, latency=L, max_time=1.5,
+                 **{**CALM, "obstacle_change_rate": 2.0})
+    calls = iter(blind.calls)
+    np.testing.assert_allclose(next(calls), obs)  # the first plan (its one start), before the mission
+    posed = 0
+    for p in r.replans[1:]:
+        i = _index(r, p.t)
+        ahead = (r.obstacles[i + 1] - r.obstacles[i]) / (r.t[i + 1] - r.t[i])
+        behind = (r.obstacles[i] - r.obstacles[i - 1]) / (r.t[i] - r.t[i - 1]) if i else ahead
+        for _ in p.attempts:
+            got = next(calls)
+            np.testing.assert_allclose(got[:, :2], r.obstacles[i] + L * got[:, 3:5], rtol=0, atol=1e-12)
+            # its velocity at t: the flight's displacement over the sample after t or the one before (a turn falls
+            # inside at most one of those 5 ms intervals)
+            assert min(np.abs(got[0, 3:5] - ahead[0]).max(), np.abs(got[0, 3:5] - behind[0]).max()) <= 1e-9
+            assert np.linalg.norm(got[0, :2] - r.obstacles[i, 0]) == pytest.approx(L * np.hypot(*got[0, 3:5]))
+            posed += 1
+    assert posed >= 3 and next(calls, "done") == "done"
