@@ -533,20 +533,27 @@ class _Mission:
             return Replan(t, "none", 0, 0.0, "skipped", self.handed, [], note=f"kept the plan: {e}")
         guess = shifted_start(self.last, at - plan.t0, task_now, pcfg, self.planner.layout, obs, c.shift_duals)
         if not self.handed and int(np.argmax(formulation(pcfg).trajectories(guess.w0)["eps"])) == 1:
-            # the handover ends the current step: one RK2 step from the measured states cannot steer sideways, so
-            # the plan is kept if flying it (no disturbance) meets the tolerance, and else a new handover is planned
-            t_h = float(plan.times[int(np.argmax(self.last.eps))])
-            ahead = self.calm.advance(plan, at, max(t_h - at, 0.0) + 0.5 * c.replan_period, xa, xg)
-            miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, self.lift)))
-            if miss <= c.handover_tolerance:
-                return Replan(t, "none", 0, 0.0, "committed", self.handed, [],
-                              note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm")
-            guess = shifted_start(self.last, at - plan.t0, task_now, pcfg, self.planner.layout, obs, c.shift_duals,
-                                  new_handover=True)
+            guess = self._handover_in_step(t, at, xa, xg, task_now, obs)
+            if isinstance(guess, Replan):
+                return guess
         if fresh:
             guess = _braking(guess, xg, c.ugv_stop_decel, self.cfg, self.planner.layout)
         note = "; ".join(n for n in ("states clipped to the boxes" if clipped else "", shrunk) if n)
         return _Pose(t, at, task_now, obs, guess, note)
+
+    def _handover_in_step(self, t: float, at: float, xa, xg, task_now, obs):
+        """The handover ends the step in progress at ``at``: one RK2 step from the states there cannot steer
+        sideways, so the plan is kept (a record) if flying it on (no disturbance) meets the tolerance, and else
+        the start plans a new handover (returned)."""
+        c, plan = self.c, self.plan
+        t_h = float(plan.times[int(np.argmax(self.last.eps))])
+        ahead = self.calm.advance(plan, at, max(t_h - at, 0.0) + 0.5 * c.replan_period, xa, xg)
+        miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, self.lift)))
+        if miss <= c.handover_tolerance:
+            return Replan(t, "none", 0, 0.0, "committed", self.handed, [],
+                          note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm")
+        return shifted_start(self.last, at - plan.t0, task_now, self.pcfg, self.planner.layout, obs, c.shift_duals,
+                             new_handover=True)
 
     def replan(self, pose: _Pose):
         """The replan itself: its starts tried against the deadline, and the cold comparison on the same states

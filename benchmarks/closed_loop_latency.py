@@ -1,0 +1,81 @@
+"""Issue 33's small measurement: scenes flown closed loop with the latency honoured (the default, ``latency =
+"period"``: a replan adopted 0.2 s after it is posed if its measured solve time is within that, else a miss) and
+in the idealised loop (``latency="none"``), side by side on the same scenes, seeds and disturbances, one thread.
+
+    python benchmarks/closed_loop_latency.py [--n 5] [--seed 2029] [--modes period,none] [--name closed_loop_latency]
+
+(``--modes 0.2 --name closed_loop_latency_fixed``: a fixed latency of 0.2 s with no deadline, the latency's own
+effect on the flights, apart from the solver's speed.)
+
+Per mode: missions that succeed (handover within closed_loop.handover_tolerance, the UAV within goal_tolerance of
+its goal, no collision), collisions, replans solved, the share that missed the deadline, and the replans' solve
+times (every start tried, the surrogate's inference included; the misses included). Scenes with obstacles and
+obstacle-free ones (sample_scene draws both) are reported separately as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from _common import machine, markdown_table, single_thread, write
+
+single_thread()
+
+import numpy as np  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=2029, help="scene stream (unseen: the data use 0, Table 1 2028)")
+    ap.add_argument("--name", default="closed_loop_latency")
+    ap.add_argument("--modes", default="period,none",
+                    help='comma-separated latencies: "period" (measured), "none" (idealised), seconds (fixed, no budget)')
+    args = ap.parse_args()
+
+    import jaxho
+    from jaxho.closed_loop import replan_planner, simulate
+
+    cfg = jaxho.load_config()
+    planner, scenes, sur = replan_planner(cfg), jaxho.HandoverPlanner(cfg), jaxho.Surrogate.load()
+    names = {"period": f"latency {cfg.closed_loop.replan_period:g} s (measured)", "none": "idealised (none)"}
+    modes = {names.get(m, f"latency {float(m):g} s fixed, in time unless it fails"): (m if m in names else float(m))
+             for m in args.modes.split(",")}
+    runs = {m: [] for m in modes}
+    for i in range(args.n):
+        task, obs = jaxho.sample_scene(args.seed, i, cfg, scenes)
+        for label, lat in modes.items():
+            r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat)
+            solved = [p for p in r.replans[1:] if p.attempts]
+            runs[label].append({"index": i, "obstacles": len(obs), "success": r.success, "collision": r.collision,
+                                "goal_error": r.goal_error, "mission_time": float(r.t[-1]), "solved": len(solved),
+                                "missed": sum(p.missed for p in solved), "adopted": sum(p.adopted_at is not None for p in r.replans[1:]),
+                                "solve_times": [p.solve_time for p in solved]})
+            print(f"scene {i} ({len(obs)} obstacles), {label}: {r.summary()}", flush=True)
+
+    def row(label, sel):
+        rs = [x for x in runs[label] if sel(x)]
+        if not rs:
+            return None
+        times = np.concatenate([x["solve_times"] for x in rs]) if any(x["solve_times"] for x in rs) else np.array([np.nan])
+        solved, missed = sum(x["solved"] for x in rs), sum(x["missed"] for x in rs)
+        return [label, len(rs), f"{sum(x['success'] for x in rs)}/{len(rs)}", sum(x["collision"] for x in rs), solved,
+                f"{100 * missed / max(solved, 1):.1f} %", float(np.median(times)), float(np.percentile(times, 95)),
+                float(np.mean([x["mission_time"] for x in rs]))]
+
+    header = ["mode", "scenes", "success", "collisions", "replans solved", "missed", "solve median [s]", "solve p95 [s]",
+              "mission [s]"]
+    parts = []
+    for what, sel in (("all", lambda x: True), ("with obstacles", lambda x: x["obstacles"] > 0),
+                      ("obstacle-free", lambda x: x["obstacles"] == 0)):
+        rows = [r for r in (row(m, sel) for m in modes) if r is not None]
+        if rows:
+            parts.append(f"### {what}\n\n" + markdown_table(header, rows))
+    md = (f"# Closed loop with its latency: {args.n} scenes of seed {args.seed}, latency honoured vs idealised\n\n"
+          + "\n\n".join(parts) + f"\n\nMachine: {machine()}, one thread. Command: `python benchmarks/closed_loop_latency.py "
+          f"--n {args.n} --seed {args.seed} --modes {args.modes}`.")
+    write(args.name, md, {"n": args.n, "seed": args.seed, "machine": machine(), "runs": runs})
+
+
+if __name__ == "__main__":
+    main()
