@@ -109,20 +109,21 @@ def test_zero_latency_and_no_disturbance_is_the_idealised_loop_and_reproduces_th
 
 
 class _Clocked:
-    """The replan planner with a fake clock: the solves named in ``slow`` (call numbers) report ``seconds`` of solve
-    time, and those in ``fail`` fail (after the mission's first plan)."""
+    """The replan planner with a fake clock, so that the measured deadline does not depend on this machine's speed:
+    after the mission's first plan, the solves named in ``slow`` (call numbers) report ``seconds``, every other one
+    ``fast``, and those in ``fail`` fail."""
 
-    def __init__(self, planner, slow=(), fail=(), seconds=10.0):
+    def __init__(self, planner, slow=(), fail=(), seconds=10.0, fast=1e-3):
         self.planner, self.layout, self.cfg = planner, planner.layout, planner.cfg
-        self.slow, self.fail, self.seconds, self.calls = set(slow), set(fail), seconds, 0
+        self.slow, self.fail, self.seconds, self.fast, self.calls = set(slow), set(fail), seconds, fast, 0
 
     def solve(self, task, init=None, **kw):
         self.calls += 1
         sol = self.planner.solve(task, init=init, **kw)
         if self.calls in self.fail:
             sol = dataclasses.replace(sol, success=False, status="Forced_Failure")
-        if self.calls in self.slow:
-            sol = dataclasses.replace(sol, solve_time=self.seconds)
+        if self.calls > 1:
+            sol = dataclasses.replace(sol, solve_time=self.seconds if self.calls in self.slow else self.fast, init_time=0.0)
         return sol
 
 
