@@ -118,7 +118,7 @@ def calm_flight(cfg, solved):
     from jaxho.closed_loop import replan_planner, simulate
 
     task = solved[0][0]
-    return task, simulate(task, planner=replan_planner(cfg), compare_cold=2, max_time=1.0, **CALM)
+    return task, simulate(task, planner=replan_planner(cfg), compare_cold=2, max_time=1.0, latency="none", **CALM)
 
 
 @pytest.mark.slow
@@ -168,7 +168,7 @@ def test_each_fallback_takes_over_when_the_starts_before_it_fail(cfg, planner, s
     task, sol = solved[0]
     failed = dataclasses.replace(sol, success=False, status="Forced_Failure", iterations=7)
     failing = _Failing(planner, fail, failed)
-    r = simulate(task, planner=failing, max_time=0.45, **CALM)
+    r = simulate(task, planner=failing, max_time=0.45, latency="none", **CALM)  # (no deadline: tests/test_latency.py)
     later = r.replans[1:]
     # a scene's elastic retry (from the cold start) is asked for once a replan, with the cold start's solve
     assert failing.elastic == {name: {name == "cold"} for name in failing.elastic} and "surrogate" in failing.elastic
@@ -202,10 +202,17 @@ def test_a_flight_animates_and_the_simulate_command_flies_a_scene(calm_flight, t
 
     monkeypatch.setattr(jaxho.closed_loop, "simulate", fake)
     code = main(["simulate", "--scene-seed", "16", "--index", "0", "--seed", "3", "--compare-cold",
-                 "--animate", str(tmp_path / "s.gif")])
+                 "--animate", str(tmp_path / "s.gif"), "--latency", "0.1"])
     out = capsys.readouterr().out
     assert code == 0 and "scene 0 of seed 16, 1 obstacles" in out and out.splitlines()[1].startswith("success")
     assert seen["seed"] == 3 and seen["compare_cold"] and len(seen["obstacles"]) == 1 and (tmp_path / "s.gif").is_file()
+    assert seen["latency"] == 0.1 and "posed  adopted" in out  # every replan's posing and adoption times printed
+    assert len(out.splitlines()) >= len(r.replans) + 3
+    main(["simulate", "--scene-seed", "16", "--index", "0"])
+    assert seen["latency"] is None  # the config's (closed_loop.latency)
+    with pytest.raises(SystemExit) as e:  # refused by the parser, naming the option
+        main(["simulate", "--latency", "-0.1"])
+    assert e.value.code == 2 and "--latency" in capsys.readouterr().err
 
 
 def _step_in_middle(t, dt_min, after=1):
