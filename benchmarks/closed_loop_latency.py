@@ -3,6 +3,7 @@
 in the idealised loop (``latency="none"``), side by side on the same scenes, seeds and disturbances, one thread.
 
     python benchmarks/closed_loop_latency.py [--n 5] [--seed 2029] [--modes period,none] [--name closed_loop_latency]
+        [--config two-phase --model two-phase] [--no-obstacles]
 
 (``--modes 0.2 --name closed_loop_latency_fixed``: a fixed latency of 0.2 s with no deadline, the latency's own
 effect on the flights, apart from the solver's speed.)
@@ -31,19 +32,24 @@ def main() -> None:
     ap.add_argument("--name", default="closed_loop_latency")
     ap.add_argument("--modes", default="period,none",
                     help='comma-separated latencies: "period" (measured), "none" (idealised), seconds (fixed, no budget)')
+    ap.add_argument("--config", default=None, help="config file or shipped name (default configs/default.toml)")
+    ap.add_argument("--model", default="default", help="the surrogate of the replans' warm starts (its formulation's)")
+    ap.add_argument("--no-obstacles", action="store_true", help="each scene's task in an empty world")
     args = ap.parse_args()
 
     import jaxho
     from jaxho.closed_loop import replan_planner, simulate
 
-    cfg = jaxho.load_config()
-    planner, scenes, sur = replan_planner(cfg), jaxho.HandoverPlanner(cfg), jaxho.Surrogate.load()
+    cfg = jaxho.load_config(args.config)
+    planner, scenes, sur = replan_planner(cfg), jaxho.HandoverPlanner(cfg), jaxho.Surrogate.load(args.model)
     names = {"period": f"latency {cfg.closed_loop.replan_period:g} s (measured)", "none": "idealised (none)"}
-    modes = {names.get(m, f"latency {float(m):g} s fixed, in time unless it fails"): (m if m in names else float(m))
+    modes = {(names[m] if m in names else f"latency {float(m):g} s fixed, in time unless it fails"): (m if m in names else float(m))
              for m in args.modes.split(",")}
     runs = {m: [] for m in modes}
     for i in range(args.n):
         task, obs = jaxho.sample_scene(args.seed, i, cfg, scenes)
+        if args.no_obstacles:
+            obs = np.zeros((0, 5))
         for label, lat in modes.items():
             r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat)
             solved = [p for p in r.replans[1:] if p.attempts]
@@ -71,9 +77,12 @@ def main() -> None:
         rows = [r for r in (row(m, sel) for m in modes) if r is not None]
         if rows:
             parts.append(f"### {what}\n\n" + markdown_table(header, rows))
-    md = (f"# Closed loop with its latency: {args.n} scenes of seed {args.seed}, latency honoured vs idealised\n\n"
+    md = (f"# Closed loop with its latency: {args.n} scenes of seed {args.seed}"
+          f"{' (their tasks without obstacles)' if args.no_obstacles else ''}, config {args.config or 'default'}, "
+          f"model {args.model}\n\n"
           + "\n\n".join(parts) + f"\n\nMachine: {machine()}, one thread. Command: `python benchmarks/closed_loop_latency.py "
-          f"--n {args.n} --seed {args.seed} --modes {args.modes}`.")
+          f"--n {args.n} --seed {args.seed} --modes {args.modes}"
+          f"{f' --config {args.config}' if args.config else ''} --model {args.model}{' --no-obstacles' if args.no_obstacles else ''}`.")
     write(args.name, md, {"n": args.n, "seed": args.seed, "machine": machine(), "runs": runs})
 
 
