@@ -78,6 +78,19 @@ def ugv_ode_np(x, u, cfg):
     return np.array(_ugv_rhs(np.asarray(x, float), np.asarray(u, float), params(cfg)[1], np))
 
 
+def rk4_np(rhs, x, u, h, n=1):
+    """``n`` classical RK4 steps of ``h / n`` of ``rhs(x, u)`` with ``u`` held, in plain numpy (apart from
+    jaxho.dynamics and jaxho.plant): the independent integration the fidelity and closed-loop tests hold against."""
+    h = h / n
+    for _ in range(n):
+        k1 = rhs(x, u)
+        k2 = rhs(x + h / 2 * k1, u)
+        k3 = rhs(x + h / 2 * k2, u)
+        k4 = rhs(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
 def cost_np(x_uav, kappa, dt, cfg):
     n = cfg.nlp
     Q = np.asarray(n.state_weight)

@@ -18,18 +18,6 @@ def _plan(sol):
     return sol.x_uav[None], sol.x_ugv[None], sol.u_uav[None], sol.u_ugv[None], sol.dt[None]
 
 
-def _rk4_np(rhs, x, u, dt, n):
-    """n classical RK4 steps of dt / n with u held, plain numpy (independent of jaxho.dynamics)."""
-    h = dt / n
-    for _ in range(n):
-        k1 = rhs(x, u)
-        k2 = rhs(x + h / 2 * k1, u)
-        k3 = rhs(x + h / 2 * k2, u)
-        k4 = rhs(x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
-
-
 def _independent_fidelity(sol, cfg):
     """Per-step position errors and open-loop end errors of one plan, recomputed in numpy over
     jaxho.reference's ODEs."""
@@ -37,11 +25,11 @@ def _independent_fidelity(sol, cfg):
     out = {}
     for robot, rhs, xs, us, npos in (("uav", lambda x, u: ref.uav_ode_np(x, u, cfg), sol.x_uav, sol.u_uav, 3),
                                      ("ugv", lambda x, u: ref.ugv_ode_np(x, u, cfg), sol.x_ugv, sol.u_ugv, 2)):
-        step = [np.linalg.norm(_rk4_np(rhs, xs[k], us[k], sol.dt[k], n)[:npos] - xs[k + 1, :npos])
+        step = [np.linalg.norm(ref.rk4_np(rhs, xs[k], us[k], sol.dt[k], n)[:npos] - xs[k + 1, :npos])
                 for k in range(len(sol.dt))]
         x = xs[0]
         for k in range(len(sol.dt)):
-            x = _rk4_np(rhs, x, us[k], sol.dt[k], n)
+            x = ref.rk4_np(rhs, x, us[k], sol.dt[k], n)
         out[robot] = (np.array(step), np.linalg.norm(x[:npos] - xs[-1, :npos]))
     return out
 

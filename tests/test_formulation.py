@@ -3,9 +3,10 @@ points and trajectories, and the refusal of a model or a store of another formul
 
 import numpy as np
 import pytest
+from refcheck import assert_equals_reference, random_points
 
 from jaxho import reference as ref
-from jaxho.formulation import PerNode, Phases, build_nlp, formulation, mismatch, variable_bounds
+from jaxho.formulation import PerNode, Phases, build_nlp, formulation, mismatch
 from jaxho.handover import distance_sq
 from jaxho.tasks import SLICES, sample_tasks
 
@@ -20,13 +21,6 @@ def phases_cfg(cfg):
 @pytest.fixture(scope="module")
 def per_node_cfg(cfg):
     return cfg.replace(nlp={"mesh": "per-node", "cost_weighting": "nodes"})
-
-
-def _random_points(cfg, nlp, n, seed):
-    rng = np.random.default_rng(seed)
-    lo, hi = variable_bounds(sample_tasks(1, seed, cfg)[0], cfg, nlp.layout)
-    lo, hi = np.clip(lo, -3, 3), np.clip(hi, -3, 3)
-    return [rng.uniform(lo, hi) for _ in range(n)]
 
 
 def test_the_mesh_picks_the_formulation(phases_cfg, per_node_cfg):
@@ -46,19 +40,7 @@ def test_phases_nlp_equals_the_handwritten_reference(phases_cfg, changes):
     """Rows, cost and bounds against jaxho.reference.HandwrittenPhasesNLP (typed out apart), to round-off."""
     cfg = phases_cfg.replace(nlp=changes)
     nlp, hand = build_nlp(cfg), ref.HandwrittenPhasesNLP(cfg)
-    F = nlp.functions()
-    p = sample_tasks(1, 0, cfg)[0]
-    for w in _random_points(cfg, nlp, 3, 2):
-        f, g = F(w, p)
-        fr, gr = hand.fun(w)
-        np.testing.assert_allclose(float(f), float(fr), rtol=1e-12)
-        np.testing.assert_allclose(np.asarray(g).ravel(), np.asarray(gr).ravel(), rtol=1e-11, atol=1e-12)
-    np.testing.assert_array_equal(nlp.lbg, hand.lbg)
-    np.testing.assert_array_equal(nlp.ubg, hand.ubg)
-    lo, hi = variable_bounds(p, cfg, nlp.layout)
-    lr, hr = hand.bounds(p)
-    np.testing.assert_array_equal(lo, lr)
-    np.testing.assert_array_equal(hi, hr)
+    assert_equals_reference(nlp, hand, cfg)
 
 
 def test_time_weighted_cost_is_the_quadrature_of_the_reference(per_node_cfg):
@@ -66,7 +48,7 @@ def test_time_weighted_cost_is_the_quadrature_of_the_reference(per_node_cfg):
     cfg = per_node_cfg.replace(nlp={"cost_weighting": "time"})
     nlp, form = build_nlp(cfg), formulation(cfg)
     p = sample_tasks(1, 0, cfg)[0]
-    for w in _random_points(cfg, nlp, 3, 4):
+    for w in random_points(cfg, nlp.layout, 3, 4):
         f = form.trajectories(w)
         r = ref.cost_np(f["x_uav"], f["kappa"], f["dt"], cfg)
         np.testing.assert_allclose(float(nlp.functions()(w, p)[0]), sum(r.values()), rtol=1e-12)

@@ -1,6 +1,7 @@
 import casadi as ca
 import numpy as np
 import pytest
+from refcheck import assert_equals_reference, random_points
 
 from jaxho import reference as ref
 from jaxho.formulation import build_nlp, cold_start, variable_bounds
@@ -27,20 +28,13 @@ def test_layout_sizes_round_trip_and_cover_every_entry():
         L.unpack(np.zeros(10))
 
 
-def _random_points(cfg, layout, n, seed):
-    rng = np.random.default_rng(seed)
-    lo, hi = variable_bounds(sample_tasks(1, seed, cfg)[0], cfg, layout)
-    lo, hi = np.clip(lo, -3, 3), np.clip(hi, -3, 3)
-    return [rng.uniform(lo, hi) for _ in range(n)]
-
-
 def test_callback_and_translation_give_the_same_nlp(cfg):
     a, b = build_nlp(cfg, "translate"), build_nlp(cfg, "callback")
     fa, fb = a.functions(), b.functions()
     ga = ca.Function("ga", [a.w, a.p], [ca.gradient(a.f, a.w), ca.jacobian(a.g, a.w)])
     gb = ca.Function("gb", [b.w, b.p], [ca.gradient(b.f, b.w), ca.jacobian(b.g, b.w)])
     p = sample_tasks(1, 0, cfg)[0]
-    for w in _random_points(cfg, a.layout, 3, 1):
+    for w in random_points(cfg, a.layout, 3, 1):
         for x, y in zip(fa(w, p) + ga(w, p), fb(w, p) + gb(w, p)):
             np.testing.assert_allclose(np.asarray(x.full()), np.asarray(y.full()), rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(a.lbg, b.lbg)
@@ -55,19 +49,7 @@ def test_translated_nlp_equals_handwritten_reference(cfg, variant):
 
         cfg = load_config(config_dir() / f"{variant}.toml")
     nlp, hand = build_nlp(cfg), ref.HandwrittenNLP(cfg)
-    F = nlp.functions()
-    p = sample_tasks(1, 0, cfg)[0]
-    for w in _random_points(cfg, nlp.layout, 3, 2):
-        f, g = F(w, p)
-        fr, gr = hand.fun(w)
-        np.testing.assert_allclose(float(f), float(fr), rtol=1e-12)
-        np.testing.assert_allclose(np.asarray(g).ravel(), np.asarray(gr).ravel(), rtol=1e-11, atol=1e-12)
-    np.testing.assert_array_equal(nlp.lbg, hand.lbg)
-    np.testing.assert_array_equal(nlp.ubg, hand.ubg)
-    lo, hi = variable_bounds(p, cfg, nlp.layout)
-    lr, hr = hand.bounds(p)
-    np.testing.assert_array_equal(lo, lr)
-    np.testing.assert_array_equal(hi, hr)
+    assert_equals_reference(nlp, hand, cfg)
 
 
 def test_exact_complementarity_and_equality_boundary_options(cfg):

@@ -10,18 +10,6 @@ from jaxho import reference as ref
 from jaxho.tracking import Plan
 
 
-def _rk4(rhs, x, u, h, n=1):
-    """``n`` classical RK4 steps of ``h / n`` with ``u`` held (plain numpy, not jaxho.dynamics or jaxho.plant)."""
-    h = h / n
-    for _ in range(n):
-        k1 = rhs(x, u)
-        k2 = rhs(x + h / 2 * k1, u)
-        k3 = rhs(x + h / 2 * k2, u)
-        k4 = rhs(x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
-
-
 def _odes(cfg):
     return (lambda x, u: ref.uav_ode_np(x, u, cfg)), (lambda x, u: ref.ugv_ode_np(x, u, cfg))
 
@@ -71,13 +59,13 @@ def test_the_plant_flies_a_plans_inputs_to_where_an_independent_integration_ends
     xa, xg = plan.x_uav[0].copy(), plan.x_ugv[0].copy()
     for i in range(len(f.t) - 1):  # the plan's input of the step each sample interval lies in
         k = min(int(np.searchsorted(times, f.t[i], side="right")) - 1, len(plan.dt) - 1)
-        xa = _rk4(uav, xa, plan.u_uav[k], f.t[i + 1] - f.t[i])
-        xg = _rk4(ugv, xg, plan.u_ugv[k], f.t[i + 1] - f.t[i])
+        xa = ref.rk4_np(uav, xa, plan.u_uav[k], f.t[i + 1] - f.t[i])
+        xg = ref.rk4_np(ugv, xg, plan.u_ugv[k], f.t[i + 1] - f.t[i])
     np.testing.assert_allclose(f.x_uav[-1], xa, rtol=0, atol=1e-12)
     np.testing.assert_allclose(f.x_ugv[-1], xg, rtol=0, atol=1e-12)
     xa = plan.x_uav[0].copy()
     for k in range(len(plan.dt)):
-        xa = _rk4(uav, xa, plan.u_uav[k], plan.dt[k], cfg.fidelity.substeps)
+        xa = ref.rk4_np(uav, xa, plan.u_uav[k], plan.dt[k], cfg.fidelity.substeps)
     np.testing.assert_allclose(f.x_uav[-1], xa, rtol=0, atol=3e-8)
     assert np.linalg.norm(f.x_uav[-1, :3] - plan.x_uav[-1, :3]) == pytest.approx(plan.fidelity.open_loop_uav, abs=3e-8)
 
@@ -97,15 +85,15 @@ def test_every_input_and_plant_step_of_a_tracked_flight_is_the_feedback_law_reco
     inside = 0
     for i in range(len(f.t) - 1):
         h = f.t[i + 1] - f.t[i]
-        np.testing.assert_allclose(f.x_uav[i + 1], _rk4(uav, f.x_uav[i], f.u_uav[i], h), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(f.x_ugv[i + 1], _rk4(ugv, f.x_ugv[i], f.u_ugv[i], h), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.x_uav[i + 1], ref.rk4_np(uav, f.x_uav[i], f.u_uav[i], h), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.x_ugv[i + 1], ref.rk4_np(ugv, f.x_ugv[i], f.u_ugv[i], h), rtol=0, atol=1e-12)
         if f.t[i] >= times[-1]:
             continue
         inside += 1
         k = min(int(np.searchsorted(times, f.t[i], side="right")) - 1, len(plan.dt) - 1)
         tau = f.t[i] - times[k]
-        xa = _rk4(uav, plan.x_uav[k], plan.u_uav[k], tau, c.reference_substeps)
-        xg = _rk4(ugv, plan.x_ugv[k], plan.u_ugv[k], tau, c.reference_substeps)
+        xa = ref.rk4_np(uav, plan.x_uav[k], plan.u_uav[k], tau, c.reference_substeps)
+        xg = ref.rk4_np(ugv, plan.x_ugv[k], plan.u_ugv[k], tau, c.reference_substeps)
         e = f.x_uav[i] - xa
         e[5] = (e[5] + np.pi) % (2 * np.pi) - np.pi
         np.testing.assert_allclose(f.u_uav[i], np.clip(plan.u_uav[k] - K @ e, cfg.uav.thrust_min, cfg.uav.thrust_max),
