@@ -105,13 +105,8 @@ class Phases(Formulation):
     def trajectories(self, w):
         L = self.layout()
         f = L.unpack(np.asarray(w, dtype=np.float64).reshape(-1)[:L.n_w_base])
-        N, N1 = self.N, self.N1
-        eps, nu = np.zeros(N), np.zeros(N)
-        eps[N1] = 1.0
-        d = float(distance_sq(f["x_uav"][N1], f["x_ugv"][N1], self.cfg.nlp.handover_height))
-        nu[N1] = np.clip(d, 0.0, self.cfg.nlp.nu_max) if np.isfinite(d) else np.nan
-        return {"x_uav": f["x_uav"], "x_ugv": f["x_ugv"], "kappa": self.kappa(), "u_uav": f["u_uav"],
-                "u_ugv": f["u_ugv"], "eps": eps, "nu": nu, "dt": f["h"][:N]}
+        return {"x_uav": f["x_uav"], "x_ugv": f["x_ugv"], "u_uav": f["u_uav"], "u_ugv": f["u_ugv"],
+                "dt": f["h"][:self.N], **self.handover(f["x_uav"], f["x_ugv"])}
 
     def point(self, fields):
         dt = np.asarray(fields["dt"], dtype=np.float64)
@@ -127,9 +122,14 @@ class Phases(Formulation):
         return out
 
     def handover(self, x_uav, x_ugv):
-        t = self.trajectories(self.point({"x_uav": x_uav, "x_ugv": x_ugv, "u_uav": np.zeros((self.N, 4)),
-                                          "u_ugv": np.zeros((self.N, 2)), "dt": np.ones(self.N)}))
-        return {k: t[k] for k in ("kappa", "eps", "nu")}
+        """The per-node handover fields these states read as: ``kappa`` 1 up to ``N1``, ``eps`` one-hot at ``N1``,
+        ``nu_N1`` the squared distance there clipped to ``[0, nu_max]``."""
+        N, N1 = self.N, self.N1
+        eps, nu = np.zeros(N), np.zeros(N)
+        eps[N1] = 1.0
+        d = float(distance_sq(x_uav[N1], x_ugv[N1], self.cfg.nlp.handover_height))
+        nu[N1] = np.clip(d, 0.0, self.cfg.nlp.nu_max) if np.isfinite(d) else np.nan
+        return {"kappa": self.kappa(), "eps": eps, "nu": nu}
 
     def meeting(self, task: np.ndarray) -> tuple[np.ndarray, float, float]:
         """The cold start's meeting point ``(x, y)`` and the two legs' durations ``(t1, t2)``.
