@@ -44,7 +44,9 @@ def assert_stopped(run, command: str, sig: int, children) -> str:
     err = run.stderr.replace("\r", "\n")
     assert run.returncode == 128 + sig, err[-3000:]
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
-    lines = [line for line in err.splitlines() if line.startswith(f"jaxho {command}:")]
+    # the line may follow a progress bar's last redraw on the same terminal line (no newline after it)
+    head = f"jaxho {command}:"
+    lines = [line[line.index(head):] for line in err.splitlines() if head in line]
     assert len(lines) == 1 and "stopped by" in lines[0], err[-3000:]
     deadline = time.time() + 15  # a worker's end is reported a moment after its owner's
     while any(_alive(c) for c in children) and time.time() < deadline:
