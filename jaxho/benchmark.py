@@ -386,10 +386,13 @@ def scene_sources(scenes_model, free_model, nearest=None, oracle: bool = False) 
 
 
 def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, nearest=None,
-                        progress: bool = True, oracle: bool = False) -> dict[str, Any]:
+                        progress: bool = True, oracle: bool = False, scene_cfg=None) -> dict[str, Any]:
     """Scenes ``indices`` of stream ``seed`` (:func:`jaxho.sample_scene`, drawn before any timing) solved
     cold and from every source of :func:`scene_sources`, interleaved scene by scene in one process; the
-    result has :func:`run_benchmark`'s keys and ``obstacles`` (one ``(m, 5)`` array per scene)."""
+    result has :func:`run_benchmark`'s keys and ``obstacles`` (one ``(m, 5)`` array per scene).
+
+    ``scene_cfg``: the config whose planner draws the scenes (a scene's first obstacle is placed on that planner's
+    obstacle-free plan), so that two formulations are measured on the same scenes; default ``cfg``."""
     from .config import load_config
     from .planner import HandoverPlanner
     from .scenes import sample_scene
@@ -397,7 +400,8 @@ def run_scene_benchmark(indices, seed: int, scenes_model, free_model, cfg=None, 
     cfg = cfg or load_config()
     planner = HandoverPlanner(cfg)
     indices = list(indices)
-    scenes = [sample_scene(seed, i, cfg, planner) for i in indices]
+    drawer = planner if scene_cfg is None else HandoverPlanner(scene_cfg)
+    scenes = [sample_scene(seed, i, drawer.cfg, drawer) for i in indices]
     tasks = np.stack([t for t, _ in scenes])
     srcs = scene_sources(scenes_model, free_model, nearest, oracle)
     presets = {"cold": "cold", "primal": cfg.warm.preset, "dual": cfg.warm.dual_preset}
@@ -487,12 +491,52 @@ def scene_markdown(res: dict[str, Any], machine: str = "") -> str:
     return "\n".join(lines)
 
 
-def save_scenes(res: dict[str, Any], out_dir: str | Path, name: str = "table1_scenes", machine: str = "") -> Path:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.md").write_text(scene_markdown(res, machine) + "\n")
-    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants", "obstacles")}
+def beside_markdown(res: dict[str, Any], other: dict[str, Any], names: tuple[str, str]) -> str:
+    """Two formulations' scene Tables on the same scenes (``res`` and ``other``, named ``names``): each start's
+    success, mean time and speedup against its own formulation's cold solve, and the other's full Table."""
+    if [np.asarray(t).tolist() for t in res["tasks"]] != [np.asarray(t).tolist() for t in other["tasks"]]:
+        raise ValueError("the two Tables were measured on different scenes")
+    a, b = names
+    lines = [f"## {a} and {b} side by side\n",
+             f"The same {res['n']} scenes; each formulation's starts against its own cold solve.\n",
+             f"| start | {a} success | {a} mean time [s] | {a} speedup | {b} success | {b} mean time [s] | {b} speedup |",
+             "|---|---|---|---|---|---|---|"]
+    rows = {"cold": None, **{label: label for label in res["sources"]}, **{label: label for label in other["sources"]}}
+    for label in rows:
+        cells = []
+        for r in (res, other):
+            if label == "cold":
+                C = r["table"]["cold"]
+                cells.append(f"{100 * C['success_rate']:.0f} % | {C['time_mean']:.3f} | 1.00x")
+            elif label in r["sources"]:
+                T = r["sources"][label]
+                cells.append(f"{100 * T['warm']['success_rate']:.0f} % | {T['warm']['time_mean']:.3f} | "
+                             f"**{T['speedup_ratio_of_means']:.2f}x**")
+            else:
+                cells.append("- | - | -")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    body = scene_markdown(other).replace("# Table 1 for scenes with obstacles", f"## {b}: its Table")
+    return "\n".join(lines) + "\n\n" + body
+
+
+def _scene_data(res: dict[str, Any]) -> dict[str, Any]:
+    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants", "obstacles", "beside")}
     data["obstacles"] = [np.asarray(o).tolist() for o in res["obstacles"]]
     data["runs"] = {label: [asdict(r) for r in runs] for label, runs in res["variants"].items()}
+    return data
+
+
+def save_scenes(res: dict[str, Any], out_dir: str | Path, name: str = "table1_scenes", machine: str = "") -> Path:
+    """The scenes Table as ``NAME.md`` and ``NAME.json``; with ``res["beside"] = (label, other, own label)`` the
+    other formulation's Table on the same scenes beside it (:func:`beside_markdown`)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = scene_markdown(res, machine)
+    data = _scene_data(res)
+    if res.get("beside"):
+        label, other, own = res["beside"]
+        md += "\n\n" + beside_markdown(res, other, (own, label))
+        data["beside"] = {"label": label, "own": own, **_scene_data(other)}
+    (out / f"{name}.md").write_text(md + "\n")
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     return out / f"{name}.md"

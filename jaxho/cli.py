@@ -242,10 +242,10 @@ def cmd_benchmark(args) -> int:
     cfg = load_config(args.config)
     if args.scenes:
         return _benchmark_scenes(args, cfg)
-    if args.workers != 1 or args.free_model is not None:
+    if args.workers != 1 or args.free_model is not None or args.beside:
         from .errors import ConfigError
 
-        raise ConfigError("--workers and --free-model go with --scenes")
+        raise ConfigError("--workers, --free-model and --beside go with --scenes")
     sur = _load_surrogate(args.model)
     n = args.n if args.n is not None else cfg.benchmark.n
     nearest = None
@@ -283,8 +283,10 @@ def cmd_benchmark(args) -> int:
     return 0
 
 
-def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, data, progress: bool, oracle: bool = False):
-    """One worker's share of ``jaxho benchmark --scenes`` (a spawned process, one thread)."""
+def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, data, progress: bool, oracle: bool = False,
+                scene_cfg_dict: dict | None = None):
+    """One worker's share of ``jaxho benchmark --scenes`` (a spawned process, one thread); ``scene_cfg_dict``:
+    the config whose planner draws the scenes (``--beside``: the main formulation's)."""
     _one_thread()
     from . import benchmark as bm
     from .config import config_from_dict
@@ -295,12 +297,28 @@ def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, dat
         from .retrieval import NearestMission
 
         nearest = NearestMission.from_store(data, split="train")
+    scene_cfg = None if scene_cfg_dict is None else config_from_dict(scene_cfg_dict)
     res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model), Surrogate.load(free_model),
-                                 config_from_dict(cfg_dict), nearest=nearest, progress=progress, oracle=oracle)
+                                 config_from_dict(cfg_dict), nearest=nearest, progress=progress, oracle=oracle,
+                                 scene_cfg=scene_cfg)
     for c, w in res["solutions"]:  # the figures need the plans only
         for s in (c, w):
             s.cfg = None
     return res
+
+
+def _beside(values):
+    """``--beside CONFIG [MODEL [FREE_MODEL]]``: the other formulation's config and its scenes and obstacle-free
+    models (default ``scenes`` and ``default``, the per-node formulation's shipped ones); ``None`` without it."""
+    if not values:
+        return None
+    from .config import load_config
+    from .errors import ConfigError
+
+    if len(values) > 3:
+        raise ConfigError(f"--beside takes CONFIG [MODEL [FREE_MODEL]], got {len(values)} values")
+    model, free = (list(values[1:]) + ["scenes", "default"][len(values) - 1:])[:2]
+    return load_config(values[0]), model, free
 
 
 def _benchmark_scenes(args, cfg) -> int:
@@ -315,8 +333,13 @@ def _benchmark_scenes(args, cfg) -> int:
     free = args.free_model or "default"
     name = args.name if args.name != "table1" else "table1_scenes"
     parts_idx = [list(range(w, n, args.workers)) for w in range(args.workers)]
+    beside = _beside(args.beside)
+    jobs = [(cfg.to_dict(), idx, seed, model, free, args.data, w == 0, args.oracle, None) for w, idx in enumerate(parts_idx)]
+    if beside:  # the other formulation on the same scenes (drawn by this config's planner), its own models, no store
+        bcfg, bmodel, bfree = beside
+        jobs += [(bcfg.to_dict(), idx, seed, bmodel, bfree, None, False, args.oracle, cfg.to_dict()) for idx in parts_idx]
     if args.workers == 1:
-        parts = [_scene_part(cfg.to_dict(), parts_idx[0], seed, model, free, args.data, True, args.oracle)]
+        done = [_scene_part(*job) for job in jobs]
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -326,13 +349,15 @@ def _benchmark_scenes(args, cfg) -> int:
         pool = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), initializer=worker_ignores_signals)
         try:
             with spawning_ignores_ctrl_c():
-                futs = [pool.submit(_scene_part, cfg.to_dict(), idx, seed, model, free, args.data, w == 0, args.oracle)
-                        for w, idx in enumerate(parts_idx)]
-            parts = [f.result() for f in futs]
+                futs = [pool.submit(_scene_part, *job) for job in jobs]
+            done = [f.result() for f in futs]
         finally:
             end_pool(pool)  # nothing left running, whichever way this ends
-    res = bm.merge_scene_results(parts)
+    res = bm.merge_scene_results(done[:len(parts_idx)])
     res["workers"] = args.workers
+    if beside:
+        res["beside"] = (f"{bcfg.nlp.mesh} ({args.beside[0]})", bm.merge_scene_results(done[len(parts_idx):]),
+                         f"{cfg.nlp.mesh} ({args.config or 'default'})")
     out = Path(args.out)
     md = bm.save_scenes(res, out, name=name)
     cold_it = [r.iterations for r in res["cold"]]
@@ -524,6 +549,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "default 'scenes'), the obstacle-free model (--free-model, default 'default'), and with --data "
                         "(a scene store) the nearest stored scene")
     b.add_argument("--free-model", default=None, help="with --scenes: the obstacle-free model (default: the shipped one)")
+    b.add_argument("--beside", nargs="+", default=None, metavar="CONFIG [MODEL [FREE_MODEL]]",
+                   help="with --scenes: another formulation's rows on the same scenes, with its scenes and obstacle-free "
+                        "models (default 'scenes' and 'default')")
     b.add_argument("--workers", type=_count, default=1,
                    help="with --scenes: processes, each solving its share of the scenes on one thread (default 1)")
     b.add_argument("--config", help=CONFIG_HELP)

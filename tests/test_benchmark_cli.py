@@ -77,7 +77,43 @@ def test_the_scenes_benchmark_writes_its_table_with_the_clearance(tmp_path, caps
     written = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("written: "))
     assert sorted(written[len("written: "):].split(", ")) == sorted(str(p) for p in out.iterdir())
     assert main(["benchmark", "--workers", "2"]) == 2
-    assert "--workers and --free-model go with --scenes" in capsys.readouterr().err
+    assert "--workers, --free-model and --beside go with --scenes" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_scenes_benchmark_puts_another_formulation_beside_on_the_same_scenes(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert main(["benchmark", "--scenes", "--n", "1", "--seed", "16", "--config", "two-phase", "--model", "two-phase",
+                 "--free-model", "two-phase", "--beside", "per-node", "default", "--out", str(out)]) == 0
+    text = (out / "table1_scenes.md").read_text()
+    assert "## phases (two-phase) and per-node (per-node) side by side" in text and "## per-node (per-node): its Table" in text
+    data = json.loads((out / "table1_scenes.json").read_text())
+    other = data["beside"]
+    assert other["label"] == "per-node (per-node)" and other["obstacles"] == data["obstacles"]  # the same scene
+    for runs in (data["runs"], other["runs"]):
+        assert set(runs) == {"cold", "scenes model", "scenes model, cold options", "obstacle-free model"}
+        assert all(rs[0]["success"] and rs[0]["clearance"] >= -0.01 for rs in runs.values())
+    # each formulation solved it in its own NLP
+    assert other["runs"]["cold"][0]["iterations"] != data["runs"]["cold"][0]["iterations"]
+    row = next(ln for ln in text.splitlines() if ln.startswith("| cold |") and ln.count("|") == 8)
+    assert row.count("1.00x") == 2
+
+
+def test_beside_takes_a_config_and_up_to_two_models(capsys):
+    from jaxho.cli import _beside
+
+    assert _beside(None) is None
+    cfg, model, free = _beside(["per-node"])
+    assert cfg.nlp.mesh == "per-node" and (model, free) == ("scenes", "default")
+    assert _beside(["two-phase", "m"])[1:] == ("m", "default") and _beside(["two-phase", "m", "f"])[1:] == ("m", "f")
+    assert main(["benchmark", "--scenes", "--beside", "per-node", "a", "b", "c"]) == 2
+    assert "--beside takes CONFIG [MODEL [FREE_MODEL]], got 4 values" in capsys.readouterr().err
+
+
+def test_beside_refuses_tables_of_different_scenes():
+    res = {"tasks": [np.zeros(3)], "n": 1, "sources": {}}
+    with pytest.raises(ValueError, match="different scenes"):
+        bm.beside_markdown(res, {**res, "tasks": [np.ones(3)]}, ("a", "b"))
 
 
 def test_demo_and_benchmark_refuse_a_missing_model(tmp_path, capsys):
