@@ -324,6 +324,10 @@ def _clip_task(task: np.ndarray, cfg: Config) -> tuple[np.ndarray, bool]:
     return clipped, bool(np.any(clipped != task))
 
 
+#: IPOPT's statuses of a solve stopped at a limit (a deadline) rather than by failing
+STOPPED = ("Maximum_WallTime_Exceeded", "Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
+
+
 @dataclass(frozen=True)
 class Latency:
     """Time in the loop (docs/formulation.md §10): a replan posed at ``t`` is adopted at ``t + seconds`` if it is
@@ -348,6 +352,16 @@ class Latency:
         if v == "period":
             return cls(float(c.replan_period), "measured")
         return cls(float(v), "iterations", int(c.deadline_iterations))
+
+    def stop(self, cfg: Config) -> dict:
+        """IPOPT's limits for each start of a replan: the deadline itself (``max_wall_time = seconds`` measured,
+        ``max_iter`` = the iteration budget), so that a solve ends by it (``closed_loop.stop_at_deadline``); none in
+        the idealised loop or without a budget."""
+        if not cfg.closed_loop.stop_at_deadline:
+            return {}
+        if self.clock == "measured":
+            return {"max_wall_time": max(self.seconds - cfg.closed_loop.stop_margin, 1e-3)}
+        return {"max_iter": self.iterations} if self.clock == "iterations" and self.iterations > 0 else {}
 
     def late(self, time: float, iterations: int) -> bool:
         """Whether attempts that took ``time`` s and ``iterations`` have passed the deadline."""
@@ -405,6 +419,7 @@ class _Mission:
         self.calm = Simulator(cfg, seed, disturbances=False)  # a plan flown ahead without disturbance
         self.goal_uav = task[SLICES["uav_goal"]]
         self.replans: list[Replan] = []
+        self.feasible_tol = float(dict(c.termination).get("constr_viol_tol", 0.0)) if c.accept_feasible_at_deadline else -1.0
         self.lift = np.array([0.0, 0.0, cfg.nlp.handover_height])
         self._first_plan()
         self.xa, self.xg = task[SLICES["uav_start"]].copy(), task[SLICES["ugv_start"]].copy()
@@ -448,8 +463,13 @@ class _Mission:
                 return sol, "none", tries, True  # stopped at the deadline: the starts left are not tried
             preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
             sol = self.planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset,
-                                     elastic=name == "cold")
+                                     elastic=name == "cold", stop=lat.stop(cfg) if budget else None)
+            if not sol.success and sol.status in STOPPED and sol.info.get("violation", np.inf) <= self.feasible_tol:
+                sol.success = True  # stopped at the deadline on a plan that holds: a feasible plan, if not yet optimal
+                sol.status = f"feasible at the deadline ({sol.status})"
             tries.append((name, sol.status, sol.iterations, sol.total_time))
+            if budget and not sol.success and sol.status in STOPPED and lat.stop(cfg):  # stopped at the deadline itself
+                return sol, "none", tries, True
             if sol.success:
                 late = budget and lat.late(sum(x[3] for x in tries), sum(x[2] for x in tries))
                 return sol, name, tries, late

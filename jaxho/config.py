@@ -399,6 +399,9 @@ class ClosedLoopConfig:
     obstacle_margin: float  # m: the replans' obstacle margin (replan_planner), in place of obstacles.margin
     latency: object  # "period", "none" or seconds >= 0: from a replan's posing to its adoption (latency_value)
     deadline_iterations: int  # with a fixed latency: a replan that needs more IPOPT iterations misses (0: no budget)
+    stop_at_deadline: bool  # each start's solve is stopped at the deadline (IPOPT max_wall_time / max_iter)
+    stop_margin: float  # s: the measured deadline's solves stop this much before it (the start's making, IPOPT's own check)
+    accept_feasible_at_deadline: bool  # a solve stopped at the deadline whose rows hold to termination.constr_viol_tol is adopted
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",

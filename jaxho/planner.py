@@ -180,14 +180,16 @@ class HandoverPlanner:
             self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
 
-    def solver_for(self, preset: str, obstacles: int = 0, retry: bool = False):
+    def solver_for(self, preset: str, obstacles: int = 0, retry: bool = False, stop: Mapping[str, Any] | None = None):
         """The IPOPT solver with the warm-start preset ``preset`` laid over the cold options (built once);
         ``obstacles = m > 0``: that of the scene NLP of ``m`` obstacles (:meth:`scene_nlp`; ``retry``: its
-        elastic retry NLP)."""
-        key = preset if not obstacles else (preset, obstacles, retry)
+        elastic retry NLP). ``stop``: IPOPT's limits for a solve with a deadline (``max_wall_time``, ``max_iter``)
+        laid over those (one more solver per distinct limit, sharing the compiled functions)."""
+        stop = tuple(sorted((stop or {}).items()))
+        key = (preset if not obstacles else (preset, obstacles, retry)) if not stop else (preset, obstacles, retry, stop)
         if key not in self._solvers:
             nlp = self.scene_nlp(obstacles, retry) if obstacles else self.nlp
-            extra = _prefixed(self.cfg.warm.options(preset))
+            extra = {**_prefixed(self.cfg.warm.options(preset)), **_prefixed(dict(stop))}
             name = f"handover_{preset}" + (f"_{obstacles}obstacles" if obstacles else "") + ("_elastic" if retry else "")
             self._solvers[key] = compiled.nlpsol(name, "ipopt", nlp.problem(), {**self.options, **extra}, self.cfg.codegen)
         return self._solvers[key]
@@ -280,7 +282,7 @@ class HandoverPlanner:
                               f"({differ}); load the model trained for this planner's")
 
     def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None,
-              handed_over: bool = False, elastic: bool = True) -> Solution:
+              handed_over: bool = False, elastic: bool = True, stop: Mapping[str, Any] | None = None) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).
 
         ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
@@ -298,7 +300,9 @@ class HandoverPlanner:
         from the cold start in the elastic NLP (``obstacles.retry_slack_weight > 0``; IPOPT often stops a
         hard-row scene in a local infeasibility that the slacks lead it out of): a success there has every
         slack <= ``obstacles.slack_tol``, ``init_source`` ends in ``+elastic`` and ``info["elastic_retry"]``
-        holds the failed attempt's status (``elastic=False``: no such retry). ``handed_over``: the parcel is already on the UAV (a replan
+        holds the failed attempt's status (``elastic=False``: no such retry). ``stop``: limits of IPOPT's for each
+        attempt, e.g. ``{"max_wall_time": 0.2}`` (a replan's deadline): a solve stopped there is a failure whose
+        ``w`` is IPOPT's last iterate (status ``Maximum_WallTime_Exceeded``). ``handed_over``: the parcel is already on the UAV (a replan
         after the handover): no handover is left in the plan (:func:`jaxho.formulation.variable_bounds`), any
         start's ``kappa``, ``eps`` and ``nu`` are set to 0. Bad input raises ``ValueError``; a failed
         solve returns ``success=False`` with IPOPT's status.
@@ -312,16 +316,16 @@ class HandoverPlanner:
         if preset is not None:
             self.cfg.warm.options(preset)  # a KeyError naming the known presets
         chosen = preset if preset is not None and guess.source != "cold" else self.preset_for(guess)
-        sol = self._solve(task, guess, chosen, obstacles, handed_over=handed_over)
+        sol = self._solve(task, guess, chosen, obstacles, handed_over=handed_over, stop=stop)
         fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
         if not sol.success and fallback and guess.source != "cold":
-            cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, handed_over=handed_over)
+            cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, handed_over=handed_over, stop=stop)
             cold.info["fallback"] = {"warm_source": guess.source, "warm_status": sol.status,
                                      "warm_iterations": sol.iterations, "warm_solve_time": sol.solve_time}
             sol = _after(sol, cold, f"{guess.source}+cold", guess.init_time)
         if not sol.success and elastic and obstacles is not None and self.cfg.obstacles.retry_slack_weight > 0:
             again = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, retry=True,
-                                handed_over=handed_over)
+                                handed_over=handed_over, stop=stop)
             again.info["elastic_retry"] = {"status": sol.status, "iterations": sol.iterations,
                                            "solve_time": sol.solve_time, "init_source": sol.init_source}
             if "fallback" in sol.info:
@@ -330,10 +334,10 @@ class HandoverPlanner:
         return sol
 
     def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None,
-               retry: bool = False, handed_over: bool = False) -> Solution:
+               retry: bool = False, handed_over: bool = False, stop: Mapping[str, Any] | None = None) -> Solution:
         m = 0 if obstacles is None else len(obstacles)  # no obstacles: the obstacle-free NLP itself
         nlp = self.scene_nlp(m, retry) if m else self.nlp
-        solver = self.solver_for(preset, m, retry)
+        solver = self.solver_for(preset, m, retry, stop)
         form = self.formulation
         lbw, ubw = form.bounds(task, nlp.layout, handed_over)
         lbg, ubg = form.row_bounds(nlp.lbg, nlp.ubg, handed_over)
@@ -382,6 +386,7 @@ class HandoverPlanner:
         sol.info["preset"] = preset
         if res is not None and not sol.success:  # why: the row furthest from holding where IPOPT stopped
             viol, row = worst_row(np.asarray(res["g"]), lbg, ubg, self._row_names(nlp.layout))
+            sol.info["violation"] = float(max(viol, 0.0))  # the rows' largest violation where IPOPT stopped (bounds hold)
             sol.info["why"] = (f"{status} after {iterations} iterations; " +
                                (f"worst row {row}, violated by {viol:.2e}" if viol > 0 else "every row holds (not optimal)"))
         if res is not None:  # how far the solver went: the start's positions to the solution's (m, position RMSE)

@@ -136,7 +136,8 @@ def test_a_replan_that_misses_its_deadline_keeps_the_plan_in_force(cfg, solved):
 
     task = solved[0][0]
     clocked = _Clocked(replan_planner(cfg), slow={2, 3}, fail={2})
-    r = simulate(task, planner=clocked, max_time=1.0, **CALM)
+    # the solves run to their end (judged on the fake clock), not stopped at the real one's deadline
+    r = simulate(task, planner=clocked, max_time=1.0, stop_at_deadline=False, **CALM)
     P = cfg.closed_loop.replan_period
     assert r.clock == "measured" and r.latency == P
     first, miss_failed, miss_late, ok = r.replans[:4]
@@ -162,12 +163,75 @@ def test_an_iteration_budget_misses_every_replan_that_needs_more_and_the_first_p
     from jaxho.closed_loop import fly, replan_planner
 
     task = solved[0][0]
-    r = simulate(task, planner=replan_planner(cfg), max_time=1.0, latency=0.2, deadline_iterations=1, **CALM)
+    r = simulate(task, planner=replan_planner(cfg), max_time=1.0, latency=0.2, deadline_iterations=1,
+                 stop_at_deadline=False, **CALM)
     solved_ = [p for p in r.replans[1:] if p.attempts]
     assert solved_ and all(p.missed and p.iterations > 1 and p.adopted_at is None for p in solved_)
     assert len(r.plans) == 1  # nothing took over: the robots flew the mission's first plan throughout
     f = fly(r.plans[0], cfg, duration=r.t[-1], disturbances=False)
     np.testing.assert_allclose(r.x_uav[-1], f.x_uav[-1], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_each_start_is_stopped_at_the_deadline(cfg, solved):
+    """The default: each start's solve ends at the deadline (here a budget of 2 IPOPT iterations)."""
+    from jaxho.closed_loop import STOPPED, replan_planner
+
+    r = simulate(solved[0][0], planner=replan_planner(cfg), max_time=1.0, latency=0.2, deadline_iterations=2, **CALM)
+    tries = [a for p in r.replans[1:] for a in p.attempts]
+    assert tries and all(a[2] <= 2 for a in tries)
+    assert all(a[1] in STOPPED or a[1].startswith("feasible at the deadline") for a in tries)
+
+
+class _Stopped(_Clocked):
+    """Every replan's solve reported as stopped at its limit, its rows ``violation`` from holding."""
+
+    def __init__(self, planner, violation):
+        super().__init__(planner)
+        self.violation = violation
+
+    def solve(self, task, init=None, **kw):
+        sol = super().solve(task, init=init, **kw)
+        if self.calls > 1:
+            sol = dataclasses.replace(sol, success=False, status="Maximum_WallTime_Exceeded",
+                                      info={**sol.info, "violation": self.violation})
+        return sol
+
+
+@pytest.mark.slow
+def test_a_solve_stopped_at_the_deadline_on_a_plan_that_holds_is_adopted_else_missed(cfg, solved):
+    from jaxho.closed_loop import replan_planner
+
+    task, planner = solved[0][0], replan_planner(cfg)
+    tol = dict(cfg.closed_loop.termination)["constr_viol_tol"]
+    held = simulate(task, planner=_Stopped(planner, 0.5 * tol), max_time=1.0, **CALM)
+    posed = [p for p in held.replans[1:] if p.attempts]
+    assert posed and all(not p.missed and p.status == "feasible at the deadline (Maximum_WallTime_Exceeded)" for p in posed)
+    assert all(p.adopted_at == pytest.approx(p.t + cfg.closed_loop.replan_period) for p in posed)
+    assert len(held.plans) == 1 + len(posed) and all(len(p.attempts) == 1 for p in posed)
+    for violation, over in ((2 * tol, {}), (0.5 * tol, {"accept_feasible_at_deadline": False})):
+        r = simulate(task, planner=_Stopped(planner, violation), max_time=1.0, **CALM, **over)
+        posed = [p for p in r.replans[1:] if p.attempts]
+        # stopped at the deadline itself: a miss, and no other start is begun after it
+        assert posed and all(p.missed and p.adopted_at is None and len(p.attempts) == 1 for p in posed), over
+        assert len(r.plans) == 1
+
+
+def test_the_deadline_becomes_ipopts_limit(cfg):
+    P, margin = cfg.closed_loop.replan_period, cfg.closed_loop.stop_margin
+    assert Latency.of("period", cfg).stop(cfg) == {"max_wall_time": pytest.approx(P - margin)}
+    assert Latency.of(0.15, cfg.replace(closed_loop={"deadline_iterations": 7})).stop(cfg) == {"max_iter": 7}
+    assert Latency.of(0.15, cfg).stop(cfg) == {} and Latency.of("none", cfg).stop(cfg) == {}
+    assert Latency.of("period", cfg).stop(cfg.replace(closed_loop={"stop_at_deadline": False})) == {}
+
+
+@pytest.mark.slow
+def test_a_stopped_solve_returns_its_last_iterate_and_how_far_its_rows_are_from_holding(planner, solved):
+    task = solved[0][0]
+    s = planner.solve(task, stop={"max_iter": 3})
+    assert not s.success and s.status == "Maximum_Iterations_Exceeded" and s.iterations == 3
+    assert np.all(np.isfinite(s.w)) and s.info["violation"] > 0
+    assert planner.solve(task).iterations > 3  # the limit was what stopped it
 
 
 @pytest.mark.slow
