@@ -335,9 +335,9 @@ def _benchmark_scenes(args, cfg) -> int:
     parts_idx = [list(range(w, n, args.workers)) for w in range(args.workers)]
     beside = _beside(args.beside)
     jobs = [(cfg.to_dict(), idx, seed, model, free, args.data, w == 0, args.oracle, None) for w, idx in enumerate(parts_idx)]
-    if beside:  # the other formulation on the same scenes (drawn by this config's planner), its own models, no store
+    if beside:  # the other formulation on the same scenes (drawn by this config's planner), its own models, no store or oracle
         bcfg, bmodel, bfree = beside
-        jobs += [(bcfg.to_dict(), idx, seed, bmodel, bfree, None, False, args.oracle, cfg.to_dict()) for idx in parts_idx]
+        jobs += [(bcfg.to_dict(), idx, seed, bmodel, bfree, None, False, False, cfg.to_dict()) for idx in parts_idx]
     if args.workers == 1:
         done = [_scene_part(*job) for job in jobs]
     else:
