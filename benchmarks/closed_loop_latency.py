@@ -3,14 +3,16 @@
 in the idealised loop (``latency="none"``), side by side on the same scenes, seeds and disturbances, one thread.
 
     python benchmarks/closed_loop_latency.py [--n 5] [--seed 2029] [--modes period,none] [--name closed_loop_latency]
-        [--config two-phase --model two-phase] [--no-obstacles]
+        [--config two-phase --model two-phase] [--no-obstacles] [--workers 2] [--cold-every 5]
 
 (``--modes 0.2 --name closed_loop_latency_fixed``: a fixed latency of 0.2 s with no deadline, the latency's own
 effect on the flights, apart from the solver's speed.)
 
 Per mode: missions that succeed (handover within closed_loop.handover_tolerance, the UAV within goal_tolerance of
 its goal, no collision), collisions, replans solved, the share that missed the deadline, and the replans' solve
-times (every start tried, the surrogate's inference included; the misses included). Scenes with obstacles and
+times (every start tried, the surrogate's inference included; the misses included); with ``--cold-every k`` every
+k-th replan is also solved cold on the same states (same termination, not stopped at a deadline) and the ratio of the
+mean cold to the mean warm solve time over the replans adopted from a warm start is reported. Scenes with obstacles and
 obstacle-free ones (sample_scene draws both) are reported separately as well.
 """
 
@@ -25,6 +27,34 @@ single_thread()
 import numpy as np  # noqa: E402
 
 
+def _part(args_dict: dict, indices: list[int]) -> dict:
+    """One process's share of the scenes (spawned, one thread): every mode on each, as run dicts by mode."""
+    single_thread()
+    import jaxho
+    from jaxho.closed_loop import replan_planner, simulate
+
+    a = argparse.Namespace(**args_dict)
+    cfg = jaxho.load_config(a.config)
+    planner, scenes, sur = replan_planner(cfg), jaxho.HandoverPlanner(cfg), jaxho.Surrogate.load(a.model)
+    runs = {label: [] for label in a.modes_map}
+    for i in indices:
+        task, obs = jaxho.sample_scene(a.seed, i, cfg, scenes)
+        if a.no_obstacles:
+            obs = np.zeros((0, 5))
+        for label, lat in a.modes_map.items():
+            r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat,
+                         compare_cold=a.cold_every or False)
+            solved = [p for p in r.replans[1:] if p.attempts]
+            pairs = [(p.solve_time, p.cold_solve_time) for p in solved if np.isfinite(p.cold_solve_time) and not p.missed
+                     and p.cold_status == "Solve_Succeeded" and p.source != "cold"]
+            runs[label].append({"index": i, "obstacles": len(obs), "success": r.success, "collision": r.collision,
+                                "goal_error": r.goal_error, "mission_time": float(r.t[-1]), "solved": len(solved),
+                                "missed": sum(p.missed for p in solved), "adopted": sum(p.adopted_at is not None for p in r.replans[1:]),
+                                "solve_times": [p.solve_time for p in solved], "warm_cold": pairs})
+            print(f"scene {i} ({len(obs)} obstacles), {label}: {r.summary()}", flush=True)
+    return runs
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=5)
@@ -35,29 +65,28 @@ def main() -> None:
     ap.add_argument("--config", default=None, help="config file or shipped name (default configs/default.toml)")
     ap.add_argument("--model", default="default", help="the surrogate of the replans' warm starts (its formulation's)")
     ap.add_argument("--no-obstacles", action="store_true", help="each scene's task in an empty world")
+    ap.add_argument("--workers", type=int, default=1, help="processes of one thread, each flying its share of the scenes")
+    ap.add_argument("--cold-every", type=int, default=0,
+                    help="every k-th replan also solved cold on the same states (the warm-vs-cold column; 0: none)")
     args = ap.parse_args()
 
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
     import jaxho
-    from jaxho.closed_loop import replan_planner, simulate
 
     cfg = jaxho.load_config(args.config)
-    planner, scenes, sur = replan_planner(cfg), jaxho.HandoverPlanner(cfg), jaxho.Surrogate.load(args.model)
     names = {"period": f"latency {cfg.closed_loop.replan_period:g} s (measured)", "none": "idealised (none)"}
     modes = {(names[m] if m in names else f"latency {float(m):g} s fixed, in time unless it fails"): (m if m in names else float(m))
              for m in args.modes.split(",")}
-    runs = {m: [] for m in modes}
-    for i in range(args.n):
-        task, obs = jaxho.sample_scene(args.seed, i, cfg, scenes)
-        if args.no_obstacles:
-            obs = np.zeros((0, 5))
-        for label, lat in modes.items():
-            r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat)
-            solved = [p for p in r.replans[1:] if p.attempts]
-            runs[label].append({"index": i, "obstacles": len(obs), "success": r.success, "collision": r.collision,
-                                "goal_error": r.goal_error, "mission_time": float(r.t[-1]), "solved": len(solved),
-                                "missed": sum(p.missed for p in solved), "adopted": sum(p.adopted_at is not None for p in r.replans[1:]),
-                                "solve_times": [p.solve_time for p in solved]})
-            print(f"scene {i} ({len(obs)} obstacles), {label}: {r.summary()}", flush=True)
+    args.modes_map = modes
+    todo = list(range(args.n))
+    if args.workers == 1:
+        parts = [_part(vars(args), todo)]
+    else:
+        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+            parts = list(pool.map(_part, [vars(args)] * args.workers, [todo[w::args.workers] for w in range(args.workers)]))
+    runs = {m: sorted((x for p in parts for x in p[m]), key=lambda x: x["index"]) for m in modes}
 
     def row(label, sel):
         rs = [x for x in runs[label] if sel(x)]
@@ -65,12 +94,14 @@ def main() -> None:
             return None
         times = np.concatenate([x["solve_times"] for x in rs]) if any(x["solve_times"] for x in rs) else np.array([np.nan])
         solved, missed = sum(x["solved"] for x in rs), sum(x["missed"] for x in rs)
+        pairs = np.array([p for x in rs for p in x["warm_cold"]]).reshape(-1, 2)
+        ratio = f"{pairs[:, 1].mean() / pairs[:, 0].mean():.2f}x ({len(pairs)})" if len(pairs) else "-"
         return [label, len(rs), f"{sum(x['success'] for x in rs)}/{len(rs)}", sum(x["collision"] for x in rs), solved,
                 f"{100 * missed / max(solved, 1):.1f} %", float(np.median(times)), float(np.percentile(times, 95)),
-                float(np.mean([x["mission_time"] for x in rs]))]
+                float(np.mean([x["mission_time"] for x in rs])), ratio]
 
     header = ["mode", "scenes", "success", "collisions", "replans solved", "missed", "solve median [s]", "solve p95 [s]",
-              "mission [s]"]
+              "mission [s]", "warm vs cold, same states (pairs)"]
     parts = []
     for what, sel in (("all", lambda x: True), ("with obstacles", lambda x: x["obstacles"] > 0),
                       ("obstacle-free", lambda x: x["obstacles"] == 0)):
@@ -81,7 +112,7 @@ def main() -> None:
           f"{' (their tasks without obstacles)' if args.no_obstacles else ''}, config {args.config or 'default'}, "
           f"model {args.model}\n\n"
           + "\n\n".join(parts) + f"\n\nMachine: {machine()}, one thread. Command: `python benchmarks/closed_loop_latency.py "
-          f"--n {args.n} --seed {args.seed} --modes {args.modes}"
+          f"--n {args.n} --seed {args.seed} --modes {args.modes} --workers {args.workers} --cold-every {args.cold_every}"
           f"{f' --config {args.config}' if args.config else ''} --model {args.model}{' --no-obstacles' if args.no_obstacles else ''}`.")
     write(args.name, md, {"n": args.n, "seed": args.seed, "machine": machine(), "runs": runs})
 
