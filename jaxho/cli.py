@@ -648,7 +648,10 @@ def main(argv=None) -> int:
         else:
             raise
         with interrupt.ignored():  # the one line, whatever else arrives
-            print(f"jaxho {args.command}: stopped by {stop.name}; {_kept(args)}", file=sys.stderr, flush=True)
+            # on a terminal the line that a progress bar (this process's or a worker's) or the echoed ^C left
+            # unfinished is ended first
+            start = "\n" if sys.stderr.isatty() else ""
+            print(f"{start}jaxho {args.command}: stopped by {stop.name}; {_kept(args)}", file=sys.stderr, flush=True)
         return stop.exit_status
 
 
