@@ -163,3 +163,29 @@ def test_ctrl_c_during_a_benchmark_with_workers_ends_them_and_writes_nothing(tmp
     assert len([c for c in children if "python" in c.saved_name]) >= 3
     assert line.endswith("nothing was written (the tables are written once every solve is done); rerun the command")
     assert not out.exists() or not list(out.iterdir())
+
+
+@pytest.mark.parametrize("tty", [True, False])
+def test_on_a_terminal_the_stop_line_starts_a_line_of_its_own(monkeypatch, tmp_path, tty):
+    """A progress bar (or a worker's) leaves its line unfinished, and a terminal echoes ^C after it: on a terminal
+    the stop line ends that line first; in a log or a pipe it is the line alone."""
+    import io
+
+    from jaxho import cli
+
+    class Err(io.StringIO):
+        def isatty(self):
+            return tty
+
+    def interrupted(args):
+        sys.stderr.write("expert missions:  40%|####      | 2/5")  # a bar's last redraw, no newline
+        raise KeyboardInterrupt
+
+    err = Err()
+    monkeypatch.setattr(cli, "cmd_generate", interrupted)
+    monkeypatch.setattr(sys, "stderr", err)
+    assert cli.main(["generate", "--n", "5", "--out", str(tmp_path / "s")]) == 130
+    text = err.getvalue()
+    bar = "expert missions:  40%|####      | 2/5"
+    line = f"jaxho generate: stopped by Ctrl-C (SIGINT); nothing was stored in {tmp_path / 's'}; rerun the command\n"
+    assert text == bar + ("\n" if tty else "") + line
