@@ -42,8 +42,15 @@ def _part(args_dict: dict, indices: list[int]) -> dict:
         if a.no_obstacles:
             obs = np.zeros((0, 5))
         for label, lat in a.modes_map.items():
-            r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat,
-                         compare_cold=a.cold_every or False)
+            try:
+                r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat,
+                             compare_cold=a.cold_every or False)
+            except Exception as e:  # noqa: BLE001 (no first plan: a mission not flown is a failed one, recorded)
+                runs[label].append({"index": i, "obstacles": len(obs), "success": False, "collision": False,
+                                    "goal_error": float("nan"), "mission_time": 0.0, "solved": 0, "missed": 0, "adopted": 0,
+                                    "solve_times": [], "warm_cold": [], "error": f"{type(e).__name__}: {e}"})
+                print(f"scene {i} ({len(obs)} obstacles), {label}: not flown: {type(e).__name__}: {e}", flush=True)
+                continue
             solved = [p for p in r.replans[1:] if p.attempts]
             pairs = [(p.solve_time, p.cold_solve_time) for p in solved if np.isfinite(p.cold_solve_time) and not p.missed
                      and p.cold_status == "Solve_Succeeded" and p.source != "cold"]
@@ -98,10 +105,11 @@ def main() -> None:
         ratio = f"{pairs[:, 1].mean() / pairs[:, 0].mean():.2f}x ({len(pairs)})" if len(pairs) else "-"
         return [label, len(rs), f"{sum(x['success'] for x in rs)}/{len(rs)}", sum(x["collision"] for x in rs), solved,
                 f"{100 * missed / max(solved, 1):.1f} %", float(np.median(times)), float(np.percentile(times, 95)),
-                float(np.mean([x["mission_time"] for x in rs])), ratio]
+                float(np.mean([x["mission_time"] for x in rs if "error" not in x] or [np.nan])), ratio,
+                sum("error" in x for x in rs)]
 
     header = ["mode", "scenes", "success", "collisions", "replans solved", "missed", "solve median [s]", "solve p95 [s]",
-              "mission [s]", "warm vs cold, same states (pairs)"]
+              "mission [s]", "warm vs cold, same states (pairs)", "not flown (no first plan)"]
     parts = []
     for what, sel in (("all", lambda x: True), ("with obstacles", lambda x: x["obstacles"] > 0),
                       ("obstacle-free", lambda x: x["obstacles"] == 0)):

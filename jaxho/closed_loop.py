@@ -463,7 +463,8 @@ class _Mission:
                 return sol, "none", tries, True  # stopped at the deadline: the starts left are not tried
             preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
             sol = self.planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset,
-                                     elastic=name == "cold", stop=lat.stop(cfg) if budget else None)
+                                     elastic=name == "cold", stop=lat.stop(cfg) if budget else None,
+                                     hold_ugv=handed and c.hold_ugv and name == "shifted")
             if not sol.success and sol.status in STOPPED and sol.info.get("violation", np.inf) <= self.feasible_tol:
                 sol.success = True  # stopped at the deadline on a plan that holds: a feasible plan, if not yet optimal
                 sol.status = f"feasible at the deadline ({sol.status})"

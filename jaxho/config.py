@@ -402,6 +402,7 @@ class ClosedLoopConfig:
     stop_at_deadline: bool  # each start's solve is stopped at the deadline (IPOPT max_wall_time / max_iter)
     stop_margin: float  # s: the measured deadline's solves stop this much before it (the start's making, IPOPT's own check)
     accept_feasible_at_deadline: bool  # a solve stopped at the deadline whose rows hold to termination.constr_viol_tol is adopted
+    hold_ugv: bool  # after the handover a replan from the shifted plan holds the UGV on it (the UAV's NLP alone) where clear
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",

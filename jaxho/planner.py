@@ -282,7 +282,8 @@ class HandoverPlanner:
                               f"({differ}); load the model trained for this planner's")
 
     def solve(self, task, init=None, fallback: bool | None = None, preset: str | None = None, obstacles=None,
-              handed_over: bool = False, elastic: bool = True, stop: Mapping[str, Any] | None = None) -> Solution:
+              handed_over: bool = False, elastic: bool = True, stop: Mapping[str, Any] | None = None,
+              hold_ugv: bool = False) -> Solution:
         """Solve one ``(32,)`` task from ``init`` (see :meth:`guess`; ``None`` is the cold start of docs/formulation.md §2).
 
         ``obstacles``: an ``(m, 5)`` array of rows ``[x, y, radius, vx, vy]`` (docs/formulation.md §2.1,
@@ -302,7 +303,10 @@ class HandoverPlanner:
         slack <= ``obstacles.slack_tol``, ``init_source`` ends in ``+elastic`` and ``info["elastic_retry"]``
         holds the failed attempt's status (``elastic=False``: no such retry). ``stop``: limits of IPOPT's for each
         attempt, e.g. ``{"max_wall_time": 0.2}`` (a replan's deadline): a solve stopped there is a failure whose
-        ``w`` is IPOPT's last iterate (status ``Maximum_WallTime_Exceeded``). ``handed_over``: the parcel is already on the UAV (a replan
+        ``w`` is IPOPT's last iterate (status ``Maximum_WallTime_Exceeded``). ``hold_ugv`` (with ``handed_over``):
+        the UGV's states and inputs are held at the start's (fixed variables, which IPOPT takes out of the problem) and
+        its rows (dynamics, obstacles) lifted, so that the solve plans the UAV alone (:meth:`_hold_ugv`); the start's
+        UGV path must keep the obstacles' rows, else it is planned as usual. ``handed_over``: the parcel is already on the UAV (a replan
         after the handover): no handover is left in the plan (:func:`jaxho.formulation.variable_bounds`), any
         start's ``kappa``, ``eps`` and ``nu`` are set to 0. Bad input raises ``ValueError``; a failed
         solve returns ``success=False`` with IPOPT's status.
@@ -316,7 +320,8 @@ class HandoverPlanner:
         if preset is not None:
             self.cfg.warm.options(preset)  # a KeyError naming the known presets
         chosen = preset if preset is not None and guess.source != "cold" else self.preset_for(guess)
-        sol = self._solve(task, guess, chosen, obstacles, handed_over=handed_over, stop=stop)
+        hold = hold_ugv and handed_over
+        sol = self._solve(task, guess, chosen, obstacles, handed_over=handed_over, stop=stop, hold_ugv=hold)
         fallback = self.cfg.warm.fallback_cold if fallback is None else fallback
         if not sol.success and fallback and guess.source != "cold":
             cold = self._solve(task, self.cold_start(task, obstacles), "cold", obstacles, handed_over=handed_over, stop=stop)
@@ -334,7 +339,8 @@ class HandoverPlanner:
         return sol
 
     def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None,
-               retry: bool = False, handed_over: bool = False, stop: Mapping[str, Any] | None = None) -> Solution:
+               retry: bool = False, handed_over: bool = False, stop: Mapping[str, Any] | None = None,
+               hold_ugv: bool = False) -> Solution:
         m = 0 if obstacles is None else len(obstacles)  # no obstacles: the obstacle-free NLP itself
         nlp = self.scene_nlp(m, retry) if m else self.nlp
         solver = self.solver_for(preset, m, retry, stop)
@@ -352,6 +358,10 @@ class HandoverPlanner:
             w0 = np.concatenate([w0, node_times(form.trajectories(w0)["dt"]), np.zeros(extra)])
             lam_x0 = None if lam_x0 is None else np.concatenate([lam_x0, np.zeros(nlp.layout.n_w - self.layout.n_w)])
             p = np.concatenate([task, obstacles.ravel()])
+        held = False
+        if hold_ugv:  # on copies: row_bounds may hand back the NLP's own arrays
+            lbw, ubw, lbg, ubg = (np.array(a, dtype=np.float64, copy=True) for a in (lbw, ubw, lbg, ubg))
+            held = self._hold_ugv(nlp.layout, w0, lbw, ubw, lbg, ubg, obstacles)
         args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
         if lam_x0 is not None:
             args["lam_x0"] = lam_x0
@@ -384,6 +394,8 @@ class HandoverPlanner:
         if res is not None and m and nlp.layout.elastic:
             sol.info["obstacle_slack"] = slack
         sol.info["preset"] = preset
+        if hold_ugv:
+            sol.info["ugv_held"] = bool(held)
         if res is not None and not sol.success:  # why: the row furthest from holding where IPOPT stopped
             viol, row = worst_row(np.asarray(res["g"]), lbg, ubg, self._row_names(nlp.layout))
             sol.info["violation"] = float(max(viol, 0.0))  # the rows' largest violation where IPOPT stopped (bounds hold)
@@ -394,6 +406,28 @@ class HandoverPlanner:
             sol.info["start_distance"] = {r: float(position_rmse(start[f"x_{r}"], getattr(sol, f"x_{r}"), r))
                                           for r in ("uav", "ugv")}
         return sol
+
+    def _hold_ugv(self, layout: Layout, w0, lbw, ubw, lbg, ubg, obstacles) -> bool:
+        """Hold the UGV at the start ``w0``'s states and inputs (``lbw = ubw``, in place, within their boxes) and
+        lift its rows (dynamics gaps, obstacle rows: ``lbg, ubg`` in place), unless the start's UGV path breaks one of
+        the obstacles' rows (then nothing is changed and ``False`` is returned): after the handover the UGV's plan is
+        no part of the cost, and a path it is free along gives IPOPT directions to wander in."""
+        names = self._row_names(layout)
+        rows = np.array([("UGV gap" in n) or ("clear of the UGV" in n) for n in names])
+        if obstacles is not None and len(obstacles):
+            from .obstacles import ROBOTS, scene_rows
+
+            f = self.formulation.trajectories(w0)
+            t = w0[layout.time_index()]
+            r = np.asarray(scene_rows(f["x_uav"], f["x_ugv"], t, f["dt"], obstacles, self.cfg)).reshape(len(ROBOTS), -1)
+            if np.min(r[ROBOTS.index("ugv")]) < 0:
+                return False
+        base = self.layout
+        idx = np.concatenate([base.index(name).ravel() for name in ("x_ugv", "u_ugv")])
+        v = np.clip(w0[idx], lbw[idx], ubw[idx])
+        lbw[idx], ubw[idx] = v, v
+        lbg[rows], ubg[rows] = -np.inf, np.inf
+        return True
 
     def _row_names(self, layout: Layout) -> list[str]:
         key = (layout.obstacles, layout.elastic)

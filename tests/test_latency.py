@@ -265,3 +265,31 @@ def test_a_replan_is_told_the_obstacles_as_known_when_posed_moved_on_to_its_adop
             assert np.linalg.norm(got[0, :2] - r.obstacles[i, 0]) == pytest.approx(L * np.hypot(*got[0, 3:5]))
             posed += 1
     assert posed >= 3 and next(calls, "done") == "done"
+
+
+@pytest.mark.slow
+def test_after_the_handover_a_replan_can_hold_the_ugv_on_its_start_and_plan_the_uav_alone(cfg, planner, solved):
+    task, sol = solved[0]
+    start = sol.as_guess()
+    own = planner.nlp.lbg.copy(), planner.nlp.ubg.copy()
+    held = planner.solve(task, init=start, handed_over=True, hold_ugv=True, fallback=False)
+    assert held.success and held.info["ugv_held"]
+    f = planner.formulation.trajectories(start.w0)
+    # fixed variables: the start's (clipped into their boxes: IPOPT's optimum may lie 1e-8 outside)
+    np.testing.assert_allclose(held.x_ugv, f["x_ugv"], rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(held.u_ugv, f["u_ugv"], rtol=1e-7, atol=1e-7)
+    free = planner.solve(task, init=start, handed_over=True, fallback=False)
+    assert free.success and "ugv_held" not in free.info
+    assert np.max(np.abs(free.x_ugv - f["x_ugv"])) > 1e-6  # planned as usual, the UGV moves off its start
+    np.testing.assert_array_equal(planner.nlp.lbg, own[0])  # the NLP's own row bounds untouched
+    np.testing.assert_array_equal(planner.nlp.ubg, own[1])
+    # an obstacle on the start's UGV path: the UGV is planned as usual
+    def far_node(s):  # the UGV's node farthest from every start and goal (which an obstacle may not hold)
+        p, a = s.x_ugv[:, :2], s.x_uav[:, :2]
+        d = np.min(np.linalg.norm(p[:, None] - np.stack([p[0], p[-1], a[0], a[-1]])[None], axis=2), axis=1)
+        return float(d.max()), p[int(np.argmax(d))]
+
+    (_, at), (task, sol) = max(((far_node(s), (t, s)) for t, s in solved), key=lambda x: x[0][0])
+    obstacle = np.array([[*at, 0.1, 0.0, 0.0]])
+    blocked = planner.solve(task, init=sol.as_guess(), handed_over=True, hold_ugv=True, fallback=False, obstacles=obstacle)
+    assert blocked.info["ugv_held"] is False
