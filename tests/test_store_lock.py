@@ -150,16 +150,19 @@ def test_two_generate_runs_creating_one_store_leave_one_correct_store_and_one_re
 def test_on_an_existing_store_a_second_writer_is_refused_or_waits_and_readers_see_whole_commits(tmp_path):
     cfg_path, cfg = frequent_commit_config(tmp_path)
     out = tmp_path / "store"
-    first = subprocess.Popen(_generate(out, cfg_path, 5, 7), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # the first writer makes 9 missions: long enough that both others (each a few seconds of start-up, started
+    # together once it has committed) meet it still holding the lock, even on a fast machine
+    first = subprocess.Popen(_generate(out, cfg_path, 9, 7), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     seen = []
     try:
         while not (out / "zarr.json").is_file() or Store.open(out).committed < 1:
             assert first.poll() is None, first.communicate()[1][-2000:]
             time.sleep(0.2)
-        refused = subprocess.run(_generate(out, cfg_path, 5, 7), capture_output=True, text=True, timeout=300)
-        _one_line_refusal(refused, f"being written by pid {first.pid}")
-        waiting = subprocess.Popen(_generate(out, cfg_path, 6, 7, "--wait"), stdout=subprocess.PIPE,
+        waiting = subprocess.Popen(_generate(out, cfg_path, 10, 7, "--wait"), stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, text=True)
+        refused = subprocess.run(_generate(out, cfg_path, 9, 7), capture_output=True, text=True, timeout=300)
+        _one_line_refusal(refused, f"being written by pid {first.pid}")
+        assert first.poll() is None, "the first writer ended before the others met its lock: make it longer"
         while first.poll() is None:  # a reader while the writer commits: every read is a whole committed prefix
             st = Store.open(out)
             n, ok, tasks = st.committed, st.read("success"), st.read("task")
@@ -179,7 +182,7 @@ def test_on_an_existing_store_a_second_writer_is_refused_or_waits_and_readers_se
     assert waiting.returncode == 0, err_w[-2000:]
     assert f"waiting for the writer of {out}: pid {first.pid}" in err_w and "took over" not in err_w
     assert len(set(seen)) >= 2, seen  # the reader did see the store grow
-    _check_store(out, cfg, 7, 6)
+    _check_store(out, cfg, 7, 10)
     assert WriterLock(out).holder() is None
 
 
