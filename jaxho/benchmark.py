@@ -501,8 +501,7 @@ def beside_markdown(res: dict[str, Any], other: dict[str, Any], names: tuple[str
              f"The same {res['n']} scenes; each formulation's starts against its own cold solve.\n",
              f"| start | {a} success | {a} mean time [s] | {a} speedup | {b} success | {b} mean time [s] | {b} speedup |",
              "|---|---|---|---|---|---|---|"]
-    rows = {"cold": None, **{label: label for label in res["sources"]}, **{label: label for label in other["sources"]}}
-    for label in rows:
+    for label in ["cold", *res["sources"], *(x for x in other["sources"] if x not in res["sources"])]:
         cells = []
         for r in (res, other):
             if label == "cold":

@@ -317,7 +317,8 @@ def _beside(values):
 
     if len(values) > 3:
         raise ConfigError(f"--beside takes CONFIG [MODEL [FREE_MODEL]], got {len(values)} values")
-    model, free = (list(values[1:]) + ["scenes", "default"][len(values) - 1:])[:2]
+    model = values[1] if len(values) > 1 else "scenes"
+    free = values[2] if len(values) > 2 else "default"
     return load_config(values[0]), model, free
 
 

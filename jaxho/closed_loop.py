@@ -457,19 +457,19 @@ class _Mission:
         tries = []
         starts = ([("shifted", guess_from)] if guess_from is not None else []) + \
                  ([("surrogate", self.surrogate)] if self.surrogate is not None else []) + [("cold", None)]
-        sol = None
+        sol, stop = None, (lat.stop(cfg) if budget else None)
         for name, init in starts:
             if budget and tries and lat.late(sum(x[3] for x in tries), sum(x[2] for x in tries)):
                 return sol, "none", tries, True  # stopped at the deadline: the starts left are not tried
             preset = (c.preset if guess_from.lam_x0 is None else cfg.warm.dual_preset) if name == "shifted" else None
             sol = self.planner.solve(task_now, init=init, obstacles=obs, handed_over=handed, fallback=False, preset=preset,
-                                     elastic=name == "cold", stop=lat.stop(cfg) if budget else None,
+                                     elastic=name == "cold", stop=stop,
                                      hold_ugv=handed and c.hold_ugv and name == "shifted")
             if not sol.success and sol.status in STOPPED and sol.info.get("violation", np.inf) <= self.feasible_tol:
                 sol.success = True  # stopped at the deadline on a plan that holds: a feasible plan, if not yet optimal
                 sol.status = f"feasible at the deadline ({sol.status})"
             tries.append((name, sol.status, sol.iterations, sol.total_time))
-            if budget and not sol.success and sol.status in STOPPED and lat.stop(cfg):  # stopped at the deadline itself
+            if stop and not sol.success and sol.status in STOPPED:  # stopped at the deadline itself
                 return sol, "none", tries, True
             if sol.success:
                 late = budget and lat.late(sum(x[3] for x in tries), sum(x[2] for x in tries))

@@ -175,7 +175,7 @@ class HandoverPlanner:
         self._solvers: dict[str, Any] = {"cold": self.solver}
         self.backend = backend
         self._scenes: dict[tuple[int, bool], NLP] = {}  # scene NLPs by obstacle count and elasticity, built on first use
-        self._names: dict[tuple[int, bool], list[str]] = {}  # their rows' names (a failed solve's "why")
+        self._names: dict[tuple, Any] = {}  # their rows' names (a failed solve's "why") and the UGV's rows among them
         if backend == "callback":
             self._compile_callbacks()
         self.build_time = time.perf_counter() - t0
@@ -412,8 +412,7 @@ class HandoverPlanner:
         lift its rows (dynamics gaps, obstacle rows: ``lbg, ubg`` in place), unless the start's UGV path breaks one of
         the obstacles' rows (then nothing is changed and ``False`` is returned): after the handover the UGV's plan is
         no part of the cost, and a path it is free along gives IPOPT directions to wander in."""
-        names = self._row_names(layout)
-        rows = np.array([("UGV gap" in n) or ("clear of the UGV" in n) for n in names])
+        rows = self._ugv_rows(layout)
         if obstacles is not None and len(obstacles):
             from .obstacles import ROBOTS, scene_rows
 
@@ -428,6 +427,13 @@ class HandoverPlanner:
         lbw[idx], ubw[idx] = v, v
         lbg[rows], ubg[rows] = -np.inf, np.inf
         return True
+
+    def _ugv_rows(self, layout: Layout) -> np.ndarray:
+        """Which rows of the NLP of ``layout`` are the UGV's (its dynamics gaps and obstacle rows), found once per NLP."""
+        key = ("ugv", layout.obstacles, layout.elastic)
+        if key not in self._names:
+            self._names[key] = np.array([("UGV gap" in n) or ("clear of the UGV" in n) for n in self._row_names(layout)])
+        return self._names[key]
 
     def _row_names(self, layout: Layout) -> list[str]:
         key = (layout.obstacles, layout.elastic)
