@@ -13,11 +13,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def single_thread() -> None:
-    """Pin BLAS, OpenMP (MUMPS) and XLA to one thread; call before importing numpy/jax."""
+    """Pin BLAS, OpenMP (MUMPS) and XLA to one thread, and compile the NLP's functions before timing any solve;
+    call before importing numpy/jax."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+    os.environ.setdefault("JAXHO_CODEGEN", "wait")  # every timed solve runs the compiled NLP functions (jaxho.compiled)
 
 
 def machine() -> str:

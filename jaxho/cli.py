@@ -233,6 +233,9 @@ def _load_surrogate(path):
 
 def cmd_benchmark(args) -> int:
     _one_thread()
+    import os
+
+    os.environ.setdefault("JAXHO_CODEGEN", "wait")  # every timed solve (workers' too) runs the compiled functions
     import numpy as np
 
     from . import benchmark as bm

@@ -430,6 +430,7 @@ class CodegenConfig:
     compiler: str  # the C compiler's command (may hold words, e.g. "ccache gcc"); looked up on PATH
     flags: tuple[str, ...]  # its flags ("-fPIC -shared" and the output are added)
     timeout: float  # s: a compile that runs longer is abandoned (the virtual machine serves)
+    background: bool  # compile a missing library in a background process and solve in the virtual machine meanwhile
 
     def __post_init__(self):
         _need(bool(self.compiler.strip()), "codegen", "compiler must name a command")

@@ -171,8 +171,9 @@ class HandoverPlanner:
             opts.update(_prefixed(ipopt))
         opts.update(solver_options or {})
         self.options = opts
-        self.solver = compiled.nlpsol("handover", "ipopt", self.nlp.problem(), opts, self.cfg.codegen)
-        self._solvers: dict[str, Any] = {"cold": self.solver}
+        self._solvers: dict[Any, Any] = {}  # solver key -> its solver
+        self._builds: dict[Any, tuple] = {}  # solver key -> (compiled.Build, name, NLP, options): a library compiling
+        self._solvers["cold"] = self._nlpsol("cold", "handover", self.nlp, opts)
         self.backend = backend
         self._scenes: dict[tuple[int, bool], NLP] = {}  # scene NLPs by obstacle count and elasticity, built on first use
         self._names: dict[tuple, Any] = {}  # their rows' names (a failed solve's "why") and the UGV's rows among them
@@ -187,12 +188,35 @@ class HandoverPlanner:
         laid over those (one more solver per distinct limit, sharing the compiled functions)."""
         stop = tuple(sorted((stop or {}).items()))
         key = (preset if not obstacles else (preset, obstacles, retry)) if not stop else (preset, obstacles, retry, stop)
+        if key in self._builds:  # its library was compiling in the background: once it is there, the solver uses it
+            build, name, nlp, options = self._builds[key]
+            done = compiled.refreshed(name, "ipopt", nlp.problem(), options, build)
+            if done is not None:
+                self._solvers[key] = done[0]
+                del self._builds[key]
         if key not in self._solvers:
             nlp = self.scene_nlp(obstacles, retry) if obstacles else self.nlp
             extra = {**_prefixed(self.cfg.warm.options(preset)), **_prefixed(dict(stop))}
             name = f"handover_{preset}" + (f"_{obstacles}obstacles" if obstacles else "") + ("_elastic" if retry else "")
-            self._solvers[key] = compiled.nlpsol(name, "ipopt", nlp.problem(), {**self.options, **extra}, self.cfg.codegen)
+            self._solvers[key] = self._nlpsol(key, name, nlp, {**self.options, **extra})
         return self._solvers[key]
+
+    @property
+    def solver(self):
+        """The IPOPT solver of the cold start's options (:meth:`solver_for` ``("cold")``)."""
+        return self.solver_for("cold")
+
+    @property
+    def compiling(self) -> bool:
+        """Whether a solver of this planner still runs in CasADi's virtual machine while its library compiles in
+        the background (``[codegen] background``; :mod:`jaxho.compiled`)."""
+        return any(not b[0].path.exists() for b in self._builds.values())
+
+    def _nlpsol(self, key, name: str, nlp: NLP, options: dict):
+        fn, build = compiled.nlpsol_build(name, "ipopt", nlp.problem(), options, self.cfg.codegen)
+        if build.action == "compiling":
+            self._builds[key] = (build, name, nlp, options)
+        return fn
 
     def scene_nlp(self, m: int, retry: bool = False) -> NLP:
         """The NLP of a scene with ``1 <= m <= obstacles.max`` obstacles (docs/formulation.md §2.1),

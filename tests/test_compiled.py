@@ -35,10 +35,65 @@ ARGS = dict(x0=[-1.2, 1, -1.2, 1, -1.2, 1], p=100.0, lbg=[0, -1], ubg=[5, 1])
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
     """Compiled functions on (tests run with JAXHO_CODEGEN=off, tests/conftest.py), in a cache of their own."""
-    monkeypatch.delenv("JAXHO_CODEGEN", raising=False)
+    monkeypatch.setenv("JAXHO_CODEGEN", "wait")  # compiled in the foreground (the background: tests of their own)
     monkeypatch.setenv("JAXHO_CACHE_DIR", str(tmp_path / "cache"))
     compiled._SAID.clear()
     return tmp_path / "cache" / "nlp"
+
+
+@pytest.fixture
+def background(cache, monkeypatch):
+    """Compiled functions on, a missing library compiled in the background ([codegen] background = true)."""
+    monkeypatch.delenv("JAXHO_CODEGEN")
+    compiled._FAILED.clear()
+    return cache
+
+
+def _finished(library) -> None:
+    """Wait for the background compile of ``library`` to end: it holds the library's lock until then."""
+    with compiled._lock(library.with_suffix(".lock")):
+        pass
+
+
+def test_a_missing_library_compiles_in_the_background_while_the_virtual_machine_solves(background, caplog):
+    settings = load_config().codegen
+    assert settings.background
+    with caplog.at_level(logging.WARNING, logger="jaxho.compiled"):
+        s, build = compiled.nlpsol_build("tiny", "ipopt", tiny(), OPTS, settings)
+        again, second = compiled.nlpsol_build("tiny", "ipopt", tiny(), OPTS, settings)  # while it compiles: no second compile
+    assert build.action == second.action == "compiling" and build.path == second.path
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 1 and "in the background" in lines[0], lines  # one line says what is happening
+    vm = ca.nlpsol("tiny_vm", "ipopt", tiny(), OPTS)
+    r, rv = s(**ARGS), vm(**ARGS)  # the first answer comes from the virtual machine, at once
+    assert s.stats()["iter_count"] == vm.stats()["iter_count"] and np.array_equal(np.asarray(r["x"]), np.asarray(rv["x"]))
+    _finished(build.path)
+    assert build.path.exists() and json.loads(build.path.with_suffix(".json").read_text())["background"] is True
+    assert not [p for p in background.iterdir() if p.name.startswith(".build")]  # the build folder is gone
+    fast, done = compiled.refreshed("tiny", "ipopt", tiny(), OPTS, build)
+    assert done.action == "loaded after compiling" and done.path == build.path
+    rf = fast(**ARGS)
+    assert fast.stats()["n_call_nlp_hess_l"] > 0 and np.array_equal(np.asarray(rf["x"]), np.asarray(rv["x"]))
+    assert compiled.refreshed("tiny", "ipopt", tiny(), OPTS, done) is None  # only a compiling build is refreshed
+    _, later = compiled.nlpsol_build("tiny", "ipopt", tiny(), OPTS, settings)  # a later solver (or process) loads it
+    assert later.action == "loaded"
+
+
+def test_a_failed_background_compile_leaves_its_reason_and_the_virtual_machine_serves(background, caplog):
+    settings = load_config().replace(codegen={"compiler": "false"}).codegen
+    _, build = compiled.nlpsol_build("tiny", "ipopt", tiny(), OPTS, settings)
+    assert build.action == "compiling"
+    _finished(build.path)
+    failed = build.path.with_suffix(".failed")
+    assert failed.is_file() and "false exit 1" in failed.read_text() and not build.path.exists()
+    assert compiled.refreshed("tiny", "ipopt", tiny(), OPTS, build) is None
+    compiled._FAILED.clear()  # as a new process would find it
+    with caplog.at_level(logging.WARNING, logger="jaxho.compiled"):
+        s, vm = compiled.nlpsol_build("tiny", "ipopt", tiny(), OPTS, settings)
+    assert vm.action == "vm" and "false exit 1" in vm.reason and str(failed) in vm.reason  # how to try again
+    assert any("virtual machine" in r.getMessage() for r in caplog.records)
+    s(**ARGS)
+    assert s.stats()["return_status"] == "Solve_Succeeded"
 
 
 def test_compiled_functions_take_the_same_iterations_to_the_same_optimum(cache):
@@ -188,21 +243,29 @@ def test_codegen_settings_are_checked():
 
 
 @pytest.mark.slow
-def test_the_handover_planner_compiled_agrees_with_the_virtual_machine(cache, cfg):
-    """The default planner's NLP compiled with the shipped flags: the same iterations and optimum on 3 tasks."""
+def test_the_handover_planner_compiled_agrees_with_the_virtual_machine(background, cfg):
+    """The default planner's NLP compiled with the shipped flags, in the background: it answers in the virtual
+    machine at once, then with the library, the same iterations and optimum on 3 tasks."""
     from jaxho.planner import HandoverPlanner
     from jaxho.tasks import sample_tasks
 
-    fast = HandoverPlanner(cfg)
-    assert compiled.BUILDS[-1].action == "compiled", compiled.BUILDS[-1]
     vm = HandoverPlanner(cfg.replace(codegen={"enabled": False}))
     assert compiled.BUILDS[-1].action == "vm"
-    for task in sample_tasks(3, seed=2026, cfg=cfg):
-        a, b = fast.solve(task), vm.solve(task)
+    fast = HandoverPlanner(cfg)
+    build = compiled.BUILDS[-1]
+    assert build.action == "compiling" and fast.compiling, build
+    tasks = sample_tasks(3, seed=2026, cfg=cfg)
+    first = fast.solve(tasks[0])  # answered at once, in the virtual machine, while the library compiles
+    _finished(build.path)
+    for k, task in enumerate(tasks):
+        a, b = fast.solve(task), vm.solve(task)  # the planner now solves with the library
         assert a.success and b.success
         assert a.iterations == b.iterations
         assert a.cost["total"] == pytest.approx(b.cost["total"], rel=1e-12)
         np.testing.assert_allclose(a.w, b.w, rtol=0, atol=1e-9)
+        if k == 0:
+            assert compiled.BUILDS[-1].action == "loaded after compiling" and not fast.compiling
+            assert first.iterations == a.iterations and np.array_equal(first.w, a.w)
     again = HandoverPlanner(cfg)  # a second planner (another process would do the same): loads, no compile
     assert compiled.BUILDS[-1].action == "loaded"
     assert again.solve(task).iterations == b.iterations

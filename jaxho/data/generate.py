@@ -34,9 +34,10 @@ def _planner(cfg_dict: dict):
     if key not in _PLANNERS:
         import jaxho  # noqa: F401  (float64 JAX)
 
+        from ..compiled import waiting
         from ..planner import HandoverPlanner
 
-        _PLANNERS[key] = HandoverPlanner(cfg)
+        _PLANNERS[key] = HandoverPlanner(waiting(cfg))  # every stored solve ran the compiled functions
     return _PLANNERS[key], cfg
 
 
