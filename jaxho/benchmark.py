@@ -48,6 +48,10 @@ class Run:
     # a scene's: its obstacle count, and the plan's worst dense clearance of both robots (m; NaN unless solved)
     obstacles: int = 0
     clearance: float = float("nan")
+    # the plan as the tracker flies it without disturbances (jaxho.closed_loop.flown), m: the UAV's distance from the
+    # handover point at the plan's handover time and from its goal at the plan's end (NaN unless measured and solved)
+    flown_handover: float = float("nan")
+    flown_goal: float = float("nan")
 
     @property
     def total_time(self) -> float:
@@ -64,9 +68,10 @@ def violation(sol, cfg) -> float:
     return float(r.worst[0])
 
 
-def record(i, sol, failed: bool = False, cfg=None) -> Run:
+def record(i, sol, failed: bool = False, cfg=None, flight: bool = False) -> Run:
     """Task ``i``'s solve ``sol`` as a :class:`Run`; ``failed`` marks a source that could not run (an oracle
-    without an optimum); with ``cfg``, its worst :func:`violation` and its fidelity (``sol.fidelity``)."""
+    without an optimum); with ``cfg``, its worst :func:`violation` and its fidelity (``sol.fidelity``); with
+    ``flight`` too, the plan as the tracker flies it (:func:`jaxho.closed_loop.flown`)."""
     if failed:
         run = Run(i, False, "no cold optimum", 0, sol.solve_time, 0.0, *([float("nan")] * 4), -1, "oracle")
         run.obstacles = len(sol.obstacles) if sol.obstacles is not None else 0
@@ -81,6 +86,11 @@ def record(i, sol, failed: bool = False, cfg=None) -> Run:
         f = sol.fidelity
         run.fidelity_uav, run.fidelity_ugv = f.max_step_uav, f.max_step_ugv
         run.open_loop_uav, run.open_loop_ugv = f.open_loop_uav, f.open_loop_ugv
+    if flight and cfg is not None and sol.success:
+        from .closed_loop import flown
+
+        f = flown(sol, cfg)
+        run.flown_handover, run.flown_goal = f["handover_error"], f["goal_error"]
     if sol.obstacles is not None:
         run.obstacles = len(sol.obstacles)
         if sol.success:
@@ -184,6 +194,10 @@ def fidelity_summary(runs: list[Run]) -> dict[str, float]:
         out[f"fidelity_{robot}_median"] = float(np.nanmedian(step)) if some else float("nan")
         out[f"fidelity_{robot}_max"] = float(np.nanmax(step)) if some else float("nan")
         out[f"open_loop_{robot}_median"] = float(np.nanmedian(end)) if some else float("nan")
+    for key in ("flown_handover", "flown_goal"):
+        v = np.array([getattr(r, key) for r in runs], dtype=float)
+        v = v[np.isfinite(v)]
+        out[f"{key}_median"] = float(np.median(v)) if v.size else float("nan")
     return out
 
 
@@ -192,7 +206,7 @@ def sources(surrogate, nearest=None, oracle: bool = True) -> list[tuple[str, Any
     for ``planner.solve(init=...)`` or ``"oracle"``/``"oracle+duals"`` (the task's cold solution);
     ``preset`` is ``"cold"`` (the cold options), ``"primal"`` (``warm.preset``) or ``"dual"``
     (``warm.dual_preset``). The first is the paper's comparison (Table 1)."""
-    out = [("lstm, cold options (paper)", surrogate, "cold"), ("lstm", surrogate, "primal")]
+    out = [(PAPER_ROW, surrogate, "cold"), (WARM_ROW, surrogate, "primal")]
     if nearest is not None:
         from .retrieval import WithMultipliers
 
@@ -212,56 +226,85 @@ def _oracle(init, cold):
     return cold.as_guess(with_duals=init == "oracle+duals") if cold.success else None
 
 
+class _Arm:
+    """One formulation of a benchmark: its planner, its sources (:func:`sources`) and the runs so far."""
+
+    def __init__(self, cfg, surrogate, nearest, oracle: bool, tasks: np.ndarray, flight: bool):
+        from .planner import HandoverPlanner
+
+        self.cfg, self.flight = cfg, flight
+        self.planner = HandoverPlanner(cfg)
+        self.srcs = sources(surrogate, nearest, oracle)
+        self.presets = {"cold": "cold", "primal": cfg.warm.preset, "dual": cfg.warm.dual_preset}
+        surrogate.predict(tasks[:1])  # compile inference once, outside the timings
+        for _, init, _ in self.srcs:
+            if not isinstance(init, str):
+                self.planner.guess(tasks[0], init)
+        self.variants: dict[str, list[Run]] = {"cold": [], **{label: [] for label, _, _ in self.srcs}}
+        self.solutions: list = []
+
+    def solve(self, i: int, task: np.ndarray):
+        """Task ``i`` cold, then from every source; the cold solution and the first source's."""
+        c = self.planner.solve(task)
+        self.variants["cold"].append(record(i, c, cfg=self.cfg, flight=self.flight))
+        first = None
+        for label, init, which in self.srcs:
+            init = _oracle(init, c)
+            if init is None:  # no oracle without a cold optimum
+                self.variants[label].append(record(i, c, failed=True))
+                continue
+            w = self.planner.solve(task, init=init, preset=self.presets[which])
+            self.variants[label].append(record(i, w, cfg=self.cfg, flight=self.flight))
+            first = w if first is None else first
+        self.solutions.append((c, first))
+        return c, first
+
+    def result(self, n: int, seed: int, tasks: np.ndarray) -> dict[str, Any]:
+        variants = self.variants
+        cold, warm = variants["cold"], variants[self.srcs[0][0]]
+        return {"n": n, "seed": seed, "tasks": tasks, "cold": cold, "warm": warm, "solutions": self.solutions,
+                "variants": variants, "presets": self.presets,
+                "source_presets": {label: which for label, _, which in self.srcs}, "table": table(cold, warm),
+                "sources": {label: table(cold, runs) for label, runs in variants.items() if label != "cold"}}
+
+
 def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True, nearest=None,
-                  oracle: bool = False, tasks=None) -> dict[str, Any]:
+                  oracle: bool = False, tasks=None, beside=None) -> dict[str, Any]:
     """Solve ``n`` tasks of stream ``seed`` (or the given ``tasks``) cold and from every warm-start
     source of :func:`sources`, interleaved task by task; returns runs and the tables.
 
     ``res["cold"]``/``res["warm"]`` are Table 1's columns (the surrogate with the cold options);
-    ``res["variants"]`` maps every source's label to its runs.
+    ``res["variants"]`` maps every source's label to its runs. ``beside = (label, cfg, surrogate)``: another
+    formulation measured on the same tasks, interleaved with this one task by task (its cold solve and its
+    surrogate's two rows), in ``res["beside"] = (label, result)``; then every solved plan is also flown by the
+    tracker (:attr:`Run.flown_handover`, :attr:`Run.flown_goal`), outside the timings.
     """
     from .config import load_config
-    from .planner import HandoverPlanner
     from .tasks import sample_tasks
 
     cfg = cfg or load_config()
-    planner = HandoverPlanner(cfg)
     tasks = sample_tasks(n, seed, cfg) if tasks is None else np.asarray(tasks)
     n = len(tasks)
-    srcs = sources(surrogate, nearest, oracle)
-    presets = {"cold": "cold", "primal": cfg.warm.preset, "dual": cfg.warm.dual_preset}
-    surrogate.predict(tasks[:1])  # compile inference once, outside the timings
-    for _, init, _ in srcs:
-        if not isinstance(init, str):
-            planner.guess(tasks[0], init)
-    variants: dict[str, list[Run]] = {"cold": [], **{label: [] for label, _, _ in srcs}}
-    solutions = []
+    flight = beside is not None
+    main = _Arm(cfg, surrogate, nearest, oracle, tasks, flight)
+    other = None if beside is None else _Arm(beside[1], beside[2], None, False, tasks, flight)
     it = range(n)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc=f"benchmark: cold and {len(srcs)} warm starts", unit="task")
+        it = tqdm(it, desc=f"benchmark: cold and {len(main.srcs)} warm starts" + (f", {beside[0]} beside" if beside else ""),
+                  unit="task")
     for i in it:
-        c = planner.solve(tasks[i])
-        variants["cold"].append(record(i, c, cfg=cfg))
-        first = None
-        for label, init, which in srcs:
-            init = _oracle(init, c)
-            if init is None:  # no oracle without a cold optimum
-                variants[label].append(record(i, c, failed=True))
-                continue
-            w = planner.solve(tasks[i], init=init, preset=presets[which])
-            variants[label].append(record(i, w, cfg=cfg))
-            first = w if first is None else first
-        solutions.append((c, first))
+        c, _ = main.solve(i, tasks[i])
+        if other is not None:
+            other.solve(i, tasks[i])
         if progress:
-            w = variants[srcs[0][0]][-1]
+            w = main.variants[main.srcs[0][0]][-1]
             it.set_postfix_str(f"cold {c.iterations} it {c.solve_time:.2f}s | warm {w.iterations} it {w.total_time:.2f}s")
-    cold, warm = variants["cold"], variants[srcs[0][0]]
-    return {"n": n, "seed": seed, "tasks": tasks, "cold": cold, "warm": warm, "solutions": solutions,
-            "variants": variants, "presets": presets, "source_presets": {label: which for label, _, which in srcs},
-            "table": table(cold, warm),
-            "sources": {label: table(cold, runs) for label, runs in variants.items() if label != "cold"}}
+    res = main.result(n, seed, tasks)
+    if other is not None:
+        res["beside"] = (beside[0], other.result(n, seed, tasks))
+    return res
 
 
 def table(cold: list[Run], warm: list[Run]) -> dict[str, Any]:
@@ -315,6 +358,58 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
     return "\n".join(lines)
 
 
+#: the surrogate's two rows of :func:`sources`: the paper's options and the warm preset's
+PAPER_ROW, WARM_ROW = "lstm, cold options (paper)", "lstm"
+
+
+def headline_markdown(res: dict[str, Any], own: str) -> str:
+    """The README's Table 1: the paper's columns, this formulation's (``own``) and the one measured beside it
+    (``res["beside"]``) on the same tasks, cold and warm, in iterations, time, success, speedup and the plans'
+    faithfulness; and the speedup of this formulation's warm solve over the other's cold solve."""
+    label, other = res["beside"]
+    P = PAPER
+    cols = [("paper: cold", P["cold"], None), ("paper: warm", P["warm"], None)]
+    for name, r in ((own, res), (label, other)):
+        cols += [(f"{name}: cold", r["table"]["cold"], None),
+                 (f"{name}: warm, the paper's options", r["sources"][PAPER_ROW]["warm"], r["sources"][PAPER_ROW]),
+                 (f"{name}: warm (`{r['presets']['primal']}`)", r["sources"][WARM_ROW]["warm"], r["sources"][WARM_ROW])]
+
+    def cell(S, T, key):
+        if key == "speedup":
+            return "-" if T is None else f"**{T['speedup_ratio_of_means']:.2f}x**"
+        if key == "cost":
+            return "-" if T is None else f"{100 * T['median_cost_change']:+.2f} %"
+        if key == "success_rate":
+            return f"{100 * S[key]:.0f} %"
+        v = S.get(key, float("nan"))
+        if key in ("iter_mean", "time_mean"):
+            return f"{v:.1f}" if key == "iter_mean" else f"{v:.3f}"
+        return "-" if v != v else f"{100 * v:.1f}"
+
+    rows = [("average iterations", "iter_mean"), ("average computation time [s]", "time_mean"),
+            ("success rate", "success_rate"), ("speedup over its own cold solve (ratio of mean times)", "speedup"),
+            ("median cost change against its own cold solve", "cost"),
+            ("largest one-step UAV position error, median [cm]", "fidelity_uav_median"),
+            ("inputs flown open loop: UAV end error, median [cm]", "open_loop_uav_median"),
+            ("tracked flight: handover error, median [cm]", "flown_handover_median"),
+            ("tracked flight: goal error, median [cm]", "flown_goal_median")]
+    lines = [f"## Table 1 ({own} beside {label})\n",
+             f"{res['n']} tasks (seed {res['seed']}, unseen in training), both formulations on the same tasks, every "
+             "solve of a task one after the other in one process, one thread; warm times include inference and the "
+             "guess. Faithfulness: against the continuous dynamics (RK4 of the plan's held inputs, docs/formulation.md §6) "
+             "and as the tracker flies the plan without disturbances (jaxho.closed_loop.flown).\n",
+             "| metric | " + " | ".join(c[0] for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, key in rows:
+        lines.append(f"| {name} | " + " | ".join(cell(S, T, key) for _, S, T in cols) + " |")
+    mine = np.array([r.total_time for r in res["variants"][WARM_ROW]])
+    theirs = np.array([r.total_time for r in other["variants"]["cold"]])
+    mine_cold = np.array([r.total_time for r in res["variants"]["cold"]])
+    lines += ["", f"- **{own} warm (`{res['presets']['primal']}`) over {label} cold: {ratio_of_means(theirs, mine):.2f}x** "
+              f"(ratio of mean times; median of per-task ratios {median_of_ratios(theirs, mine):.2f}x); {own} cold over "
+              f"{label} cold: {ratio_of_means(theirs, mine_cold):.2f}x"]
+    return "\n".join(lines)
+
+
 def sources_markdown(res: dict[str, Any]) -> str:
     """Every warm-start source against cold on the same tasks."""
     pre = res.get("presets", {})
@@ -359,14 +454,27 @@ def _start(S: dict[str, Any]) -> str:
             f"{m(S.get('start_ugv_median', float('nan')))}")
 
 
-def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine: str = "") -> Path:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.md").write_text(markdown(res, machine) + "\n")
-    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants")}
+def _data(res: dict[str, Any]) -> dict[str, Any]:
+    data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants", "beside")}
     data["cold_runs"] = [asdict(r) for r in res["cold"]]
     data["warm_runs"] = [asdict(r) for r in res["warm"]]
     data["runs"] = {label: [asdict(r) for r in runs] for label, runs in res.get("variants", {}).items()}
+    return data
+
+
+def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine: str = "", own: str = "default") -> Path:
+    """The Table as ``NAME.md`` and ``NAME.json``; with ``res["beside"]``, the side-by-side Table
+    (:func:`headline_markdown`, ``own`` naming this formulation) first and the other formulation's sources after."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = markdown(res, machine)
+    data = _data(res)
+    if res.get("beside"):
+        label, other = res["beside"]
+        md = (headline_markdown(res, own) + "\n\n" + md + "\n\n" +
+              sources_markdown(other).replace("## Warm-start sources (issue 6)", f"## {label}: its warm-start sources"))
+        data["beside"] = {"label": label, **_data(other)}
+    (out / f"{name}.md").write_text(md + "\n")
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     return out / f"{name}.md"
 
@@ -374,10 +482,11 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
 # ------------------------------------------------------------------ scenes (docs/formulation.md §2.1)
 
 def scene_sources(scenes_model, free_model, nearest=None, oracle: bool = False) -> list[tuple[str, Any, str]]:
-    """The warm starts of the scenes Table: ``(label, init, preset)`` as :func:`sources` gives them; with
-    ``oracle`` the scene's own cold optimum (primal only) under both options: the bound of a primal guess."""
-    out = [("scenes model", scenes_model, "primal"), ("scenes model, cold options", scenes_model, "cold"),
-           ("obstacle-free model", free_model, "primal")]
+    """The warm starts of the scenes Table: ``(label, init, preset)`` as :func:`sources` gives them (no scenes
+    model's rows without one, ``scenes_model = None``: a formulation that ships none); with ``oracle`` the
+    scene's own cold optimum (primal only) under both options: the bound of a primal guess."""
+    out = [("scenes model", scenes_model, "primal"), ("scenes model, cold options", scenes_model, "cold")] if scenes_model else []
+    out.append(("obstacle-free model", free_model, "primal"))
     if nearest is not None:
         out.append(("nearest scene", nearest.primal_only(), "primal"))
     if oracle:

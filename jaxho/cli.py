@@ -119,7 +119,7 @@ def cmd_relabel(args) -> int:
     from .relabel import relabel
 
     cfg = load_config(args.config) if args.config else None
-    stores = relabel(args.data, args.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler,
+    stores = relabel(args.data, args.model or (cfg or load_config()).warm.model, args.out, cfg=cfg, workers=args.workers, scheduler=args.scheduler,
                      wait=args.wait)
     for st in stores:
         print(f"{st.path}: {_relabel_line(st)}")
@@ -245,11 +245,20 @@ def cmd_benchmark(args) -> int:
     cfg = load_config(args.config)
     if args.scenes:
         return _benchmark_scenes(args, cfg)
-    if args.workers != 1 or args.free_model is not None or args.beside:
+    if args.workers != 1 or args.free_model is not None:
         from .errors import ConfigError
 
-        raise ConfigError("--workers, --free-model and --beside go with --scenes")
-    sur = _load_surrogate(args.model)
+        raise ConfigError("--workers and --free-model go with --scenes")
+    sur = _load_surrogate(args.model or cfg.warm.model)
+    beside = _beside(args.beside)
+    if beside is not None:
+        if len(args.beside) > 2:
+            from .errors import ConfigError
+
+            raise ConfigError("--beside takes CONFIG [MODEL] without --scenes (a scenes model goes with --scenes)")
+        bcfg, _, bfree = beside
+        bmodel = args.beside[1] if len(args.beside) > 1 else bfree
+        beside = (args.beside[0], bcfg, _load_surrogate(bmodel))
     n = args.n if args.n is not None else cfg.benchmark.n
     nearest = None
     if args.data:
@@ -264,10 +273,10 @@ def cmd_benchmark(args) -> int:
     else:
         seed = args.seed if args.seed is not None else cfg.benchmark.seed
         tasks = None
-    res = bm.run_benchmark(n, seed, sur, cfg, nearest=nearest, oracle=args.oracle, tasks=tasks)
+    res = bm.run_benchmark(n, seed, sur, cfg, nearest=nearest, oracle=args.oracle, tasks=tasks, beside=beside)
     res["ood"] = bool(args.ood)
     out = Path(args.out)
-    md = bm.save(res, out, name=args.name)
+    md = bm.save(res, out, name=args.name, own=f"{cfg.nlp.mesh} ({args.config or 'default'})")
     raincloud(res, out / f"{args.name}_iterations.png")
     written = [md, md.with_suffix(".json"), out / f"{args.name}_iterations.png"]  # every file this run writes
     if len(res["sources"]) > 1:
@@ -301,7 +310,7 @@ def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, dat
 
         nearest = NearestMission.from_store(data, split="train")
     scene_cfg = None if scene_cfg_dict is None else config_from_dict(scene_cfg_dict)
-    res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model), Surrogate.load(free_model),
+    res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model) if model else None, Surrogate.load(free_model),
                                  config_from_dict(cfg_dict), nearest=nearest, progress=progress, oracle=oracle,
                                  scene_cfg=scene_cfg)
     for c, w in res["solutions"]:  # the figures need the plans only
@@ -312,7 +321,7 @@ def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, dat
 
 def _beside(values):
     """``--beside CONFIG [MODEL [FREE_MODEL]]``: the other formulation's config and its scenes and obstacle-free
-    models (default ``scenes`` and ``default``, the per-node formulation's shipped ones); ``None`` without it."""
+    models (default: that config's own, ``[warm] scene_model`` and ``model``); ``None`` without it."""
     if not values:
         return None
     from .config import load_config
@@ -320,9 +329,10 @@ def _beside(values):
 
     if len(values) > 3:
         raise ConfigError(f"--beside takes CONFIG [MODEL [FREE_MODEL]], got {len(values)} values")
-    model = values[1] if len(values) > 1 else "scenes"
-    free = values[2] if len(values) > 2 else "default"
-    return load_config(values[0]), model, free
+    cfg = load_config(values[0])
+    model = values[1] if len(values) > 1 else cfg.warm.scene_model
+    free = values[2] if len(values) > 2 else cfg.warm.model
+    return cfg, model, free
 
 
 def _benchmark_scenes(args, cfg) -> int:
@@ -333,8 +343,8 @@ def _benchmark_scenes(args, cfg) -> int:
 
     n = args.n if args.n is not None else cfg.benchmark.n
     seed = args.seed if args.seed is not None else cfg.benchmark.scene_seed
-    model = args.model or "scenes"
-    free = args.free_model or "default"
+    model = args.model or cfg.warm.scene_model  # "": no scenes model for this formulation, no rows of one
+    free = args.free_model or cfg.warm.model
     name = args.name if args.name != "table1" else "table1_scenes"
     parts_idx = [list(range(w, n, args.workers)) for w in range(args.workers)]
     beside = _beside(args.beside)
@@ -389,7 +399,7 @@ def cmd_simulate(args) -> int:
     task, obstacles = sample_scene(seed, args.index, cfg, planner)
     if args.no_obstacles:
         obstacles = None
-    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or "default", planner=replan_planner(cfg),
+    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or cfg.warm.source(obstacles is not None), planner=replan_planner(cfg),
                    compare_cold=args.compare_cold, cfg=cfg, latency=args.latency)
     print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
     print(res.summary())
@@ -413,7 +423,7 @@ def cmd_demo(args) -> int:
     print(f"mission {args.index} of seed {seed}: UGV {task[0:2].round(2)} -> {task[16:18].round(2)}, "
           f"UAV {task[4:7].round(2)} -> {task[20:23].round(2)}")
     _say("loading the surrogate ...")
-    sur = _load_surrogate(args.model)
+    sur = _load_surrogate(args.model or cfg.warm.model)
     _say("building the NLP (JAX dynamics -> CasADi -> IPOPT) ...")
     planner = HandoverPlanner(cfg)
     _say(f"  built in {planner.build_time:.1f} s; first prediction (compiles the networks once) ...")
@@ -530,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("relabel", help="solve every stored success again from a model's prediction; the optima "
                        "reached become the labels (resumable)")
     r.add_argument("--data", required=True, nargs="+", help="expert store(s) to relabel")
-    r.add_argument("--model", default=None, help="surrogate model directory or shipped name (default: the shipped one)")
+    r.add_argument("--model", default=None, help="surrogate model directory or shipped name (default: the config's [warm] model)")
     r.add_argument("--out", required=True, help="the new store (several sources: a directory, one store per source)")
     r.add_argument("--workers", type=_count, default=1, help="local worker processes (default 1)")
     r.add_argument("--scheduler", default=None, help="Dask scheduler address; runs on that cluster instead")
@@ -544,18 +554,20 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--data", default=None, nargs="+", help="expert store(s): adds nearest-mission retrieval (the training split)")
     b.add_argument("--oracle", action="store_true", help="add the oracle rows (warm from the cold solution itself)")
     b.add_argument("--ood", action="store_true", help="out-of-distribution tasks ([benchmark] ood_xy, ood_uav_z)")
-    b.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
+    b.add_argument("--model", default=None, help="surrogate model directory or shipped name (default: the config's [warm] model)")
     b.add_argument("--out", default=BENCHMARK_OUT, help=f"where the table and figures go (default ./{BENCHMARK_OUT}/; "
                    "the tracked tables: --out benchmarks/results)")
     b.add_argument("--name", default="table1", help="file name stem of the outputs (default table1, or table1_scenes)")
     b.add_argument("--scenes", action="store_true",
                    help="Table 1 for scenes with obstacles ([benchmark] scene_seed): cold, the scenes model (--model, "
-                        "default 'scenes'), the obstacle-free model (--free-model, default 'default'), and with --data "
+                        "default the config's [warm] scene_model, if any), the obstacle-free model (--free-model, default "
+                        "its [warm] model), and with --data "
                         "(a scene store) the nearest stored scene")
-    b.add_argument("--free-model", default=None, help="with --scenes: the obstacle-free model (default: the shipped one)")
+    b.add_argument("--free-model", default=None, help="with --scenes: the obstacle-free model (default: the config's [warm] model)")
     b.add_argument("--beside", nargs="+", default=None, metavar="CONFIG [MODEL [FREE_MODEL]]",
-                   help="with --scenes: another formulation's rows on the same scenes, with its scenes and obstacle-free "
-                        "models (default 'scenes' and 'default')")
+                   help="another formulation's rows on the same tasks, with its model (default: that config's [warm] "
+                        "model), every plan also flown by the tracker; with --scenes: on the same scenes, with its scenes and "
+                        "obstacle-free models (default: that config's [warm] scene_model and model)")
     b.add_argument("--workers", type=_count, default=1,
                    help="with --scenes: processes, each solving its share of the scenes on one thread (default 1)")
     b.add_argument("--config", help=CONFIG_HELP)
@@ -565,7 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--scene-seed", type=_natural, default=None, help="scene stream (default: config benchmark.scene_seed)")
     c.add_argument("--index", type=_natural, default=0, help="scene index in the stream")
     c.add_argument("--seed", type=_natural, default=0, help="the disturbances' random stream")
-    c.add_argument("--model", default=None, help="surrogate for the first plan and the fallback (default: the shipped one)")
+    c.add_argument("--model", default=None, help="surrogate for the first plan and the fallback (default: the config's [warm] "
+                   "model, or among obstacles its scene_model; none: the cold start)")
     c.add_argument("--no-obstacles", action="store_true", help="the scene's task in an empty world")
     c.add_argument("--compare-cold", action="store_true", help="also solve every replan cold on the same states")
     c.add_argument("--latency", type=_latency, default=None,
@@ -578,7 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("demo", help="plan one random mission cold and warm with the shipped model")
     m.add_argument("--seed", type=_natural, default=None, help="task stream (default: config benchmark.demo_seed)")
     m.add_argument("--index", type=_natural, default=0, help="mission index in the stream")
-    m.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
+    m.add_argument("--model", default=None, help="surrogate model directory or shipped name (default: the config's [warm] model)")
     m.add_argument("--out", default="demo.png", help="the 3-D figure")
     m.add_argument("--config", help=CONFIG_HELP)
     m.set_defaults(func=cmd_demo)

@@ -611,7 +611,7 @@ class _Mission:
                           self.latency.clock)
 
 
-def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=None, compare_cold: bool | int = False,
+def simulate(task, obstacles=None, seed: int = 0, surrogate="auto", planner=None, compare_cold: bool | int = False,
              cfg: Config | None = None, max_time: float | None = None, latency=None, **overrides) -> ClosedLoop:
     """Fly the mission ``task`` closed loop among ``obstacles`` (rows at ``t = 0``, moving as
     :class:`~jaxho.plant.ObstacleWorld` says) with the disturbances of ``[closed_loop]`` (``overrides``
@@ -627,7 +627,9 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     spent, and its full time recorded). A replan is posed every ``max(replan_period, L)`` s (one solver), ``L``
     before its adoption; the first plan is solved before the mission starts.
 
-    ``surrogate``: a model (or its name) for the first plan and the fallback; ``None``: none. ``planner``:
+    ``surrogate``: a model (or its name) for the first plan and the fallback; ``None``: none; ``"auto"``: the config's
+    shipped one for the case (:meth:`jaxho.config.WarmConfig.source`: ``[warm] model``, or ``scene_model`` among
+    obstacles, where none beats the default formulation's cold start). ``planner``:
     a :class:`~jaxho.HandoverPlanner` of ``cfg`` to reuse (default :func:`replan_planner`; a given one
     solves with its own options). ``compare_cold``: also solve every replan cold
     on the same states (``Replan.cold_solve_time``); an int ``k``: every ``k``-th replan. ``max_time`` (default ``2 N dt_max``) ends a
@@ -637,6 +639,8 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="default", planner=N
     if overrides:
         cfg = cfg.replace(closed_loop=overrides)
     lat = Latency.of(latency, cfg)
+    if isinstance(surrogate, str) and surrogate == "auto":
+        surrogate = cfg.warm.source(obstacles is not None and len(obstacles) > 0)
     m = _Mission(task, obstacles, seed, surrogate, planner, compare_cold, cfg, max_time, lat)
     cycle = max(cfg.closed_loop.replan_period, lat.seconds)
     while True:

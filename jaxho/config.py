@@ -240,9 +240,13 @@ class WarmConfig:
     ``presets`` maps a name to IPOPT options laid over ``[ipopt]`` (stored as sorted pairs so the
     config stays hashable); ``"cold"`` is the empty preset, the paper's comparison with the cold
     start's options. ``preset`` applies to primal guesses, ``dual_preset`` to guesses that carry
-    multipliers.
+    multipliers. ``model`` and ``scene_model`` name the surrogates shipped for this formulation (what the
+    command line and :func:`jaxho.simulate` start from unless told; ``""``: none, the cold start) and
+    :meth:`source` picks one.
     """
 
+    model: str  # the shipped surrogate of this formulation (a name or a path; "": none): the default start source
+    scene_model: str  # ... among obstacles ("": none beats the cold start there)
     fallback_cold: bool
     preset: str
     dual_preset: str
@@ -259,6 +263,11 @@ class WarmConfig:
             _need(getattr(self, which) in names, "warm",
                   f"{which} = {getattr(self, which)!r} is not a preset; known: {sorted(names)}")
         _need(names.get("cold", ()) == (), "warm", "the 'cold' preset must stay empty (the cold start's options)")
+
+    def source(self, scenes: bool) -> str | None:
+        """The shipped surrogate to start from, obstacle-free or among obstacles (``scenes``); ``None``: the cold start."""
+        name = self.scene_model if scenes else self.model
+        return name or None
 
     def options(self, name: str) -> dict[str, Any]:
         table = dict(self.presets)

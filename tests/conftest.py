@@ -74,3 +74,18 @@ def scene_store(tmp_path_factory, cfg):
 def tiny_cfg(cfg):
     """A small surrogate for fast tests (the real sizes live in configs/default.toml)."""
     return cfg.replace(surrogate={"hidden": 16, "encoder_hidden": 16}, training={"epochs": 2, "batch_size": 8})
+
+
+@pytest.fixture(scope="session")
+def per_node_cfg():
+    """The paper's per-node formulation (configs/per-node.toml): its own rows, cold start and shipped models."""
+    from jaxho.config import load_config
+
+    return load_config("per-node")
+
+
+@pytest.fixture(scope="session")
+def per_node_planner(per_node_cfg):
+    from jaxho.planner import HandoverPlanner
+
+    return HandoverPlanner(per_node_cfg)
