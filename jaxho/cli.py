@@ -219,9 +219,11 @@ def _one_thread() -> None:
 
 
 def _prediction_view(pred, i: int = 0):
+    """Task ``i`` of a :class:`~jaxho.surrogate.Prediction` as one plan for :func:`~jaxho.plots.plot_mission`: its
+    trajectories, steps and handover index (no iterations: the figure draws it as a prediction)."""
     from types import SimpleNamespace
 
-    return SimpleNamespace(x_uav=pred.x_uav[i], x_ugv=pred.x_ugv[i], handover_index=int(pred.handover_index[i]))
+    return SimpleNamespace(x_uav=pred.x_uav[i], x_ugv=pred.x_ugv[i], dt=pred.dt[i], handover_index=int(pred.handover_index[i]))
 
 
 def _load_surrogate(path):
@@ -428,7 +430,9 @@ def cmd_demo(args) -> int:
     pred = sur.predict(task[None])
     _say("drawing ...")
     plot_mission([_prediction_view(pred), warm, cold], args.out, labels=["prediction", "warm", "cold"],
-                 title=f"demo: seed {seed}, mission {args.index}", height=cfg.nlp.handover_height)
+                 title=f"demo: seed {seed}, mission {args.index}; the warm start: iterations {cold.iterations} -> "
+                       f"{warm.iterations}, {cold.total_time / warm.total_time:.2f}x faster",
+                 height=cfg.nlp.handover_height)
     print(f"figure: {args.out}")
     return 0 if warm.success else 1
 
@@ -576,7 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=_natural, default=None, help="task stream (default: config benchmark.demo_seed)")
     m.add_argument("--index", type=_natural, default=0, help="mission index in the stream")
     m.add_argument("--model", default=None, help="surrogate model directory (default: the shipped one)")
-    m.add_argument("--out", default="demo.png", help="the 3-D figure")
+    m.add_argument("--out", default="demo.png", help="the figure: the plans in 3-D, from above and against time")
     m.add_argument("--config", help=CONFIG_HELP)
     m.set_defaults(func=cmd_demo)
     return ap

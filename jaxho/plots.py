@@ -1,5 +1,5 @@
-"""Every figure jaxho draws: a mission in 3-D, the benchmark's iterations and warm-start sources, the
-training curves, an expert store's summary.
+"""Every figure jaxho draws: a mission's plans (in 3-D, from above and against time), the benchmark's
+iterations and warm-start sources, the training curves, an expert store's summary.
 
 Figures are :class:`matplotlib.figure.Figure` objects, drawn without ``pyplot``: importing this
 module never chooses or switches matplotlib's backend for the user's process, and nothing is left
@@ -48,97 +48,201 @@ def _finish(fig: Figure, path: str | Path | None, dpi: int) -> Figure:
     return fig
 
 
+#: the handover marker of the first plan, the second, ...: hollow, each a new shape and smaller than the one before,
+#: so that plans meeting at (nearly) the same place all stay visible, the first one outermost
+HANDOVER_MARKERS = ("o", "s", "D", "^", "v", "p", "h", "<", ">")
+HANDOVER_SIZE, HANDOVER_SHRINK, HANDOVER_SMALLEST = 17.0, 4.0, 5.0  # marker sizes in points
+
+
+def _handover_marker(i: int) -> dict[str, Any]:
+    """Plan ``i``'s handover marker as ``Axes.plot`` keywords (see :data:`HANDOVER_MARKERS`)."""
+    return {"marker": HANDOVER_MARKERS[i % len(HANDOVER_MARKERS)], "mfc": "none", "mew": 2.0,
+            "ms": max(HANDOVER_SIZE - HANDOVER_SHRINK * i, HANDOVER_SMALLEST)}
+
+
+class _Plan:
+    """One item of :func:`plot_mission` as the figure needs it: positions, its times (``None`` without ``dt``),
+    its style and the line that says what it is (iterations and solve time, handover, mission time)."""
+
+    def __init__(self, s, label: str, i: int, color):
+        self.label, self.i, self.color = label, i, color
+        self.uav = np.asarray(s.x_uav, dtype=float)[:, COLUMNS["uav"]["position"]]  # (N+1, 3)
+        self.ugv = np.asarray(s.x_ugv, dtype=float)[:, COLUMNS["ugv"]["position"]]  # (N+1, 2)
+        self.k = int(s.handover_index)
+        dt = getattr(s, "dt", None)
+        dt = None if dt is None else np.asarray(dt, dtype=float).reshape(-1)
+        self.t = None if dt is None or len(dt) != len(self.uav) - 1 else np.concatenate([[0.0], np.cumsum(dt)])
+        self.iterations = getattr(s, "iterations", None)
+        # a prediction (or any guess) has no iterations: dashed, as is anything labelled a prediction
+        self.ls = "--" if self.iterations is None else STYLES.get(label, "-")
+        self.text = self._describe(s)
+
+    def _describe(self, s) -> str:
+        parts = []
+        if self.iterations is not None:
+            seconds = getattr(s, "total_time", getattr(s, "solve_time", None))
+            parts.append(f"{int(self.iterations)} it" + ("" if seconds is None else f", {float(seconds):.2f} s"))
+        if self.t is not None:
+            parts += [f"handover t={self.t[self.k]:.2f} s (k={self.k})", f"mission {self.t[-1]:.2f} s"]
+        else:
+            parts.append(f"handover k={self.k}")
+        status = getattr(s, "status", None)
+        if status is not None and status != "Solve_Succeeded":
+            parts.append(str(status))
+        return f"{self.label}: " + ", ".join(parts)
+
+
 def plot_mission(solutions: Sequence | object, path: str | Path | None = None, labels: Sequence[str] | None = None,
                  title: str | None = None, height: float = 0.5, obstacles=None) -> Figure:
-    """Draw one or more solutions of the same task in 3-D; returns the figure, saves it if ``path``.
+    """Draw one or more plans of the same task so that what differs between them shows; returns the figure,
+    saves it if ``path``.
 
-    Each item needs ``x_uav (N+1, 12)``, ``x_ugv (N+1, 4)`` and ``handover_index``. ``obstacles``
-    (``(m, 5)`` rows ``[x, y, radius, vx, vy]``; default the first solution's ``obstacles``): drawn as
-    cylinders where they are at the first solution's handover time, beside a view from above that also
-    shows each moving obstacle's path over the mission (a line from its start to its end, a circle at the handover).
+    Each item needs ``x_uav (N+1, 12)``, ``x_ugv (N+1, 4)`` and ``handover_index``; it may have ``dt (N,)``,
+    ``obstacles``, ``iterations``, ``total_time`` (or ``solve_time``) and ``status``. Four panels: the plans in
+    3-D; seen from above (x-y); and against time, the UAV's altitude and its distance to the handover point
+    (``height`` above the UGV), with each plan's handover and mission end marked (against the node index
+    ``k`` unless every plan has its ``dt``). Each plan keeps one colour and one hollow handover marker (a new
+    shape, smaller than the one before: :data:`HANDOVER_MARKERS`) in every panel, so no handover hides
+    another; an item without ``iterations`` (a prediction) is drawn dashed. The legend below the panels
+    says per plan its iterations and solve time, handover time and index and mission time.
+
+    ``obstacles`` (``(m, 5)`` rows ``[x, y, radius, vx, vy]``; default the first plan's ``obstacles``): drawn
+    where they are at the first plan's handover time, as cylinders in 3-D and discs from above, where each
+    moving obstacle's path over the mission is drawn too (a line from its start to its end, dotted: where it
+    starts).
     """
     sols = list(solutions) if isinstance(solutions, (list, tuple)) else [solutions]
     labels = list(labels) if labels else [getattr(s, "init_source", f"plan {i}") for i, s in enumerate(sols)]
     if obstacles is None:
         obstacles = getattr(sols[0], "obstacles", None)
     obstacles = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=float).reshape(-1, 5)
-    fig = InlineFigure(figsize=(13, 6) if obstacles is not None else (7, 6))
-    ax = fig.add_subplot(1, 2 if obstacles is not None else 1, 1, projection="3d")
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    plans = [_Plan(s, label, i, colors[i % len(colors)]) for i, (s, label) in enumerate(zip(sols, labels))]
 
-    def positions(s):  # (N+1, 3) UAV and (N+1, 2) UGV positions
-        return np.asarray(s.x_uav)[:, COLUMNS["uav"]["position"]], np.asarray(s.x_ugv)[:, COLUMNS["ugv"]["position"]]
-
-    for i, (s, label) in enumerate(zip(sols, labels)):
-        c = colors[i % len(colors)]
-        ls = STYLES.get(label, "-")
-        pa, pg = positions(s)
-        ax.plot(pa[:, 0], pa[:, 1], pa[:, 2], ls, color=c, marker=".", ms=3, label=f"UAV ({label})")
-        ax.plot(pg[:, 0], pg[:, 1], np.zeros(len(pg)), ls, color=c, alpha=0.6, lw=2, label=f"UGV ({label})")
-        g = int(s.handover_index)
-        ax.scatter([pa[g, 0]], [pa[g, 1]], [pa[g, 2]], color=c, marker="*", s=160, edgecolor="k",
-                   label=f"handover k={g} ({label})")
-        ax.plot([pg[g, 0]] * 2, [pg[g, 1]] * 2, [0, height], ":", color=c)
-    pa, pg = positions(sols[0])
-    ax.scatter(*pa[0], color="k", marker="o", label="UAV start")
-    ax.scatter(*pa[-1], color="k", marker="X", label="UAV goal")
-    ax.scatter(pg[0, 0], pg[0, 1], 0, color="gray", marker="o", label="UGV start")
-    ax.scatter(pg[-1, 0], pg[-1, 1], 0, color="gray", marker="X", label="UGV goal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=7, loc="upper left")
+    fig = InlineFigure(figsize=(17, 7.2), layout="constrained")
+    fig.get_layout_engine().set(wspace=0.06)  # the layout leaves out the 3-D axes' z label: room for it
+    grid = fig.add_gridspec(2, 3, width_ratios=(1.2, 1.0, 1.0))
+    ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+    top = fig.add_subplot(grid[:, 1])
+    alt = fig.add_subplot(grid[0, 2])
+    dist = fig.add_subplot(grid[1, 2], sharex=alt)
+    _mission_3d(ax3, plans, height)
+    _mission_from_above(top, plans)
+    _mission_in_time(alt, dist, plans, height)
     if obstacles is not None:
-        _obstacles(fig, ax, sols, labels, obstacles, positions, colors)
-    fig.tight_layout()
+        _obstacles(ax3, top, plans, obstacles)
+    if title:
+        fig.suptitle(title)
+    _mission_legends(fig, plans, obstacles is not None)
     return _finish(fig, path, 120)
 
 
-def _obstacles(fig: Figure, ax, sols, labels, obstacles: np.ndarray, positions, colors) -> None:
-    """The obstacles of :func:`plot_mission`: cylinders at the handover time in the 3-D axes ``ax``, and a
-    view from above with every plan, the obstacles at the handover and the moving ones' paths."""
-    s0 = sols[0]
-    dt = np.asarray(s0.dt, dtype=float)
-    g = int(s0.handover_index)
-    t_h, t_end = float(dt[:g].sum()), float(dt.sum())
-    top = max(float(np.max(positions(s)[0][:, 2])) for s in sols) + 0.3
+def _mission_3d(ax, plans: list[_Plan], height: float) -> None:
+    """The 3-D panel of :func:`plot_mission`: every plan, its handover marker at the UAV, a dotted line up to
+    the handover point ``height`` above the UGV; the starts and goals of the first plan."""
+    for p in plans:
+        ax.plot(*p.uav.T, p.ls, color=p.color, marker=".", ms=3, lw=1.2)
+        ax.plot(p.ugv[:, 0], p.ugv[:, 1], np.zeros(len(p.ugv)), p.ls, color=p.color, alpha=0.55, lw=2.5)
+        ax.plot(*p.uav[p.k, :, None], ls="none", color=p.color, zorder=5 + p.i, **_handover_marker(p.i))
+        ax.plot([p.ugv[p.k, 0]] * 2, [p.ugv[p.k, 1]] * 2, [0, height], ":", color=p.color)
+    p = plans[0]
+    ax.plot(*p.uav[0, :, None], "ko", ms=6)
+    ax.plot(*p.uav[-1, :, None], "kX", ms=8)
+    ax.plot([p.ugv[0, 0]], [p.ugv[0, 1]], [0], "o", color="gray", ms=6)
+    ax.plot([p.ugv[-1, 0]], [p.ugv[-1, 1]], [0], "X", color="gray", ms=8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title("3-D")
+
+
+def _mission_from_above(ax, plans: list[_Plan]) -> None:
+    """The x-y panel of :func:`plot_mission`: every plan's paths and its handover marker (at the UAV's x-y)."""
+    for p in plans:
+        ax.plot(*p.uav[:, :2].T, p.ls, color=p.color, marker=".", ms=3, lw=1.2)
+        ax.plot(*p.ugv.T, p.ls, color=p.color, alpha=0.55, lw=2.5)
+    for p in plans:  # above every path, the first (largest) drawn first
+        ax.plot([p.uav[p.k, 0]], [p.uav[p.k, 1]], ls="none", color=p.color, zorder=5 + p.i, gid=f"handover {p.i}",
+                **_handover_marker(p.i))
+    p = plans[0]
+    ax.plot(*p.uav[0, :2], "ko", ms=6)
+    ax.plot(*p.uav[-1, :2], "kX", ms=8)
+    ax.plot(*p.ugv[0], "o", color="gray", ms=6)
+    ax.plot(*p.ugv[-1], "X", color="gray", ms=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("from above")
+
+
+def _mission_in_time(alt, dist, plans: list[_Plan], height: float) -> None:
+    """The panels of :func:`plot_mission` against time (the node index ``k`` unless every plan has its
+    times): the UAV's altitude and its distance to the handover point, each plan's handover marked (its
+    marker, a dotted vertical line) and its mission end (a bar)."""
+    timed = all(p.t is not None for p in plans)
+    for p in plans:
+        t = p.t if timed else np.arange(len(p.uav), dtype=float)
+        gap = np.linalg.norm(p.uav - np.column_stack([p.ugv, np.full(len(p.ugv), height)]), axis=1)
+        for ax, y in ((alt, p.uav[:, 2]), (dist, gap)):
+            ax.plot(t, y, p.ls, color=p.color, lw=1.2)
+            ax.axvline(t[p.k], color=p.color, ls=":", lw=1)
+            ax.plot([t[p.k]], [y[p.k]], ls="none", color=p.color, zorder=5 + p.i, **_handover_marker(p.i))
+            ax.plot([t[-1]], [y[-1]], "|", color=p.color, ms=14, mew=2)
+    alt.set_ylabel("UAV altitude z [m]")
+    alt.set_title("against time" if timed else "against the node index (not every plan has its times)")
+    alt.tick_params(labelbottom=False)
+    dist.set_ylabel(f"UAV to handover point [m]\n({height:g} m above the UGV)")
+    dist.set_xlabel("time [s]" if timed else "node k")
+    dist.set_ylim(bottom=0)
+
+
+def _mission_legends(fig: Figure, plans: list[_Plan], obstacles: bool) -> None:
+    """The legends of :func:`plot_mission`, below the panels (never over the data): one line per plan (its
+    colour, style and handover marker; what it is), and a key to the symbols."""
+    from matplotlib.lines import Line2D
+
+    handles = [(Line2D([], [], ls=p.ls, color=p.color, lw=1.5), Line2D([], [], ls="none", color=p.color,
+                                                                       **_handover_marker(p.i)))
+               for p in plans]
+    timed = any(p.iterations is not None for p in plans)
+    fig.legend(handles, [p.text for p in plans], loc="outside lower left", fontsize=10, handlelength=3,
+               title="plans (iterations, guess + solve time)" if timed else "plans", title_fontsize=9)
+    gray = "0.35"
+    key = [(Line2D([], [], color=gray, marker=".", ms=3, lw=1.2), "UAV"),
+           (Line2D([], [], color=gray, alpha=0.55, lw=2.5), "UGV"),
+           (Line2D([], [], ls="none", color=gray, marker="o", mfc="none", mew=2, ms=10), "handover (hollow)"),
+           (Line2D([], [], ls="none", color=gray, marker="|", ms=12, mew=2), "mission end"),
+           (Line2D([], [], ls="none", color="k", marker="o"), "UAV start"),
+           (Line2D([], [], ls="none", color="k", marker="X"), "UAV goal"),
+           (Line2D([], [], ls="none", color="gray", marker="o"), "UGV start"),
+           (Line2D([], [], ls="none", color="gray", marker="X"), "UGV goal")]
+    if obstacles:
+        key.append((matplotlib.patches.Patch(color="tab:red", alpha=0.35), "obstacle at the handover"))
+    fig.legend(*zip(*key), loc="outside lower right", fontsize=9, ncol=3)
+
+
+def _obstacles(ax3, top, plans: list[_Plan], obstacles: np.ndarray) -> None:
+    """The obstacles of :func:`plot_mission` where they are at the first plan's handover time (``t = 0``
+    without its times): cylinders in the 3-D axes ``ax3``, discs in the view from above ``top`` with the
+    moving ones' paths over the mission."""
+    p0 = plans[0]
+    t_h, t_end = (float(p0.t[p0.k]), float(p0.t[-1])) if p0.t is not None else (0.0, 0.0)
+    tall = max(float(np.max(p.uav[:, 2])) for p in plans) + 0.3
     theta = np.linspace(0, 2 * np.pi, 40)
     for x, y, r, vx, vy in obstacles:
         cx, cy = x + vx * t_h, y + vy * t_h
-        zz, tt = np.meshgrid([0.0, top], theta)
-        ax.plot_surface(cx + r * np.cos(tt), cy + r * np.sin(tt), zz, color="tab:red", alpha=0.25, linewidth=0)
-    top_ax = fig.add_subplot(1, 2, 2)
-    for i, (s, label) in enumerate(zip(sols, labels)):
-        c = colors[i % len(colors)]
-        ls = STYLES.get(label, "-")
-        pa, pg = positions(s)
-        top_ax.plot(pa[:, 0], pa[:, 1], ls, color=c, marker=".", ms=3, label=f"UAV ({label})")
-        top_ax.plot(pg[:, 0], pg[:, 1], ls, color=c, alpha=0.6, lw=3, label=f"UGV ({label})")
-        k = int(s.handover_index)
-        top_ax.plot(pa[k, 0], pa[k, 1], "*", color=c, ms=14, mec="k")
-    for j, (x, y, r, vx, vy) in enumerate(obstacles):
-        moving = vx != 0 or vy != 0
-        cx, cy = x + vx * t_h, y + vy * t_h
-        top_ax.add_patch(matplotlib.patches.Circle((cx, cy), r, color="tab:red", alpha=0.35,
-                                                   label="obstacle at the handover" if j == 0 else None))
-        if moving:
-            top_ax.plot([x, x + vx * t_end], [y, y + vy * t_end], "-", color="tab:red", lw=1, alpha=0.7)
-            top_ax.annotate("", xy=(x + vx * t_end, y + vy * t_end), xytext=(x + vx * (0.9 * t_end), y + vy * (0.9 * t_end)),
-                            arrowprops={"arrowstyle": "->", "color": "tab:red"})
-            top_ax.add_patch(matplotlib.patches.Circle((x, y), r, fill=False, ls=":", color="tab:red"))
-    pa, pg = positions(s0)
-    top_ax.plot(*pa[0, :2], "ko")
-    top_ax.plot(*pa[-1, :2], "kX")
-    top_ax.plot(*pg[0], "o", color="gray")
-    top_ax.plot(*pg[-1], "X", color="gray")
-    top_ax.set_aspect("equal", adjustable="datalim")
-    top_ax.set_xlabel("x [m]")
-    top_ax.set_ylabel("y [m]")
-    top_ax.set_title(f"from above: obstacles at the handover (t = {t_h:.2f} s); moving ones' paths to t = {t_end:.1f} s "
-                     "(dotted: at t = 0)", fontsize=8)
-    top_ax.legend(fontsize=7, loc="best")
+        zz, tt = np.meshgrid([0.0, tall], theta)
+        ax3.plot_surface(cx + r * np.cos(tt), cy + r * np.sin(tt), zz, color="tab:red", alpha=0.25, linewidth=0)
+    for x, y, r, vx, vy in obstacles:
+        top.add_patch(matplotlib.patches.Circle((x + vx * t_h, y + vy * t_h), r, color="tab:red", alpha=0.35, lw=0))
+        if (vx != 0 or vy != 0) and t_end > 0:
+            top.plot([x, x + vx * t_end], [y, y + vy * t_end], "-", color="tab:red", lw=1, alpha=0.7)
+            top.annotate("", xy=(x + vx * t_end, y + vy * t_end), xytext=(x + vx * (0.9 * t_end), y + vy * (0.9 * t_end)),
+                         arrowprops={"arrowstyle": "->", "color": "tab:red"})
+            top.add_patch(matplotlib.patches.Circle((x, y), r, fill=False, ls=":", color="tab:red"))
+    when = (f"at {p0.label}'s handover (t = {t_h:.2f} s); moving ones' paths to t = {t_end:.1f} s (dotted: at t = 0)"
+            if p0.t is not None else "at t = 0 (the first plan has no times)")
+    top.set_title(f"from above: obstacles {when}", fontsize=9)
 
 
 def raincloud(res: dict[str, Any], path: str | Path | None = None) -> Figure:

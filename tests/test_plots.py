@@ -77,14 +77,107 @@ def test_a_scene_figure_draws_every_obstacle_from_above_at_the_handover(tmp_path
     obs = np.array([[1.0, 1.0, 0.3, 0.0, 0.0], [2.0, 0.0, 0.2, 0.1, 0.2]])
     plan = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], dt=w["dt"], handover_index=10, obstacles=obs)
     fig = jaxho.plot_mission(plan, tmp_path / "scene.png", labels=["cold"])
-    assert len(fig.axes) == 2 and (tmp_path / "scene.png").stat().st_size > 10_000
+    assert len(fig.axes) == 4 and (tmp_path / "scene.png").stat().st_size > 10_000  # the view from above is axes 1
     circles = [p for p in fig.axes[1].patches if isinstance(p, matplotlib.patches.Circle)]
     t_h = w["dt"][:10].sum()
     filled = sorted((c.center, c.radius) for c in circles if c.get_fill())
     expected = sorted(((o[0] + o[3] * t_h, o[1] + o[4] * t_h), o[2]) for o in obs)
     np.testing.assert_allclose([c for c, _ in filled], [c for c, _ in expected])
     assert len(circles) == 3  # and the moving one where it starts
-    assert len(jaxho.plot_mission(SimpleNamespace(**{**vars(plan), "obstacles": None})).axes) == 1
+    free = jaxho.plot_mission(SimpleNamespace(**{**vars(plan), "obstacles": None}))
+    assert len(free.axes) == 4 and not free.axes[1].patches
+
+
+
+def _three_plans(cfg):
+    """A prediction (no iterations) and two solves of one task, the second handing over where the first does."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import jaxho
+
+    task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
+    layout = jaxho.Layout(cfg.nlp.horizon)
+    w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+    dt = np.linspace(0.05, 0.11, cfg.nlp.horizon)  # steps that differ, so index and time differ
+    shifted = w["x_uav"] + np.array([0.02, -0.01, 0.0] + [0.0] * 9)
+    return [SimpleNamespace(x_uav=shifted, x_ugv=w["x_ugv"], dt=dt * 1.1, handover_index=12),
+            SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], dt=dt, handover_index=20, iterations=36,
+                            total_time=0.123, status="Solve_Succeeded"),
+            SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], dt=dt, handover_index=20, iterations=224,
+                            total_time=1.66, status="Solved_To_Acceptable_Level")]
+
+
+def _handover_markers(ax):
+    """The hollow markers in ``ax``: ``[(x, y, marker, size)]``."""
+    return [(*ln.get_xydata()[0], ln.get_marker(), ln.get_markersize()) for ln in ax.lines
+            if ln.get_linestyle() == "None" and str(ln.get_markerfacecolor()) == "none"]
+
+
+def test_a_mission_figure_shows_every_plan_from_above_and_against_time_none_hidden(tmp_path, cfg):
+    """plot_mission: a 3-D view, a view from above and two panels against time; every plan's handover marked in
+    each (a marker of its own shape, each smaller than the one before, so two plans meeting at the same place both
+    show); the legend says per plan its iterations, solve time, handover time and index, mission time; the
+    prediction dashed; no legend over any panel."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    import jaxho
+
+    plans = _three_plans(cfg)
+    fig = jaxho.plot_mission(plans, tmp_path / "demo.png", labels=["prediction", "warm", "cold"], title="demo")
+    assert (tmp_path / "demo.png").stat().st_size > 30_000
+    assert [ax.name for ax in fig.axes] == ["3d", "rectilinear", "rectilinear", "rectilinear"]
+    top, alt, dist = fig.axes[1:]
+    found = _handover_markers(top)
+    assert len(found) == len(plans)
+    for p, (x, y, _, _) in zip(plans, found):
+        np.testing.assert_allclose((x, y), p.x_uav[p.handover_index, :2])
+    assert len({m for _, _, m, _ in found}) == len(plans)  # a shape each
+    sizes = [s for _, _, _, s in found]
+    assert all(a > b for a, b in zip(sizes, sizes[1:]))  # the later ones inside the earlier: none hidden
+    times = [np.concatenate([[0.0], np.cumsum(p.dt)]) for p in plans]
+    for ax, y_of in ((alt, lambda p: p.x_uav[:, 2]), (dist, None)):
+        found = _handover_markers(ax)
+        np.testing.assert_allclose([x for x, _, _, _ in found], [t[p.handover_index] for t, p in zip(times, plans)])
+        if y_of is not None:
+            np.testing.assert_allclose([y for _, y, _, _ in found], [y_of(p)[p.handover_index] for p in plans])
+        ends = sorted(ln.get_xdata()[0] for ln in ax.lines if ln.get_marker() == "|")
+        np.testing.assert_allclose(ends, sorted(t[-1] for t in times))  # each mission's end
+    assert dist.get_xlabel() == "time [s]"
+    assert [ln.get_linestyle() for ln in top.lines[:2]] == ["--", "--"]  # the prediction's UAV and UGV paths
+    assert {ln.get_linestyle() for ln in top.lines[2:6]} == {"-"}
+    texts = [t.get_text() for t in fig.legends[0].get_texts()]
+    for p, text in zip(plans, texts):
+        t = np.concatenate([[0.0], np.cumsum(p.dt)])
+        assert f"handover t={t[p.handover_index]:.2f} s (k={p.handover_index})" in text, text
+        assert f"mission {t[-1]:.2f} s" in text, text
+    assert texts[0].startswith("prediction: handover") and " it" not in texts[0]
+    assert texts[1].startswith("warm: 36 it, 0.12 s, handover") and "Solve_Succeeded" not in texts[1]
+    assert texts[2].startswith("cold: 224 it, 1.66 s") and texts[2].endswith("Solved_To_Acceptable_Level")
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    r = canvas.get_renderer()
+    for legend in fig.legends:
+        box = legend.get_window_extent(r)
+        assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= fig.bbox.x1 and box.y1 <= fig.bbox.y1
+        assert not any(box.overlaps(ax.get_window_extent(r)) for ax in fig.axes[1:])
+        assert not box.overlaps(fig.axes[0].get_tightbbox(r))
+
+
+def test_a_mission_figure_without_every_plans_steps_is_drawn_against_the_node_index(cfg):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import jaxho
+
+    p, q, _ = _three_plans(cfg)
+    fig = jaxho.plot_mission([SimpleNamespace(x_uav=p.x_uav, x_ugv=p.x_ugv, handover_index=12), q])
+    assert fig.axes[3].get_xlabel() == "node k"
+    np.testing.assert_allclose([x for x, _, _, _ in _handover_markers(fig.axes[3])], [12, 20])
+    assert [t.get_text() for t in fig.legends[0].get_texts()][0] == "plan 0: handover k=12"
 
 
 SHOW_IN_IPYTHON = """
