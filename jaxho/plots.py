@@ -245,6 +245,40 @@ def _obstacles(ax3, top, plans: list[_Plan], obstacles: np.ndarray) -> None:
     top.set_title(f"from above: obstacles {when}", fontsize=9)
 
 
+#: a benchmark figure's tick label (a warm-start source's name) longer than this is wrapped onto more lines
+TICK_WRAP = 24
+
+
+def _log_ticks(axis, values) -> None:
+    """Plain-number ticks (``20``, ``50``, ``100``) on the log-scaled ``axis`` of data ``values``, as many as fit:
+    1-9 per decade over a short span, 1-2-5 up to two decades, the decades only beyond; minor ticks unlabelled.
+    (matplotlib's own labels its minor ticks ``3×10^1``, which run into each other on a span of one or two decades.)"""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    v = np.asarray([x for x in values if x > 0], dtype=float)
+    span = float(np.log10(v.max() / v.min())) if len(v) else 0.0
+    subs = np.arange(1.0, 10.0) if span < 0.7 else (1.0, 2.0, 5.0) if span <= 2 else (1.0,)
+    axis.set_major_locator(LogLocator(base=10, subs=subs))
+    axis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def _room_for_bar_labels(fig: Figure, ax, texts) -> None:
+    """Widen ``ax``'s x-limit until each of ``texts`` (each starting where its bar ends, left-aligned) ends inside
+    the axes at the figure's present layout; the texts are clipped to the axes, so the layout never makes room
+    for them outside it."""
+    from matplotlib.backends.backend_agg import RendererAgg
+
+    renderer = RendererAgg(fig.bbox.width, fig.bbox.height, fig.dpi)
+    width = ax.get_window_extent(renderer).width
+    x0, x1 = ax.get_xlim()
+    need = x1
+    for t in texts:
+        w = min(t.get_window_extent(renderer).width * 1.04, 0.8 * width)  # a little air after the text
+        need = max(need, x0 + (t.get_position()[0] - x0) * width / (width - w))
+    ax.set_xlim(x0, need)
+
+
 def raincloud(res: dict[str, Any], path: str | Path | None = None) -> Figure:
     """Iterations cold vs warm of a :func:`~jaxho.benchmark.run_benchmark` result: violins, points,
     matched pairs joined, means with 95 % CIs (Fig. 3)."""
@@ -272,37 +306,44 @@ def raincloud(res: dict[str, Any], path: str | Path | None = None) -> Figure:
     ax.set_xticks([0, 1], [f"cold ({len(data[0])} solved)", f"warm ({len(data[1])} solved)"])
     ax.set_ylabel("IPOPT iterations")
     ax.set_yscale("log")
+    _log_ticks(ax.yaxis, data[0] + data[1])
     ax.set_title("Iterations to convergence, matched runs joined")
     fig.tight_layout()
     return _finish(fig, path, 120)
 
 
 def sources_figure(res: dict[str, Any], path: str | Path | None = None) -> Figure:
-    """Warm-start sources of a :func:`~jaxho.benchmark.run_benchmark` result side by side: iterations per
-    task (box plots) and speedup over cold."""
+    """Warm-start sources of a :func:`~jaxho.benchmark.run_benchmark` result side by side, one row each: iterations
+    per task (box plots) and speedup over cold (bars, each with its speedup and success rate). The rows are shared,
+    so the sources' names (wrapped past :data:`TICK_WRAP` characters) are written once, on the left."""
+    import textwrap
+
     labels = ["cold", *res["sources"]]
+    names = [textwrap.fill(k, TICK_WRAP) for k in labels]
+    lines = sum(n.count("\n") + 1 for n in names)
     its = [[r.iterations for r in res["variants"][k] if r.success] for k in labels]
-    fig = InlineFigure(figsize=(12, 4.8))
-    ax = fig.subplots(1, 2)
+    fig = InlineFigure(figsize=(12, max(4.8, 1.6 + 0.3 * lines + 0.25 * len(labels))))
+    ax = fig.subplots(1, 2, sharey=True)
     horizontal = ({"orientation": "horizontal"} if "orientation" in inspect.signature(ax[0].boxplot).parameters
                   else {"vert": False})  # matplotlib >= 3.10 renamed the argument
     ax[0].boxplot(its, positions=range(len(labels)), showfliers=True, **horizontal)
-    ax[0].set_yticks(range(len(labels)), labels)
+    ax[0].set_yticks(range(len(labels)), names)
     ax[0].set_xscale("log")
+    _log_ticks(ax[0].xaxis, [i for row in its for i in row])
     ax[0].set_xlabel("IPOPT iterations (solved runs)")
     ax[0].invert_yaxis()
     sp = [1.0] + [res["sources"][k]["speedup_ratio_of_means"] for k in labels[1:]]
     ok = [100 * res["table"]["cold"]["success_rate"]] + [100 * res["sources"][k]["warm"]["success_rate"] for k in labels[1:]]
     bars = ax[1].barh(range(len(labels)), sp, color=["gray"] + ["tab:orange"] * (len(labels) - 1))
-    for b, v, o in zip(bars, sp, ok):
-        ax[1].text(b.get_width(), b.get_y() + b.get_height() / 2, f" {v:.2f}x ({o:.0f} % solved)", va="center")
-    ax[1].set_yticks(range(len(labels)), labels)
-    ax[1].invert_yaxis()
-    ax[1].set_xlabel("speedup over cold (ratio of mean times, inference included)")
-    ax[1].set_xlim(0, max(sp) * 1.35)
+    texts = [ax[1].text(b.get_width(), b.get_y() + b.get_height() / 2, f" {v:.2f}x ({o:.0f} % solved)", va="center",
+                        clip_on=True) for b, v, o in zip(bars, sp, ok)]
+    ax[1].tick_params(labelleft=False)
+    ax[1].set_xlabel("speedup over cold\n(ratio of mean times, inference included)")
+    ax[1].set_xlim(0, max(sp) * 1.05)
     kind = "out-of-distribution" if res.get("ood") else "in-distribution"
     fig.suptitle(f"Warm-start sources, {res['n']} {kind} tasks (seed {res['seed']})")
     fig.tight_layout()
+    _room_for_bar_labels(fig, ax[1], texts)
     return _finish(fig, path, 120)
 
 

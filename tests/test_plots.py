@@ -233,3 +233,84 @@ def test_the_latency_timeline_draws_every_replan_where_and_as_it_happened(tmp_pa
     np.testing.assert_allclose(crosses, [(0.2 + 0.2, 2.0)])
     assert any(ln.get_marker() == "|" for ln in ax.lines)
     assert "1 missed" in ax.get_title()
+
+
+def _sources_result():
+    """A benchmark result with long source names and iterations over a span (30 to 700) where matplotlib's own log
+    ticks labelled ``3×10^1``, ``4×10^1``, ... ran into each other."""
+    from jaxho import benchmark as bm
+
+    names = ["lstm", "surrogate+nearest multipliers (dual3)", "nearest mission (train store, k=1)",
+             "oracle: the cold solution itself, cold options (paper)", "oracle + duals"]
+    its = [30, 45, 60, 90, 140, 210, 330, 500, 700]
+
+    def runs(j, source):
+        return [bm.Run(i, True, "Solve_Succeeded", max(it - 3 * j, 1), 1.0 + i, 0.1, 1.0, 2.0, 3.0, 6.0, 10, source)
+                for i, it in enumerate(its)]
+
+    variants = {k: runs(j, k) for j, k in enumerate(["cold", *names])}
+    table = bm.table(variants["cold"], variants["lstm"])
+    sources = {k: {**bm.table(variants["cold"], variants[k]), "speedup_ratio_of_means": s}
+               for k, s in zip(names, [2.67, 12.5, 1.97, 40.0, 15.13])}
+    return {"cold": variants["cold"], "warm": variants["lstm"], "n": len(its), "seed": 0, "variants": variants,
+            "table": table, "sources": sources}
+
+
+def _drawn_texts(fig):
+    """``fig`` drawn on an Agg canvas: its renderer, and every text it shows (tick labels, axis labels, titles, texts)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    texts = [*fig.texts] + [t for ax in fig.axes for t in (*_shown(ax.xaxis), *_shown(ax.yaxis), ax.xaxis.label,
+                                                            ax.yaxis.label, ax.title, *ax.texts)]
+    return canvas.get_renderer(), [t for t in texts if t.get_visible() and t.get_text().strip()]
+
+
+def _shown(axis):
+    """The tick labels ``axis`` draws: those with a text, at a tick inside its view (matplotlib keeps labels of the
+    locator's ticks beyond the view, not drawn)."""
+    lo, hi = sorted(axis.get_view_interval())
+    at = 0 if axis.axis_name == "x" else 1
+    return [t for t in axis.get_ticklabels(which="both") if t.get_visible() and t.get_text().strip()
+            and lo - 1e-9 * abs(hi - lo) <= t.get_position()[at] <= hi + 1e-9 * abs(hi - lo)]
+
+
+def _overlapping(axis, r):
+    """The pairs of ``axis``'s shown tick labels whose rendered boxes overlap."""
+    shown = _shown(axis)
+    boxes = [t.get_window_extent(r) for t in shown]
+    return [(shown[i].get_text(), shown[j].get_text()) for i in range(len(boxes)) for j in range(i + 1, len(boxes))
+            if boxes[i].overlaps(boxes[j])]
+
+
+def test_the_benchmark_figures_keep_every_label_apart_and_inside():
+    """sources_figure with long source names: no two tick labels overlap (the sources' names on the left, the log
+    axis's numbers), every bar's label lies inside its axes, and no text leaves the figure; raincloud likewise."""
+    from jaxho import plots
+
+    res = _sources_result()
+    fig = plots.sources_figure(res)
+    r, texts = _drawn_texts(fig)
+    boxes, bars = fig.axes
+    for axis in (boxes.yaxis, boxes.xaxis, bars.xaxis):
+        assert not _overlapping(axis, r)
+    assert [t.get_text().replace("\n", " ") for t in _shown(boxes.yaxis)] == ["cold", *res["sources"]]
+    assert not _shown(bars.yaxis)  # the names once, on the left
+    assert len(bars.texts) == len(res["sources"]) + 1
+    inside = bars.get_window_extent(r)
+    for t in bars.texts:
+        box = t.get_window_extent(r)
+        assert inside.x0 <= box.x0 and box.x1 <= inside.x1, t.get_text()
+    for t in texts:
+        box = t.get_window_extent(r)
+        assert 0 <= box.x0 and box.x1 <= fig.bbox.x1 and 0 <= box.y0 and box.y1 <= fig.bbox.y1, t.get_text()
+
+    fig = plots.raincloud(res)
+    r, texts = _drawn_texts(fig)
+    ax = fig.axes[0]
+    assert not _overlapping(ax.yaxis, r) and not _overlapping(ax.xaxis, r)
+    assert [t.get_text() for t in _shown(ax.yaxis)][:3] == ["50", "100", "200"]  # plain numbers
+    for t in texts:
+        box = t.get_window_extent(r)
+        assert 0 <= box.x0 and box.x1 <= fig.bbox.x1 and 0 <= box.y0 and box.y1 <= fig.bbox.y1, t.get_text()
