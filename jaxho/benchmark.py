@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from .paths import out_directory
+
 PAPER = {  # Table 1 of the paper
     "cold": {"iter_mean": 230.01, "iter_min": 61, "iter_max": 1409, "cost_time": 279.94, "cost_kappa": 18.01,
              "cost_state": 283.05, "success_rate": 0.96, "time_mean": 4.3815},
@@ -361,6 +363,7 @@ def _start(S: dict[str, Any]) -> str:
 
 def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine: str = "") -> Path:
     out = Path(out_dir)
+    out_directory(out, "directory for the tables")
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.md").write_text(markdown(res, machine) + "\n")
     data = {k: v for k, v in res.items() if k not in ("tasks", "cold", "warm", "solutions", "variants")}
@@ -529,6 +532,7 @@ def save_scenes(res: dict[str, Any], out_dir: str | Path, name: str = "table1_sc
     """The scenes Table as ``NAME.md`` and ``NAME.json``; with ``res["beside"] = (label, other, own label)`` the
     other formulation's Table on the same scenes beside it (:func:`beside_markdown`)."""
     out = Path(out_dir)
+    out_directory(out, "directory for the tables")
     out.mkdir(parents=True, exist_ok=True)
     md = scene_markdown(res, machine)
     data = _scene_data(res)

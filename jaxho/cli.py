@@ -237,9 +237,11 @@ def cmd_benchmark(args) -> int:
 
     from . import benchmark as bm
     from .config import load_config
+    from .paths import out_directory
     from .plots import plot_mission, raincloud, sources_figure
 
     cfg = load_config(args.config)
+    out_directory(args.out, "directory for the tables and figures (--out)")  # before the first solve
     if args.scenes:
         return _benchmark_scenes(args, cfg)
     if args.workers != 1 or args.free_model is not None or args.beside:

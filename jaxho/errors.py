@@ -25,3 +25,7 @@ class TaskError(JaxhoError, ValueError):
 
 class StoreError(JaxhoError, RuntimeError):
     """A store that is missing, damaged, or made with another config or seed (:mod:`jaxho.data.store`)."""
+
+
+class OutputError(JaxhoError, NotADirectoryError):
+    """A place to write results that cannot be used: a file where a directory is needed (:mod:`jaxho.paths`)."""

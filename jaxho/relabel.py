@@ -36,6 +36,7 @@ from .data.generate import _init_worker as _init_generate_worker
 from .data.lock import WriterLock
 from .data.store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
 from .interrupt import deferred
+from .paths import out_directory
 from .states import position_rmse
 
 #: the ``label`` codes of a relabelled store
@@ -176,6 +177,8 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
         raise ValueError("no expert store given")
     if workers < 1:
         raise ValueError("workers must be >= 1")
+    # a file where the new store(s) go is told before the sources are read and the model is loaded
+    out_directory(out, "store directory" if len(paths) == 1 else "directory for the relabelled stores", StoreError)
     sources = [Store.open(p, cfg) for p in paths]
     check_combinable(sources)
     cfg = cfg or sources[0].cfg

@@ -59,6 +59,39 @@ def test_bad_files_are_one_line_and_exit_2(tmp_path, capsys):
         assert needle in line, (what, line)
 
 
+def test_a_file_where_a_directory_is_needed_is_one_line_and_exit_2(tmp_path, capsys):
+    """``--out`` of the writing commands and ``--data`` (a store) of the reading ones given a plain file, or a
+    store that is not there: each told in one line naming the path, before any solve or training."""
+    f = tmp_path / "x"
+    f.write_text("not a directory")
+    none = str(tmp_path / "nostore")
+    cases = {
+        "generate --out FILE": (["generate", "--n", "1", "--out", str(f)], f"{f} is a file, not a store directory"),
+        "generate --out FILE/sub": (["generate", "--n", "1", "--out", str(f / "sub")], f"{f} is a file, not a directory"),
+        "relabel --out FILE": (["relabel", "--data", none, "--out", str(f)], f"{f} is a file, not a store directory"),
+        "train --out FILE": (["train", "--data", none, "--out", str(f)], f"{f} is a file, not a run directory"),
+        "benchmark --out FILE": (["benchmark", "--n", "1", "--out", str(f)], f"{f} is a file, not a directory"),
+        "benchmark --scenes --out FILE": (["benchmark", "--scenes", "--n", "1", "--out", str(f)], f"{f} is a file"),
+        "relabel --data FILE": (["relabel", "--data", str(f), "--out", str(tmp_path / "o")], f"no expert store at {f}: it is a file"),
+        "train --data FILE": (["train", "--data", str(f), "--out", str(tmp_path / "r")], f"no expert store at {f}: it is a file"),
+        "data-summary FILE": (["data-summary", str(f)], f"no expert store at {f}: it is a file"),
+        "relabel, no store": (["relabel", "--data", none, "--out", str(tmp_path / "o")], f"no expert store at {none}"),
+        "train, no store": (["train", "--data", none, "--out", str(tmp_path / "r")], f"no expert store at {none}"),
+    }
+    for what, (argv, needle) in cases.items():
+        line = _one_line_exit_2(argv, capsys)
+        assert line.startswith(f"jaxho {argv[0]}: ") and needle in line, (what, line)
+    assert f.read_text() == "not a directory" and not (tmp_path / "o").exists() and not (tmp_path / "r").exists()
+
+
+def test_the_benchmark_refuses_a_store_that_is_a_file_or_missing(tmp_path, capsys):
+    f = tmp_path / "x"
+    f.write_text("")
+    for data, needle in ((str(f), f"no expert store at {f}: it is a file"), (str(tmp_path / "none"), "no expert store")):
+        line = _one_line_exit_2(["benchmark", "--n", "1", "--data", data, "--out", str(tmp_path / "b")], capsys)
+        assert needle in line, line
+
+
 def test_a_task_outside_its_box_names_the_entry(tmp_path, cfg, capsys):
     from jaxho.tasks import sample_task
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..config import Config, config_from_stored
 from ..errors import StoreError
+from ..paths import out_directory
 
 FORMAT = "jaxho-expert-store/1"
 IDENTITY_SECTIONS = ("uav", "ugv", "nlp", "ipopt", "tasks")
@@ -104,9 +105,11 @@ class Store:
         path = Path(path).resolve()
         if not (path / "zarr.json").is_file():
             if not create:
-                raise StoreError(f"no expert store at {path}")
+                raise StoreError(f"no expert store at {path}" + (": it is a file, and a store is a directory"
+                                                                 if path.is_file() else ""))
             if cfg is None or seed is None:
                 raise ValueError("creating a store needs cfg and seed")
+            out_directory(path, "store directory", StoreError)  # a file in its place: told before any work
             if path.exists() and any(path.iterdir()):
                 if (path / "zarr.json").is_file():  # made by another process a moment ago
                     return cls.open(path, cfg, seed)

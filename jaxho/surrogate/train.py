@@ -28,6 +28,7 @@ from ..cost import symmetric_axes
 from ..data.store import StoreError
 from ..errors import ConfigError
 from ..formulation import mismatch
+from ..paths import out_directory
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
 from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
@@ -179,6 +180,7 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
     """
     from ..data import load
 
+    out_directory(out, "run directory (checkpoints, curves, model/)", CheckpointError)  # before the data are read
     ds = load(data)
     if cfg is None:  # the store's problem, today's network and training settings
         from ..config import load_config
