@@ -45,7 +45,7 @@ def main() -> None:
         if sol.success:
             rep = check(task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
             c = sol.clearance
-            r.update(worst=float(rep.worst[0]), clear_uav=float(c.uav[0]), clear_ugv=float(c.ugv[0]))
+            r.update(worst=float(rep.worst[0]), clear_uav=c.uav, clear_ugv=c.ugv)
         rows.append(r)
     ok = [r for r in rows if r["success"]]
     clear = np.array([min(r["clear_uav"], r["clear_ugv"]) for r in ok])

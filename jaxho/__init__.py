@@ -43,7 +43,7 @@ _API = {
     "uav_ode": "dynamics", "uav_step": "dynamics", "ugv_ode": "dynamics", "ugv_step": "dynamics",
     "Guess": "guess", "cold_start": "formulation", "from_trajectories": "formulation",
     "complementarity": "handover", "distance_sq": "handover",
-    "Fidelity": "feasibility", "PlanFidelity": "feasibility",
+    "Fidelity": "feasibility", "PlanFidelity": "feasibility", "Clearance": "feasibility", "PlanClearance": "feasibility",
     "Layout": "layout",
     "build_nlp": "formulation", "variable_bounds": "formulation",
     "HandoverPlanner": "planner", "Solution": "planner",

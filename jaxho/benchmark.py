@@ -86,7 +86,7 @@ def record(i, sol, failed: bool = False, cfg=None) -> Run:
     if sol.obstacles is not None:
         run.obstacles = len(sol.obstacles)
         if sol.success:
-            run.clearance = float(sol.clearance.worst[0])
+            run.clearance = sol.clearance.worst
     return run
 
 

@@ -337,6 +337,32 @@ class Clearance:
         """``(B,)`` bool: neither robot closer than ``tol`` inside an obstacle."""
         return self.worst >= -tol
 
+    def plan(self, i: int) -> PlanClearance:
+        """Plan ``i``'s figures, as numbers (:class:`PlanClearance`)."""
+        return PlanClearance(float(self.uav[i]), float(self.ugv[i]), float(self.time_uav[i]), float(self.time_ugv[i]))
+
+
+@dataclass
+class PlanClearance:
+    """One plan's :class:`Clearance` (what ``Solution.clearance`` holds), its figures as numbers: ``uav``, ``ugv``
+    each robot's smallest clearance (m; ``inf`` without obstacles, negative = inside), ``time_uav``, ``time_ugv``
+    the mission times where they occur (s) and :attr:`worst` the smaller clearance. NaN for a plan without
+    finite values."""
+
+    uav: float
+    ugv: float
+    time_uav: float
+    time_ugv: float
+
+    @property
+    def worst(self) -> float:
+        """The smaller of the two robots' clearances (m; NaN if either is)."""
+        return float(np.minimum(self.uav, self.ugv))
+
+    def clear(self, tol: float = 0.01) -> bool:
+        """Neither robot closer than ``tol`` inside an obstacle, as :meth:`Clearance.clear`."""
+        return bool(self.worst >= -tol)
+
 
 @lru_cache(maxsize=8)
 def _clearance_checker(cfg: Config):

@@ -24,7 +24,7 @@ from .states import position_rmse
 from .tasks import validate_task
 
 if TYPE_CHECKING:
-    from .feasibility import PlanFidelity
+    from .feasibility import PlanClearance, PlanFidelity
 
 SUCCESS = "Solve_Succeeded"
 
@@ -94,19 +94,20 @@ class Solution:
         return self._fidelity[1]
 
     @property
-    def clearance(self):
-        """The plan's dense obstacle clearance (:func:`jaxho.feasibility.clearance`, one plan): ``None``
-        for an obstacle-free solve, NaN for one without finite values. ``clearance.worst[0]`` is the
-        smaller robot clearance in metres (negative = inside an obstacle)."""
+    def clearance(self) -> PlanClearance | None:
+        """The plan's dense obstacle clearance (:func:`jaxho.feasibility.clearance`, one plan), a
+        :class:`~jaxho.feasibility.PlanClearance` of numbers: ``clearance.worst`` is the smaller robot clearance
+        in metres (a float; negative = inside an obstacle), ``clearance.uav``, ``clearance.ugv`` each robot's.
+        ``None`` for an obstacle-free solve, NaN for one without finite values."""
         if self.obstacles is None:
             return None
-        from .feasibility import Clearance, clearance
+        from .feasibility import PlanClearance, clearance
 
         arrays = tuple(np.asarray(a, dtype=np.float64) for a in (self.x_uav, self.x_ugv, self.u_uav, self.u_ugv, self.dt))
         if not all(np.all(np.isfinite(a)) for a in arrays):
-            nan = np.full(1, np.nan)
-            return Clearance(nan, nan.copy(), nan.copy(), nan.copy())
-        return clearance(*(a[None] for a in arrays), self.obstacles[None], cfg=self.cfg or load_config())
+            nan = float("nan")
+            return PlanClearance(nan, nan, nan, nan)
+        return clearance(*(a[None] for a in arrays), self.obstacles[None], cfg=self.cfg or load_config()).plan(0)
 
     def as_guess(self, with_duals: bool = False) -> Guess:
         """This solution as a start for another solve (primal, or primal-dual)."""

@@ -110,6 +110,31 @@ def test_dense_clearance_of_a_robot_at_rest_and_an_obstacle_passing_it_is_the_cl
         clearance(*plan, np.zeros((1, 2, 4)), cfg=cfg)
 
 
+def test_a_solutions_clearance_is_its_one_plans_numbers_while_a_batch_keeps_its_arrays(cfg):
+    """``Solution.clearance`` of one plan holds floats (``sol.clearance.worst`` is a number, not a 1-entry array);
+    :func:`clearance` over many plans keeps one entry per plan; a plan without finite values gives NaN."""
+    import dataclasses
+    import math
+
+    from jaxho.planner import Solution
+
+    xa, xg, ua, ug, dt = (a[0] for a in _resting_plan(cfg, (1.0, 0.0)))
+    N = cfg.nlp.horizon
+    obs = np.array([[0.0, 0.9, 0.3, 0.5, 0.0]])
+    sol = Solution(np.zeros(32), True, "Solve_Succeeded", 0, 0.0, 0.0, {}, xa, xg, ua, ug, np.zeros(N), np.zeros(N + 1),
+                   np.zeros(N), dt, 0, np.zeros(1), np.zeros(1), np.zeros(1), obstacles=obs, cfg=cfg)
+    c = sol.clearance
+    assert all(type(v) is float for v in (c.worst, c.uav, c.ugv, c.time_uav, c.time_ugv)), c
+    assert c.ugv == pytest.approx(0.9 - 0.3 - cfg.obstacles.ugv_radius, abs=1e-9) and c.time_ugv == pytest.approx(2.0)
+    assert c.worst == min(c.uav, c.ugv) and c.clear() is True and f"{c.worst:+.3f}" == f"{c.ugv:+.3f}"
+    many = clearance(*(np.stack([a, a]) for a in (xa, xg, ua, ug, dt)), np.stack([obs, obs]), cfg=cfg)
+    assert many.worst.shape == (2,) and many.uav.shape == (2,) and many.clear().shape == (2,)
+    assert many.worst[1] == c.worst and many.plan(1) == c
+    crashed = dataclasses.replace(sol, x_uav=np.full_like(xa, np.nan)).clearance
+    assert math.isnan(crashed.worst) and crashed.clear() is False
+    assert dataclasses.replace(sol, obstacles=None).clearance is None
+
+
 def test_a_scene_nlp_keeps_the_obstacle_free_rows_and_cost(cfg, task):
     free, scene = build_nlp(cfg), build_nlp(cfg, obstacles=2)
     assert scene.layout.n_w == free.layout.n_w + cfg.nlp.horizon + 1
@@ -155,7 +180,7 @@ def test_a_scene_solve_is_feasible_clear_densely_and_goes_around(cfg, scene):
     rep = check(sol.task[None], sol.x_uav[None], sol.x_ugv[None], sol.dt[None], sol.u_uav[None], sol.u_ugv[None], cfg=cfg)
     assert rep.worst[0] <= 1e-6
     c = sol.clearance
-    assert c.clear(0.01)[0], (c.uav, c.ugv)
+    assert c.clear(0.01), (c.uav, c.ugv)
     assert np.min(clearance(free.x_uav[None], free.x_ugv[None], free.u_uav[None], free.u_ugv[None], free.dt[None],
                             obs[None], cfg=cfg).worst) < -0.2  # the obstacle-free plan runs through them
     # every sampled point of both robots keeps radius + robot radius + margin (the rows' own guarantee at the samples)
@@ -242,7 +267,7 @@ def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg
     assert sol.info["elastic_retry"]["status"] == "Infeasible_Problem_Detected"
     assert 0 < sol.info["elastic_retry"]["iterations"] < sol.iterations
     assert sol.info["obstacle_slack"] <= cfg.obstacles.slack_tol
-    assert sol.clearance.worst[0] >= -0.01
+    assert sol.clearance.worst >= -0.01
     hard = planner.solve(task, obstacles=obs, elastic=False)  # without the retry: the hard attempt alone
     assert not hard.success and hard.status == "Infeasible_Problem_Detected" and hard.init_source == "cold"
     assert hard.iterations == sol.info["elastic_retry"]["iterations"] and "elastic_retry" not in hard.info
@@ -288,4 +313,4 @@ def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(cfg, planner):
     assert np.sum(untimed["dt"]) < 5.0 and np.sum(start["dt"]) > 9.1
     sol = planner.solve(task, obstacles=obs)
     assert sol.success and sol.init_source == "cold", sol.status
-    assert np.sum(sol.dt) > 9.1 and sol.clearance.worst[0] >= -0.01
+    assert np.sum(sol.dt) > 9.1 and sol.clearance.worst >= -0.01

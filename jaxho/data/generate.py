@@ -96,7 +96,7 @@ def _scene_record(sol, obstacles, layout, cfg: Config) -> dict[str, Any]:
     own = np.asarray(sol.lam_g[layout.n_g:], dtype=np.float64)
     lam_scene = np.zeros(n_extra)
     lam_scene[:own.size] = own
-    worst = np.inf if not m else float(sol.clearance.worst[0])
+    worst = np.inf if not m else sol.clearance.worst
     return {"obstacles": padded, "n_obstacles": m, "lam_scene": lam_scene, "clearance": worst,
             "lam_g": np.asarray(sol.lam_g[:layout.n_g])}
 
