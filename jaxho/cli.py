@@ -391,8 +391,7 @@ def cmd_simulate(args) -> int:
     res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or "default", planner=replan_planner(cfg),
                    compare_cold=args.compare_cold, cfg=cfg, latency=args.latency)
     print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
-    print(res.summary())
-    print(res.timeline())
+    print(res)  # the summary, then the timeline
     if args.animate:
         from .plots import animate_flight
 

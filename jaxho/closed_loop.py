@@ -23,6 +23,7 @@ import numpy as np
 
 from .config import Config, load_config
 from .plant import ObstacleWorld, Wind, plant_steps  # noqa: F401  (ObstacleWorld: re-exported)
+from .text import spread
 from .tracking import Plan, Tracker
 
 
@@ -171,37 +172,51 @@ class ClosedLoop:
     clock: str = "none"  # how a replan's deadline was judged: "measured", "iterations", "none" (Latency)
 
     def summary(self) -> str:
-        warm = [r for r in self.replans if r.source != "none"]
-        times = np.array([r.solve_time for r in warm]) if warm else np.array([np.nan])
+        """The outcome (handover, goal, clearance, mission time), the replans (how many, from which starts, the
+        warm solve times; with ``compare_cold`` the cold ones and the cold-to-warm ratio) and, with a latency,
+        the deadline's record: two or three lines. What has no data is said in words (no handover, no obstacles,
+        no replan solved, no replan solved both ways), never printed as NaN; a statistic of one value is that value
+        (:func:`jaxho.text.spread`)."""
+        warm = [r.solve_time for r in self.replans if r.source != "none"]
         src = {s: sum(r.source == s for r in self.replans) for s in ("shifted", "surrogate", "cold", "none")}
-        line = (f"{'success' if self.success else 'FAILED'}: handover error {self.handover_error:.3f} m at "
-                f"{self.handover_time:.2f} s, goal error {self.goal_error:.3f} m, clearance {self.clearance:+.3f} m"
+        handover = ("no handover" if np.isnan(self.handover_time) else
+                    f"handover error {self.handover_error:.3f} m at {self.handover_time:.2f} s")
+        clear = "no obstacles" if len(self.radii) == 0 else f"clearance {self.clearance:+.3f} m"
+        line = (f"{'success' if self.success else 'FAILED'}: {handover}, goal error {self.goal_error:.3f} m, {clear}"
                 f"{' COLLISION' if self.collision else ''}, mission {self.t[-1]:.2f} s\n{len(self.replans)} replans "
-                f"{src}; solve time median {np.median(times):.3f} s, p95 {np.percentile(times, 95):.3f} s, max {times.max():.3f} s")
-        cold = np.array([r.cold_solve_time for r in self.replans if np.isfinite(r.cold_solve_time)])
-        if cold.size:
-            both = [r for r in self.replans if np.isfinite(r.cold_solve_time) and r.source != "none"]
-            ratio = np.median([r.cold_solve_time / r.solve_time for r in both]) if both else np.nan
-            line += f"; cold on the same states: median {np.median(cold):.3f} s (median ratio {ratio:.1f}x)"
+                f"{src}; {f'solve time {spread(warm)}' if warm else 'no replan solved'}")
+        cold = [r.cold_solve_time for r in self.replans if np.isfinite(r.cold_solve_time)]
+        if cold:
+            ratios = [r.cold_solve_time / r.solve_time for r in self.replans
+                      if np.isfinite(r.cold_solve_time) and r.source != "none"]
+            ratio = (f"median ratio {np.median(ratios):.1f}x" if len(ratios) > 1 else
+                     f"ratio {ratios[0]:.1f}x" if ratios else "no replan solved both ways")
+            line += f"; cold on the same states: {spread(cold, ('median',))} ({ratio})"
         if self.clock != "none":
-            posed = [r for r in self.replans[1:] if r.attempts]
-            missed = sum(r.missed for r in posed)
+            posed = [r.solve_time for r in self.replans[1:] if r.attempts]
+            missed = sum(r.missed for r in self.replans[1:] if r.attempts)
             adopted = sum(r.adopted_at is not None for r in self.replans[1:])
-            every = np.array([r.solve_time for r in posed]) if posed else np.array([np.nan])
             line += (f"\nlatency {self.latency:g} s ({self.clock}): {len(posed)} replans solved, {adopted} adopted "
-                     f"{self.latency:g} s after posing, {missed} missed the deadline"
-                     f" ({100 * missed / max(len(posed), 1):.0f} %); their solve times, misses included: median "
-                     f"{np.median(every):.3f} s, p95 {np.percentile(every, 95):.3f} s")
+                     f"{self.latency:g} s after posing, {missed} missed the deadline")
+            if posed:
+                line += (f" ({100 * missed / len(posed):.0f} %); {'their solve times' if len(posed) > 1 else 'its solve time'}"
+                         f", misses included: {spread(posed, ('median', 'p95'))}")
         return line
 
     def timeline(self) -> str:
-        """One line per replan: posed at, adopted at (or why the plan in force was kept), solve time, iterations."""
-        lines = [f"{'posed':>7} {'adopted':>8} {'solve':>8} {'it':>5}  outcome"]
+        """One line per replan: posed at, adopted at (or why the plan in force was kept), solve time, iterations.
+        It starts with a newline, so that its header is a line of its own whatever is printed before it
+        (``print(flight.summary(), flight.timeline())``)."""
+        lines = ["", f"{'posed':>7} {'adopted':>8} {'solve':>8} {'it':>5}  outcome"]
         for r in self.replans:
             adopted = f"{r.adopted_at:8.2f}" if r.adopted_at is not None else f"{'-':>8}"
             what = "MISSED, plan kept" if r.missed else (r.source if r.source != "none" else f"kept ({r.status})")
             lines.append(f"{r.t:7.2f} {adopted} {r.solve_time:7.3f}s {r.iterations:5d}  {what}")
         return "\n".join(lines)
+
+    def __str__(self) -> str:
+        """The :meth:`summary` and the :meth:`timeline` below it (``print(flight)``)."""
+        return self.summary() + self.timeline()
 
 
 def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout=None, obstacles=None, duals: bool = False,

@@ -346,3 +346,85 @@ def test_a_mission_without_a_plan_at_the_replans_margin_is_flown_at_a_plans_own(
         assert inflated == pytest.approx(rows[0, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin)
     assert out[1, 2] == 0.01 and rows[1, 2] == 0.1  # a radius stays positive; the rows given are not changed
     np.testing.assert_array_equal(out[:, [0, 1, 3, 4]], rows[:, [0, 1, 3, 4]])
+
+
+# ----------------------------------------------------------------------------- the flight's text (no solve: records built here)
+
+def _replan(t, source="shifted", solve=0.1, cold=float("nan"), missed=False):
+    """A replan record: solved from ``source`` in ``solve`` s (``"none"``: the plan in force kept, nothing solved)."""
+    from jaxho.closed_loop import Replan
+
+    solved = source != "none" or missed
+    return Replan(t, source, 10 if solved else 0, solve if solved else 0.0, "Solve_Succeeded" if solved else "committed",
+                  False, attempts=[(source, "Solve_Succeeded", 10, solve)] if solved else [], cold_solve_time=cold,
+                  adopted_at=None if source == "none" else t, missed=missed)
+
+
+def _flight(replans, handover=(0.04, 3.2), radii=(0.3,), clock="none"):
+    """A :class:`~jaxho.closed_loop.ClosedLoop` of ``replans`` over 5 s (``handover`` NaN: none; ``radii`` empty: no obstacles)."""
+    from jaxho.closed_loop import ClosedLoop
+
+    t = np.linspace(0.0, 5.0, 6)
+    return ClosedLoop(True, False, *handover, 0.01, 0.42 if radii else np.inf, t, np.zeros((6, 12)), np.zeros((6, 4)),
+                      replans, [], np.zeros((6, len(radii), 2)), np.array(radii, dtype=float),
+                      0.0 if clock == "none" else 0.2, clock)
+
+
+def _no_nan_or_inf(text):
+    import re
+
+    assert not re.search(r"\b(nan|inf)\b", text.lower()), text
+
+
+def test_the_summary_and_the_timeline_printed_together_keep_the_timelines_header_on_its_own_line(capsys):
+    r = _flight([_replan(0.0, "surrogate", 0.3), _replan(0.2, solve=0.1), _replan(0.4, "none")])
+    print(r.summary(), r.timeline())
+    lines = capsys.readouterr().out.splitlines()
+    header = [ln for ln in lines if "adopted" in ln]
+    assert len(header) == 1 and header[0].split() == ["posed", "adopted", "solve", "it", "outcome"], lines
+    assert lines[-3:] == r.timeline().splitlines()[-3:] and lines[0] == r.summary().splitlines()[0]
+    # print(flight): the summary, then the timeline, every line of both and no other
+    print(r)
+    out = capsys.readouterr().out.splitlines()
+    assert out == r.summary().splitlines() + [ln for ln in r.timeline().splitlines() if ln] and out == str(r).splitlines()
+
+
+def test_the_solve_time_of_one_replan_is_its_value_and_of_none_is_said_never_nan():
+    many = _flight([_replan(0.0, "surrogate", 0.3), _replan(0.2, solve=0.1), _replan(0.4, solve=0.2)]).summary()
+    assert "solve time median 0.200 s, p95 0.290 s, max 0.300 s" in many
+    one = _flight([_replan(0.0, "surrogate", 0.123)]).summary()
+    assert "solve time 0.123 s" in one and "median" not in one and "p95" not in one
+    none = _flight([_replan(0.0, "none"), _replan(0.2, "none")]).summary()
+    assert "no replan solved" in none and "median" not in none
+    for text in (many, one, none):
+        _no_nan_or_inf(text)
+    # the latency's line likewise: the posed replans' solve times (the first plan is solved before the start)
+    lat_one = _flight([_replan(0.0, "surrogate", 0.3), _replan(0.2, solve=0.15)], clock="measured").summary()
+    assert "1 replans solved" in lat_one and "its solve time, misses included: 0.150 s" in lat_one and "p95" not in lat_one.splitlines()[-1]
+    lat_none = _flight([_replan(0.0, "surrogate", 0.3), _replan(0.2, "none")], clock="measured").summary()
+    assert "0 replans solved" in lat_none and "solve times" not in lat_none.splitlines()[-1]
+    lat_many = _flight([_replan(0.0, "surrogate"), _replan(0.2, solve=0.1), _replan(0.4, solve=0.3, missed=True)],
+                       clock="measured").summary()
+    assert "1 missed the deadline (50 %); their solve times, misses included: median 0.200 s, p95 0.290 s" in lat_many
+    for text in (lat_one, lat_none, lat_many):
+        _no_nan_or_inf(text)
+
+
+def test_the_cold_to_warm_ratio_is_said_only_of_replans_solved_both_ways():
+    neither = _flight([_replan(0.0, "surrogate"), _replan(0.2, "none", cold=0.5)]).summary()
+    assert "cold on the same states: 0.500 s (no replan solved both ways)" in neither and "ratio" not in neither
+    _no_nan_or_inf(neither)
+    one = _flight([_replan(0.0, "surrogate"), _replan(0.2, solve=0.1, cold=0.5)]).summary()
+    assert "cold on the same states: 0.500 s (ratio 5.0x)" in one and "median" not in one.split("cold on")[1]
+    two = _flight([_replan(0.0, "surrogate"), _replan(0.2, solve=0.1, cold=0.5), _replan(0.4, solve=0.1, cold=0.3)]).summary()
+    assert "cold on the same states: median 0.400 s (median ratio 4.0x)" in two
+    assert "cold on" not in _flight([_replan(0.0, "surrogate")]).summary()  # no cold comparison asked for
+
+
+def test_a_flight_without_a_handover_or_without_obstacles_says_so():
+    nan = float("nan")
+    text = _flight([_replan(0.0, "surrogate")], handover=(nan, nan), radii=()).summary()
+    assert "no handover" in text and "no obstacles" in text and "handover error" not in text and "clearance" not in text
+    _no_nan_or_inf(text)
+    both = _flight([_replan(0.0, "surrogate")]).summary()
+    assert "handover error 0.040 m at 3.20 s" in both and "clearance +0.420 m" in both
