@@ -131,13 +131,17 @@ def _relabel_line(st) -> str:
     from .relabel import summary
 
     s = summary(st)
-    d = s["start_distance_uav"]
+    d, shift = s["start_distance_uav"], s["shift_uav"]
     prov = st.attrs["provenance"]
+    # a statistic of one attempt is its value, of none is left out or said: never nan
+    moved = ("" if not shift["n"] else f"; shift of the replaced UAV label {shift['median']:.3f} m" if shift["n"] == 1
+             else f"; median shift of the replaced UAV labels {shift['median']:.3f} m")
+    reached = ("no warm solve to measure it by" if not d["n"] else f"UAV {d['median']:.3f} m" if d["n"] == 1
+               else f"UAV median / p90 {d['median']:.3f} / {d['p90']:.3f} m")
     return (f"relabel round {s['round']} (model {prov['model']}), {st.committed} attempts; replaced "
             f"{s['counts']['replaced']} of {st.successes} successes ({100 * s['replaced_share']:.1f} %), kept "
             f"{s['counts']['kept: warm solve failed']} (warm solve failed) and {s['counts']['kept: higher cost']} "
-            f"(higher cost); median shift of the replaced UAV labels {s['shift_uav']['median']:.3f} m; prediction "
-            f"to warm optimum, UAV median / p90 {d['median']:.3f} / {d['p90']:.3f} m")
+            f"(higher cost){moved}; prediction to warm optimum, {reached}")
 
 
 def summarize(ds) -> str:
@@ -145,6 +149,7 @@ def summarize(ds) -> str:
     import numpy as np
 
     from .data.store import STATUSES
+    from .text import spread
 
     n = len(ds)
     ok = ds.success.astype(bool)
@@ -154,14 +159,13 @@ def summarize(ds) -> str:
         return "\n".join(lines)
     codes, counts = np.unique(ds.status, return_counts=True)
     lines.append("statuses:     " + ", ".join(f"{STATUSES[c]} {k}" for c, k in zip(codes, counts)))
+    # of the successes: one success is its own figures, none is said (text.spread), never nan
     for name, arr in (("iterations", ds.iterations[ok]), ("solve time s", ds.solve_time[ok])):
-        if arr.size:
-            q = np.percentile(arr, [0, 25, 50, 75, 100])
-            lines.append(f"{name:13s} mean {arr.mean():.3f}  min {q[0]:.3f}  q25 {q[1]:.3f}  median {q[2]:.3f}  "
-                         f"q75 {q[3]:.3f}  max {q[4]:.3f}")
+        lines.append(f"{name:13s} " + spread(arr, ("mean", "min", "q25", "median", "q75", "max"), unit="", sep="  ",
+                                             none="none (no successes)"))
     if ok.any():
-        lines.append(f"mission time  mean {ds.dt[ok].sum(1).mean():.3f} s; total solve time "
-                     f"{ds.solve_time.sum() / 3600:.2f} h")
+        mission = spread(ds.dt[ok].sum(1), ("mean",))
+        lines.append(f"mission time  {mission}; total solve time {ds.solve_time.sum() / 3600:.2f} h")
         hist = np.bincount(ds.handover_index[ok], minlength=ds.config.nlp.horizon)
         top = hist.max()
         lines.append("handover index (successes):")

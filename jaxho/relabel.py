@@ -298,7 +298,8 @@ def _progress(total: int, enabled: bool):
 
 def summary(store: Store) -> dict[str, Any]:
     """A relabelled store's outcome: counts per :data:`LABELS` code, the share of successes replaced, the
-    median shift of the replaced labels and the prediction-to-optimum distances (median / p90), per robot."""
+    median shift of the replaced labels and the prediction-to-optimum distances (median / p90, and ``n``: over how
+    many attempts; NaN where none), per robot."""
     label = store.read("label").astype(int)
     solved = label != NOT_A_SUCCESS
     rep = label == REPLACED
@@ -306,8 +307,8 @@ def summary(store: Store) -> dict[str, Any]:
 
     def q(x):
         x = x[np.isfinite(x)]
-        return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90))} if x.size else \
-            {"median": float("nan"), "p90": float("nan")}
+        return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90)), "n": int(x.size)} if x.size else \
+            {"median": float("nan"), "p90": float("nan"), "n": 0}
 
     return {"round": store.attrs.get("provenance", {}).get("round"), "attempts": int(len(label)),
             "counts": {name: int(np.sum(label == c)) for c, name in enumerate(LABELS)},

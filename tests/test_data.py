@@ -198,3 +198,39 @@ def test_a_commit_writes_both_counters_in_one_metadata_write(tmp_path, cfg, monk
     assert writes == [{"committed": 1, "successes": int(rec["success"])}]
     again = Store.open(tmp_path / "s")
     assert (again.committed, again.successes) == (1, int(rec["success"]))
+
+
+def _made_up_store(path, cfg, successes: int, attempts: int):
+    """A store of ``attempts`` made-up attempts (no solves), the first ``successes`` of them successes: attempt
+    ``i`` took ``10 + i`` iterations and ``0.5 + i`` s, its mission 40 steps of 0.1 s."""
+    store = Store.open(path, cfg, 1, create=True)
+    recs = []
+    for i in range(attempts):
+        rec = {k: np.zeros(shape, dtype) for k, (shape, dtype) in store.spec.items()}
+        rec.update(task_index=i, success=i < successes, status=0 if i < successes else 2, iterations=10 + i,
+                   solve_time=0.5 + i, dt=np.full(cfg.nlp.horizon, 0.1), handover_index=7)
+        recs.append(rec)
+    store.commit(recs)
+    return path
+
+
+@pytest.mark.parametrize("successes, expect", [
+    (3, ["iterations    mean 11.000  min 10.000  q25 10.500  median 11.000  q75 11.500  max 12.000",
+         "mission time  mean 4.000 s"]),  # as before
+    (1, ["iterations    10.000", "solve time s  0.500", "mission time  4.000 s"]),
+    (0, ["iterations    none (no successes)", "solve time s  none (no successes)"]),
+])
+def test_the_data_summary_of_one_success_is_its_figures_and_of_none_says_so(successes, expect, tmp_path, cfg, capsys):
+    import re
+
+    from jaxho.cli import main
+
+    path = _made_up_store(tmp_path / "store", cfg, successes, attempts=4)
+    assert main(["data-summary", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    for start in expect:
+        assert any(ln == start or ln.startswith(start + ";") for ln in lines), (start, lines)
+    text = "\n".join(lines)
+    assert not re.search(r"\b(nan|inf)\b", text.lower()), text
+    if successes < 2:
+        assert "median" not in text and "q25" not in text

@@ -202,3 +202,39 @@ def test_data_summary_reports_the_relabelling(relabelled, capsys):
     text = capsys.readouterr().out
     n = int(np.sum(Store.open(out).read("label") == REPLACED))
     assert f"relabel round {Surrogate.load().relabel_round + 1}" in text and f"replaced {n} of" in text
+
+
+@pytest.mark.parametrize("labels, says, not_said", [
+    ([REPLACED, REPLACED, KEPT_COST], ["median shift of the replaced UAV labels 0.125 m",
+                                       "prediction to warm optimum, UAV median / p90 0.200 / 0.280 m"], []),
+    ([REPLACED, KEPT_FAILED, NOT_A_SUCCESS], ["; shift of the replaced UAV label 0.100 m;",
+                                              "prediction to warm optimum, UAV median / p90 0.150 / 0.190 m"], ["median shift"]),
+    ([KEPT_FAILED, NOT_A_SUCCESS], ["(higher cost); prediction to warm optimum, UAV 0.100 m"], ["shift", "median"]),
+    ([NOT_A_SUCCESS, NOT_A_SUCCESS], ["prediction to warm optimum, no warm solve to measure it by"], ["shift", "median"]),
+])
+def test_the_relabelling_line_gives_one_attempts_figure_alone_and_says_when_there_is_none(labels, says, not_said, tmp_path,
+                                                                                          cfg, capsys):
+    """A relabelled store made up here (no solves): attempt ``i``'s prediction ended ``0.1 (i + 1)`` m from its warm
+    optimum and a replaced label moved ``0.05 (i + 2)`` m; data-summary's relabelling line, never nan."""
+    import re
+
+    from jaxho.cli import main
+    from jaxho.relabel import EXTRA
+
+    prov = {"kind": "relabel", "round": 1, "model": "default"}
+    store = Store.open(tmp_path / "relabelled", cfg, 1, create=True, extra=EXTRA, attrs={"provenance": prov})
+    recs = []
+    for i, label in enumerate(labels):
+        rec = {k: np.full(shape, np.nan) if k in ("start_distance", "warm_shift") else np.zeros(shape, dtype)
+               for k, (shape, dtype) in store.spec.items()}
+        rec.update(task_index=i, success=label != NOT_A_SUCCESS, label=label, dt=np.full(cfg.nlp.horizon, 0.1))
+        if label != NOT_A_SUCCESS:
+            rec["start_distance"] = np.array([0.1 * (i + 1), 0.0])
+        if label in (REPLACED, KEPT_COST):
+            rec["warm_shift"] = np.array([0.05 * (i + 2), 0.0])
+        recs.append(rec)
+    store.commit(recs)
+    assert main(["data-summary", str(store.path)]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    assert line.startswith("relabel round 1 (model default)") and not re.search(r"\bnan\b", line), line
+    assert all(s in line for s in says) and not any(s in line for s in not_said), line
