@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .paths import out_directory
+from .text import cell
 
 PAPER = {  # Table 1 of the paper
     "cold": {"iter_mean": 230.01, "iter_min": 61, "iter_max": 1409, "cost_time": 279.94, "cost_kappa": 18.01,
@@ -140,24 +141,30 @@ def median_cost_change(cold: list[Run], warm: list[Run]) -> float:
 
 
 def same_handover(cold: list[Run], warm: list[Run]) -> float:
-    """Share of the tasks both solved whose cold and warm optima hand over at the same node."""
+    """Share of the tasks both solved whose cold and warm optima hand over at the same node (NaN if none)."""
     both = both_solved(cold, warm)
-    return float(np.mean([cold[i].handover_index == warm[i].handover_index for i in both]))
+    return _mean([cold[i].handover_index == warm[i].handover_index for i in both])
+
+
+def _mean(values) -> float:
+    """The mean of ``values``; NaN (no data) for none, without numpy's warning of an empty mean."""
+    return float(np.mean(values)) if len(values) else float("nan")
 
 
 def summary(runs: list[Run]) -> dict[str, Any]:
     """One column of Table 1: iterations (of the solved runs) with their range and the mean's 95 % CI,
     mean costs of the solved runs, success rate, mean total time with its CI, worst violation, and the
     fidelity of the solved runs (median and max of the largest one-step error per robot, median open-loop
-    end error; metres)."""
+    end error; metres), and how many runs it is over (``runs``, ``solved``). NaN (or ``None``) where no run solved."""
     ok = [r for r in runs if r.success]
-    it = np.array([r.iterations for r in ok]) if ok else np.array([np.nan])
+    it = np.array([r.iterations for r in ok], dtype=float)
     t = np.array([r.total_time for r in runs])
     return {
-        "iter_mean": float(it.mean()), "iter_min": int(it.min()) if ok else None, "iter_max": int(it.max()) if ok else None,
-        "iter_ci": mean_ci(it)[1:], "cost_time": float(np.mean([r.cost_time for r in ok])),
-        "cost_kappa": float(np.mean([r.cost_kappa for r in ok])), "cost_state": float(np.mean([r.cost_state for r in ok])),
-        "success_rate": len(ok) / len(runs), "time_mean": float(t.mean()), "time_ci": mean_ci(t)[1:],
+        "runs": len(runs), "solved": len(ok),
+        "iter_mean": _mean(it), "iter_min": int(it.min()) if ok else None, "iter_max": int(it.max()) if ok else None,
+        "iter_ci": mean_ci(it)[1:], "cost_time": _mean([r.cost_time for r in ok]),
+        "cost_kappa": _mean([r.cost_kappa for r in ok]), "cost_state": _mean([r.cost_state for r in ok]),
+        "success_rate": len(ok) / len(runs), "time_mean": _mean(t), "time_ci": mean_ci(t)[1:],
         "max_violation": float(max((r.max_violation for r in ok), default=float("nan"))),
         "clearance_min": float(min((r.clearance for r in ok), default=float("nan"))),
         **fidelity_summary(ok), **start_summary(ok),
@@ -172,17 +179,19 @@ def start_summary(runs: list[Run]) -> dict[str, float]:
         d = d[np.isfinite(d)]
         out[f"start_{robot}_median"] = float(np.median(d)) if d.size else float("nan")
         out[f"start_{robot}_p90"] = float(np.percentile(d, 90)) if d.size else float("nan")
+        out[f"start_{robot}_n"] = int(d.size)
     return out
 
 
 def fidelity_summary(runs: list[Run]) -> dict[str, float]:
     """Median and max over ``runs`` of each robot's largest one-step position error, and the median
-    open-loop end errors (m; NaN without runs or without recorded fidelity)."""
+    open-loop end errors (m; NaN without runs or without recorded fidelity), over ``fidelity_{robot}_n`` runs."""
     out = {}
     for robot in ("uav", "ugv"):
         step = np.array([getattr(r, f"fidelity_{robot}") for r in runs], dtype=float)
         end = np.array([getattr(r, f"open_loop_{robot}") for r in runs], dtype=float)
         some = len(step) and not np.all(np.isnan(step))
+        out[f"fidelity_{robot}_n"] = int(np.sum(~np.isnan(step)))
         out[f"fidelity_{robot}_median"] = float(np.nanmedian(step)) if some else float("nan")
         out[f"fidelity_{robot}_max"] = float(np.nanmax(step)) if some else float("nan")
         out[f"open_loop_{robot}_median"] = float(np.nanmedian(end)) if some else float("nan")
@@ -280,11 +289,13 @@ def table(cold: list[Run], warm: list[Run]) -> dict[str, Any]:
 
 
 def markdown(res: dict[str, Any], machine: str = "") -> str:
+    """Table 1 and its notes. A figure without data (no run of a column solved, one run for a CI) is a dash,
+    never nan; the median of one task's ratio is not given (it is the ratio of means)."""
     T = res["table"]
     C, W, Pc, Pw = T["cold"], T["warm"], PAPER["cold"], PAPER["warm"]
 
     def f(v, d=2):
-        return "-" if v is None else (f"{v:.{d}f}" if isinstance(v, float) else str(v))
+        return "-" if v is None else (cell(v, f".{d}f") if isinstance(v, float) else str(v))
 
     lines = ["# Table 1: planning with and without learning-based warm starts\n",
              f"{res['n']} tasks (seed {res['seed']}, disjoint from the training data), cold and warm interleaved "
@@ -299,19 +310,17 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
     lines.append(f"| average computation time [s] | {C['time_mean']:.4f} | {W['time_mean']:.4f} | "
                  f"{Pc['time_mean']:.4f} | {Pw['time_mean']:.4f} |")
     lines += ["", f"- speedup (ratio of mean times, warm including inference): **{T['speedup_ratio_of_means']:.2f}x** "
-              f"(paper 3.04x); median of per-task ratios {T['speedup_median_of_ratios']:.2f}x",
-              f"- 95 % CI of the mean iterations: cold [{C['iter_ci'][0]:.1f}, {C['iter_ci'][1]:.1f}], "
-              f"warm [{W['iter_ci'][0]:.1f}, {W['iter_ci'][1]:.1f}]; of the mean time: cold "
-              f"[{C['time_ci'][0]:.3f}, {C['time_ci'][1]:.3f}] s, warm [{W['time_ci'][0]:.3f}, {W['time_ci'][1]:.3f}] s",
-              f"- median cost change warm vs cold: {100 * T['median_cost_change']:+.2f} %; same handover index on "
-              f"{100 * T['same_handover']:.0f} % of the tasks; mean inference + guess time {1e3 * T['mean_init_time']:.1f} ms; "
+              f"(paper 3.04x)" + (f"; median of per-task ratios {T['speedup_median_of_ratios']:.2f}x" if res["n"] > 1 else ""),
+              f"- 95 % CI of the mean iterations: cold {_ci(C, 'iter', 1)}, warm {_ci(W, 'iter', 1)}; of the mean time: "
+              f"cold {_ci(C, 'time', 3, ' s')}, warm {_ci(W, 'time', 3, ' s')}",
+              f"- median cost change warm vs cold: {_pct(T['median_cost_change'], '+.2f')}; same handover index on "
+              f"{_pct(T['same_handover'], '.0f')} of the tasks; mean inference + guess time {1e3 * T['mean_init_time']:.1f} ms; "
               f"cold fallbacks {T['fallbacks']}",
-              f"- worst RK2 defect, box violation or start/goal error of a solved run: cold {C['max_violation']:.1e}, "
-              f"warm {W['max_violation']:.1e}",
+              f"- worst RK2 defect, box violation or start/goal error of a solved run: cold {cell(C['max_violation'], '.1e')}, "
+              f"warm {cell(W['max_violation'], '.1e')}",
               f"- fidelity (docs/formulation.md §6), largest one-step UAV position error against the continuous "
-              f"dynamics, median / max: cold {_cm(C['fidelity_uav_median'])} / {_cm(C['fidelity_uav_max'])} cm, warm "
-              f"{_cm(W['fidelity_uav_median'])} / {_cm(W['fidelity_uav_max'])} cm; median open-loop end error "
-              f"cold {_cm(C['open_loop_uav_median'])} cm, warm {_cm(W['open_loop_uav_median'])} cm"]
+              f"dynamics, median / max: cold {_fid_pair(C, ' cm')}, warm {_fid_pair(W, ' cm')}; median open-loop end error "
+              f"cold {_cm(C['open_loop_uav_median'], ' cm')}, warm {_cm(W['open_loop_uav_median'], ' cm')}"]
     if len(res.get("sources", {})) > 1:
         lines += ["", sources_markdown(res)]
     return "\n".join(lines)
@@ -330,26 +339,56 @@ def sources_markdown(res: dict[str, Any]) -> str:
              "| start to optimum, UAV median / p90 [m] | UGV median [m] |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     C = res["table"]["cold"]
-    lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
-                 f"| 1.00x | 1.00x | - | - | {C['max_violation']:.1e} | {_fid(C)} | {_start(C)} |")
+    lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {cell(C['iter_mean'], '.1f')} | {C['time_mean']:.3f} "
+                 f"| 1.00x | 1.00x | - | - | {cell(C['max_violation'], '.1e')} | {_fid(C)} | {_start(C)} |")
     for label, T in res["sources"].items():
         W = T["warm"]
         which = res["source_presets"][label]
         lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
-                     f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
-                     f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
-                     f"{100 * T['same_handover']:.0f} % | {W['max_violation']:.1e} | {_fid(W)} | {_start(W)} |")
+                     f"{cell(W['iter_mean'], '.1f')} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
+                     f"{T['speedup_median_of_ratios']:.2f}x | {_pct(T['median_cost_change'], '+.2f')} | "
+                     f"{_pct(T['same_handover'], '.0f')} | {cell(W['max_violation'], '.1e')} | {_fid(W)} | {_start(W)} |")
     return "\n".join(lines)
 
 
-def _cm(v: float) -> str:
-    return "-" if v != v else f"{100 * v:.1f}"
+# the tables' figures: "-" where there are no data (NaN), one run's value alone where a cell gives two statistics
+
+def _cm(v: float, unit: str = "") -> str:
+    return "-" if v != v else f"{100 * v:.1f}{unit}"
+
+
+def _pct(v: float, spec: str) -> str:
+    """A share or relative change ``v`` in per cent; ``-`` for NaN (no task to take it over)."""
+    return "-" if v != v else f"{100 * v:{spec}} %"
+
+
+def _ci(S: dict[str, Any], key: str, digits: int, unit: str = "") -> str:
+    """A :func:`summary`'s 95 % CI of ``key`` (``iter``: over the solved runs, ``time``: over all) as ``[lo, hi]``;
+    ``-`` over fewer than two runs (one run has no interval)."""
+    n = S.get("solved" if key == "iter" else "runs", 2)
+    lo, hi = S[f"{key}_ci"]
+    return f"[{lo:.{digits}f}, {hi:.{digits}f}]{unit}" if n > 1 else "-"
+
+
+def _pair(S: dict[str, Any], first: str, second: str, n: str, fmt) -> str:
+    """Two statistics of a :func:`summary` as ``"first / second"`` (``fmt`` writes each); over one run that run's
+    value alone, over none ``-``."""
+    k = S.get(n, 2)
+    v = S.get(first, float("nan"))
+    if not k or v != v:
+        return "-"
+    return fmt(v) if k == 1 else f"{fmt(v)} / {fmt(S.get(second, float('nan')))}"
+
+
+def _fid_pair(S: dict[str, Any], unit: str = "") -> str:
+    """The largest one-step UAV error's median / max (cm), as :func:`_pair` writes them."""
+    out = _pair(S, "fidelity_uav_median", "fidelity_uav_max", "fidelity_uav_n", _cm)
+    return out if out == "-" else out + unit
 
 
 def _fid(S: dict[str, Any]) -> str:
     """A :func:`summary`'s UAV fidelity as two table cells."""
-    return (f"{_cm(S.get('fidelity_uav_median', float('nan')))} / {_cm(S.get('fidelity_uav_max', float('nan')))} | "
-            f"{_cm(S.get('open_loop_uav_median', float('nan')))}")
+    return f"{_fid_pair(S)} | {_cm(S.get('open_loop_uav_median', float('nan')))}"
 
 
 def _start(S: dict[str, Any]) -> str:
@@ -357,7 +396,7 @@ def _start(S: dict[str, Any]) -> str:
     def m(v):
         return "-" if v != v else f"{v:.3f}"
 
-    return (f"{m(S.get('start_uav_median', float('nan')))} / {m(S.get('start_uav_p90', float('nan')))} | "
+    return (f"{_pair(S, 'start_uav_median', 'start_uav_p90', 'start_uav_n', m)} | "
             f"{m(S.get('start_ugv_median', float('nan')))}")
 
 
@@ -468,15 +507,15 @@ def scene_markdown(res: dict[str, Any], machine: str = "") -> str:
              "| median per-task speedup | median cost change | worst dense clearance [m] | worst violation |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     C = res["table"]["cold"]
-    lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {C['iter_mean']:.1f} | {C['time_mean']:.3f} "
-                 f"| 1.00x | 1.00x | - | {C['clearance_min']:+.3f} | {C['max_violation']:.1e} |")
+    lines.append(f"| cold | cold | {100 * C['success_rate']:.0f} % | - | {cell(C['iter_mean'], '.1f')} | {C['time_mean']:.3f} "
+                 f"| 1.00x | 1.00x | - | {cell(C['clearance_min'], '+.3f')} | {cell(C['max_violation'], '.1e')} |")
     for label, T in res["sources"].items():
         W = T["warm"]
         which = res["source_presets"][label]
         lines.append(f"| {label} | {pre.get(which, which)} | {100 * W['success_rate']:.0f} % | {T['fallbacks']} | "
-                     f"{W['iter_mean']:.1f} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
-                     f"{T['speedup_median_of_ratios']:.2f}x | {100 * T['median_cost_change']:+.2f} % | "
-                     f"{W['clearance_min']:+.3f} | {W['max_violation']:.1e} |")
+                     f"{cell(W['iter_mean'], '.1f')} | {W['time_mean']:.3f} | **{T['speedup_ratio_of_means']:.2f}x** | "
+                     f"{T['speedup_median_of_ratios']:.2f}x | {_pct(T['median_cost_change'], '+.2f')} | "
+                     f"{cell(W['clearance_min'], '+.3f')} | {cell(W['max_violation'], '.1e')} |")
     cold = res["variants"]["cold"]
     by_m = {}
     for r in cold:

@@ -28,6 +28,67 @@ def test_the_shared_statistics():
     assert bm.median_cost_change(*runs) == 0.25 and bm.same_handover(*runs) == 0.0
 
 
+def _runs(solved: int, n: int, obstacles: int = 0) -> list:
+    """``n`` made-up runs, the first ``solved`` of them solved: run ``i`` in ``10 + i`` iterations and ``1 + i`` s,
+    its plan's largest one-step UAV error ``(i + 1)`` cm, its clearance ``0.1 (i + 1)`` m (with ``obstacles``)."""
+    runs = []
+    for i in range(n):
+        r = bm.Run(i, i < solved, "Solve_Succeeded" if i < solved else "Infeasible_Problem_Detected", 10 + i, 1.0 + i,
+                   0.0, 1.0, 1.0, 1.0, 3.0 + i, 5, "cold", 0.0 if i < solved else float("nan"))
+        if i < solved:
+            r.fidelity_uav = r.fidelity_ugv = r.open_loop_uav = r.open_loop_ugv = 0.01 * (i + 1)
+            r.start_uav = r.start_ugv = 0.1 * (i + 1)
+            r.clearance = 0.1 * (i + 1) if obstacles else float("nan")
+        r.obstacles = obstacles
+        runs.append(r)
+    return runs
+
+
+def _tables(cold, warm, **extra):
+    """A benchmark's result of ``cold`` and ``warm`` runs, as :func:`jaxho.benchmark.run_benchmark` gives it (two sources)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy warning of an empty mean either
+        T = bm.table(cold, warm)
+    return {"n": len(cold), "seed": 0, "table": T, "sources": {"lstm": T, "other": T}, "presets": {"primal": "mu3"},
+            "source_presets": {"lstm": "primal", "other": "primal"}, **extra}
+
+
+def _no_nan(text):
+    import re
+
+    assert not re.search(r"\bnan\b", text.lower()), text
+
+
+def test_the_tables_of_one_task_give_its_figures_alone_and_of_none_solved_a_dash():
+    res = _tables(_runs(1, 1), _runs(0, 1))  # one task: cold solved it, warm did not
+    text = bm.markdown(res)
+    _no_nan(text)
+    assert "median of per-task ratios" not in text  # of one task: the ratio of means itself
+    assert "95 % CI of the mean iterations: cold -, warm -; of the mean time: cold -, warm -" in text
+    assert "| average iterations | 10.00 | - |" in text and "| average kappa cost | 1.00 | - |" in text
+    assert "median cost change warm vs cold: -; same handover index on - of the tasks" in text
+    assert "cold 0.0e+00, warm -" in text and "median / max: cold 1.0 cm, warm -;" in text
+    cold_row = next(ln for ln in text.splitlines() if ln.startswith("| cold | cold |"))
+    assert "| 1.0 | 1.0 | 0.100 | 0.100 |" in cold_row, cold_row  # one run: its error and its distance, alone
+    lstm = next(ln for ln in text.splitlines() if ln.startswith("| lstm |"))
+    assert lstm == "| lstm | mu3 | 0 % | 0 | - | 1.000 | **1.00x** | 1.00x | - | - | - | - | - | - | - |", lstm
+    many = bm.markdown(_tables(_runs(3, 3), _runs(2, 3)))
+    _no_nan(many)
+    assert "median of per-task ratios 1.00x" in many and "cold [10.0, 12.0]" in many and "median / max: cold 2.0 / 3.0 cm" in many
+
+
+def test_the_scenes_table_with_no_warm_solve_gives_dashes_not_nan():
+    cold, warm = _runs(1, 2, obstacles=2), _runs(0, 2, obstacles=2)
+    res = _tables(cold, warm, indices=[0, 1], variants={"cold": cold, "lstm": warm, "other": warm})
+    text = bm.scene_markdown(res)
+    _no_nan(text)
+    lstm = next(ln for ln in text.splitlines() if ln.startswith("| lstm |"))
+    assert lstm.endswith("| - | - | - |"), lstm  # cost change, clearance, violation: no warm plan to take them of
+    assert "| cold | cold | 50 % | - | 10.0 |" in text and "| +0.100 | 0.0e+00 |" in text
+
+
 @pytest.mark.slow
 def test_benchmark_and_demo_commands_write_their_outputs(tiny_cfg, tmp_path, capsys):
     _export_tiny(tmp_path / "m", tiny_cfg)
