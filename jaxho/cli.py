@@ -61,6 +61,17 @@ def _task(args, cfg):
         raise TaskError(f"bad task{f' in {args.task}' if args.task else ''}: {e}") from None
 
 
+#: what ``solve`` and ``demo`` print of a solve that ended in an error (CasADi's): its plan is NaN, not a plan
+NO_PLAN = "none (the solve ended in an error: no cost, mission or fidelity to report)"
+
+
+def _planned(sol) -> bool:
+    """Whether ``sol`` holds a plan (a solve that ended in an error holds NaN in its place)."""
+    import numpy as np
+
+    return bool(np.all(np.isfinite(sol.w)))
+
+
 def cmd_solve(args) -> int:
     import numpy as np
 
@@ -75,13 +86,16 @@ def cmd_solve(args) -> int:
     print(f"status:      {sol.status} ({'success' if sol.success else 'FAILED'})")
     print(f"iterations:  {sol.iterations}")
     print(f"solve time:  {sol.solve_time:.3f} s  (build {planner.build_time:.2f} s)")
-    print(f"cost:        time {sol.cost['time']:.4f}  kappa {sol.cost['kappa']:.4f}  "
-          f"state {sol.cost['state']:.4f}  total {sol.cost['total']:.4f}")
-    print(f"mission:     {sol.mission_time:.3f} s, handover at k = {sol.handover_index}")
     fid = sol.fidelity
-    print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
-          f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
-          f"{'yes' if fid.faithful() else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
+    if not _planned(sol):  # no cost, mission or fidelity to print as nan
+        print(f"plan:        {NO_PLAN}")
+    else:
+        print(f"cost:        time {sol.cost['time']:.4f}  kappa {sol.cost['kappa']:.4f}  "
+              f"state {sol.cost['state']:.4f}  total {sol.cost['total']:.4f}")
+        print(f"mission:     {sol.mission_time:.3f} s, handover at k = {sol.handover_index}")
+        print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
+              f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
+              f"{'yes' if fid.faithful() else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
     if args.plot:
         from .plots import plot_mission
 
@@ -425,10 +439,10 @@ def cmd_demo(args) -> int:
     _say("solving warm-started from the surrogate's prediction ...")
     warm = planner.solve(task, init=sur)
     for name, s in (("cold", cold), (f"warm (IPOPT preset {warm.info.get('preset')})", warm)):
+        plan = (f"cost {s.cost['total']:.3f} (time {s.cost['time']:.2f}, kappa {s.cost['kappa']:.2f}, "
+                f"state {s.cost['state']:.2f}), handover k={s.handover_index}" if _planned(s) else f"plan {NO_PLAN}")
         print(f"{name}: {s.status}, {s.iterations} iterations, {s.total_time:.3f} s "
-              f"(inference + guess {1e3 * s.init_time:.1f} ms), cost {s.cost['total']:.3f} "
-              f"(time {s.cost['time']:.2f}, kappa {s.cost['kappa']:.2f}, state {s.cost['state']:.2f}), "
-              f"handover k={s.handover_index}")
+              f"(inference + guess {1e3 * s.init_time:.1f} ms), {plan}")
     print(f"speedup: {cold.total_time / warm.total_time:.2f}x, iterations {cold.iterations} -> {warm.iterations}")
     pred = sur.predict(task[None])
     _say("drawing ...")

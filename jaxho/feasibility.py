@@ -270,7 +270,10 @@ class PlanFidelity:
         return bool(self.max_step <= (self.tolerance if tol is None else tol))
 
     def summary(self) -> str:
-        """The one line of :meth:`Fidelity.summary`."""
+        """The one line of :meth:`Fidelity.summary`; for a plan without finite values (a solve that ended in an
+        error) that there is none to check, not NaN."""
+        if not np.isfinite(self.max_step_uav + self.max_step_ugv + self.open_loop_uav + self.open_loop_ugv):
+            return "undefined (the plan has no finite values)"
         return (f"max one-step error UAV {100 * self.max_step_uav:.2f} cm, UGV {100 * self.max_step_ugv:.2f} cm; "
                 f"open-loop end error UAV {100 * self.open_loop_uav:.1f} cm, UGV {100 * self.open_loop_ugv:.1f} cm")
 

@@ -128,3 +128,39 @@ def test_the_public_api_resolves_lazily():
     assert issubclass(jaxho.TaskError, jaxho.JaxhoError) and issubclass(jaxho.TaskError, ValueError)
     with pytest.raises(AttributeError, match="nonesuch"):
         jaxho.nonesuch  # noqa: B018
+
+
+def test_a_solve_that_ended_in_an_error_prints_no_plan_rather_than_nan(cfg, monkeypatch, capsys):
+    """A solve CasADi stopped with an error holds NaN where its plan would be (``planner.solve``): ``jaxho solve``
+    says there is no plan, and prints no cost, mission or fidelity as nan."""
+    import re
+
+    import numpy as np
+
+    import jaxho.planner
+    from jaxho.planner import Solution
+
+    N, nan = cfg.nlp.horizon, float("nan")
+
+    class Crashing:
+        build_time = 0.5
+
+        def __init__(self, cfg):
+            self.cfg = cfg
+
+        def solve(self, task):
+            def full(*shape):
+                return np.full(shape, nan)
+
+            return Solution(task, False, "Error: evaluation failed", 0, 0.01, 0.0,
+                            {"time": nan, "kappa": nan, "state": nan, "total": nan}, full(N + 1, 12), full(N + 1, 4),
+                            full(N, 4), full(N, 2), full(N), full(N + 1), full(N), full(N), 0, full(7), full(7), full(3),
+                            cfg=self.cfg)
+
+    monkeypatch.setattr(jaxho.planner, "HandoverPlanner", Crashing)
+    assert main(["solve"]) == 1
+    out = capsys.readouterr().out
+    assert "status:      Error: evaluation failed (FAILED)" in out and "plan:        none (the solve ended in an error" in out
+    assert not re.search(r"\bnan\b", out.lower()), out
+    fid = Crashing(cfg).solve(np.zeros(32)).fidelity
+    assert fid.summary() == "undefined (the plan has no finite values)" and not fid.faithful()
