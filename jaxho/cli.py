@@ -61,6 +61,17 @@ def _task(args, cfg):
         raise TaskError(f"bad task{f' in {args.task}' if args.task else ''}: {e}") from None
 
 
+#: what ``solve`` and ``demo`` print of a solve that ended in an error (CasADi's): its plan is NaN, not a plan
+NO_PLAN = "none (the solve ended in an error: no cost, mission or fidelity to report)"
+
+
+def _planned(sol) -> bool:
+    """Whether ``sol`` holds a plan (a solve that ended in an error holds NaN in its place)."""
+    import numpy as np
+
+    return bool(np.all(np.isfinite(sol.w)))
+
+
 def cmd_solve(args) -> int:
     import numpy as np
 
@@ -75,13 +86,16 @@ def cmd_solve(args) -> int:
     print(f"status:      {sol.status} ({'success' if sol.success else 'FAILED'})")
     print(f"iterations:  {sol.iterations}")
     print(f"solve time:  {sol.solve_time:.3f} s  (build {planner.build_time:.2f} s)")
-    print(f"cost:        time {sol.cost['time']:.4f}  kappa {sol.cost['kappa']:.4f}  "
-          f"state {sol.cost['state']:.4f}  total {sol.cost['total']:.4f}")
-    print(f"mission:     {sol.mission_time:.3f} s, handover at k = {sol.handover_index}")
     fid = sol.fidelity
-    print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
-          f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
-          f"{'yes' if fid.faithful() else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
+    if not _planned(sol):  # no cost, mission or fidelity to print as nan
+        print(f"plan:        {NO_PLAN}")
+    else:
+        print(f"cost:        time {sol.cost['time']:.4f}  kappa {sol.cost['kappa']:.4f}  "
+              f"state {sol.cost['state']:.4f}  total {sol.cost['total']:.4f}")
+        print(f"mission:     {sol.mission_time:.3f} s, handover at k = {sol.handover_index}")
+        print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
+              f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
+              f"{'yes' if fid.faithful() else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
     if args.plot:
         from .plots import plot_mission
 
@@ -131,13 +145,17 @@ def _relabel_line(st) -> str:
     from .relabel import summary
 
     s = summary(st)
-    d = s["start_distance_uav"]
+    d, shift = s["start_distance_uav"], s["shift_uav"]
     prov = st.attrs["provenance"]
+    # a statistic of one attempt is its value, of none is left out or said: never nan
+    moved = ("" if not shift["n"] else f"; shift of the replaced UAV label {shift['median']:.3f} m" if shift["n"] == 1
+             else f"; median shift of the replaced UAV labels {shift['median']:.3f} m")
+    reached = ("no warm solve to measure it by" if not d["n"] else f"UAV {d['median']:.3f} m" if d["n"] == 1
+               else f"UAV median / p90 {d['median']:.3f} / {d['p90']:.3f} m")
     return (f"relabel round {s['round']} (model {prov['model']}), {st.committed} attempts; replaced "
             f"{s['counts']['replaced']} of {st.successes} successes ({100 * s['replaced_share']:.1f} %), kept "
             f"{s['counts']['kept: warm solve failed']} (warm solve failed) and {s['counts']['kept: higher cost']} "
-            f"(higher cost); median shift of the replaced UAV labels {s['shift_uav']['median']:.3f} m; prediction "
-            f"to warm optimum, UAV median / p90 {d['median']:.3f} / {d['p90']:.3f} m")
+            f"(higher cost){moved}; prediction to warm optimum, {reached}")
 
 
 def summarize(ds) -> str:
@@ -145,6 +163,7 @@ def summarize(ds) -> str:
     import numpy as np
 
     from .data.store import STATUSES
+    from .text import spread
 
     n = len(ds)
     ok = ds.success.astype(bool)
@@ -154,14 +173,13 @@ def summarize(ds) -> str:
         return "\n".join(lines)
     codes, counts = np.unique(ds.status, return_counts=True)
     lines.append("statuses:     " + ", ".join(f"{STATUSES[c]} {k}" for c, k in zip(codes, counts)))
+    # of the successes: one success is its own figures, none is said (text.spread), never nan
     for name, arr in (("iterations", ds.iterations[ok]), ("solve time s", ds.solve_time[ok])):
-        if arr.size:
-            q = np.percentile(arr, [0, 25, 50, 75, 100])
-            lines.append(f"{name:13s} mean {arr.mean():.3f}  min {q[0]:.3f}  q25 {q[1]:.3f}  median {q[2]:.3f}  "
-                         f"q75 {q[3]:.3f}  max {q[4]:.3f}")
+        lines.append(f"{name:13s} " + spread(arr, ("mean", "min", "q25", "median", "q75", "max"), unit="", sep="  ",
+                                             none="none (no successes)"))
     if ok.any():
-        lines.append(f"mission time  mean {ds.dt[ok].sum(1).mean():.3f} s; total solve time "
-                     f"{ds.solve_time.sum() / 3600:.2f} h")
+        mission = spread(ds.dt[ok].sum(1), ("mean",))
+        lines.append(f"mission time  {mission}; total solve time {ds.solve_time.sum() / 3600:.2f} h")
         hist = np.bincount(ds.handover_index[ok], minlength=ds.config.nlp.horizon)
         top = hist.max()
         lines.append("handover index (successes):")
@@ -242,9 +260,11 @@ def cmd_benchmark(args) -> int:
 
     from . import benchmark as bm
     from .config import load_config
+    from .paths import out_directory
     from .plots import plot_mission, raincloud, sources_figure
 
     cfg = load_config(args.config)
+    out_directory(args.out, "directory for the tables and figures (--out)")  # before the first solve
     if args.scenes:
         return _benchmark_scenes(args, cfg)
     if args.workers != 1 or args.free_model is not None:
@@ -404,8 +424,7 @@ def cmd_simulate(args) -> int:
     res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or cfg.warm.source(obstacles is not None), planner=replan_planner(cfg),
                    compare_cold=args.compare_cold, cfg=cfg, latency=args.latency)
     print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
-    print(res.summary())
-    print(res.timeline())
+    print(res)  # the summary, then the timeline
     if args.animate:
         from .plots import animate_flight
 
@@ -435,10 +454,10 @@ def cmd_demo(args) -> int:
     _say("solving warm-started from the surrogate's prediction ...")
     warm = planner.solve(task, init=sur)
     for name, s in (("cold", cold), (f"warm (IPOPT preset {warm.info.get('preset')})", warm)):
+        plan = (f"cost {s.cost['total']:.3f} (time {s.cost['time']:.2f}, kappa {s.cost['kappa']:.2f}, "
+                f"state {s.cost['state']:.2f}), handover k={s.handover_index}" if _planned(s) else f"plan {NO_PLAN}")
         print(f"{name}: {s.status}, {s.iterations} iterations, {s.total_time:.3f} s "
-              f"(inference + guess {1e3 * s.init_time:.1f} ms), cost {s.cost['total']:.3f} "
-              f"(time {s.cost['time']:.2f}, kappa {s.cost['kappa']:.2f}, state {s.cost['state']:.2f}), "
-              f"handover k={s.handover_index}")
+              f"(inference + guess {1e3 * s.init_time:.1f} ms), {plan}")
     print(f"speedup: {cold.total_time / warm.total_time:.2f}x, iterations {cold.iterations} -> {warm.iterations}")
     pred = sur.predict(task[None])
     _say("drawing ...")

@@ -270,7 +270,10 @@ class PlanFidelity:
         return bool(self.max_step <= (self.tolerance if tol is None else tol))
 
     def summary(self) -> str:
-        """The one line of :meth:`Fidelity.summary`."""
+        """The one line of :meth:`Fidelity.summary`; for a plan without finite values (a solve that ended in an
+        error) that there is none to check, not NaN."""
+        if not np.isfinite(self.max_step_uav + self.max_step_ugv + self.open_loop_uav + self.open_loop_ugv):
+            return "undefined (the plan has no finite values)"
         return (f"max one-step error UAV {100 * self.max_step_uav:.2f} cm, UGV {100 * self.max_step_ugv:.2f} cm; "
                 f"open-loop end error UAV {100 * self.open_loop_uav:.1f} cm, UGV {100 * self.open_loop_ugv:.1f} cm")
 
@@ -336,6 +339,32 @@ class Clearance:
     def clear(self, tol: float = 0.01) -> np.ndarray:
         """``(B,)`` bool: neither robot closer than ``tol`` inside an obstacle."""
         return self.worst >= -tol
+
+    def plan(self, i: int) -> PlanClearance:
+        """Plan ``i``'s figures, as numbers (:class:`PlanClearance`)."""
+        return PlanClearance(float(self.uav[i]), float(self.ugv[i]), float(self.time_uav[i]), float(self.time_ugv[i]))
+
+
+@dataclass
+class PlanClearance:
+    """One plan's :class:`Clearance` (what ``Solution.clearance`` holds), its figures as numbers: ``uav``, ``ugv``
+    each robot's smallest clearance (m; ``inf`` without obstacles, negative = inside), ``time_uav``, ``time_ugv``
+    the mission times where they occur (s) and :attr:`worst` the smaller clearance. NaN for a plan without
+    finite values."""
+
+    uav: float
+    ugv: float
+    time_uav: float
+    time_ugv: float
+
+    @property
+    def worst(self) -> float:
+        """The smaller of the two robots' clearances (m; NaN if either is)."""
+        return float(np.minimum(self.uav, self.ugv))
+
+    def clear(self, tol: float = 0.01) -> bool:
+        """Neither robot closer than ``tol`` inside an obstacle, as :meth:`Clearance.clear`."""
+        return bool(self.worst >= -tol)
 
 
 @lru_cache(maxsize=8)

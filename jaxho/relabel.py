@@ -36,6 +36,7 @@ from .data.generate import _init_worker as _init_generate_worker
 from .data.lock import WriterLock
 from .data.store import IDENTITY_SECTIONS, Store, StoreError, _diff, fields, status_code
 from .interrupt import deferred
+from .paths import out_directory
 from .states import position_rmse
 
 #: the ``label`` codes of a relabelled store
@@ -176,6 +177,8 @@ def relabel(data: str | Path | Sequence[str | Path], model: str | Path | None, o
         raise ValueError("no expert store given")
     if workers < 1:
         raise ValueError("workers must be >= 1")
+    # a file where the new store(s) go is told before the sources are read and the model is loaded
+    out_directory(out, "store directory" if len(paths) == 1 else "directory for the relabelled stores", StoreError)
     sources = [Store.open(p, cfg) for p in paths]
     check_combinable(sources)
     cfg = cfg or sources[0].cfg
@@ -295,7 +298,8 @@ def _progress(total: int, enabled: bool):
 
 def summary(store: Store) -> dict[str, Any]:
     """A relabelled store's outcome: counts per :data:`LABELS` code, the share of successes replaced, the
-    median shift of the replaced labels and the prediction-to-optimum distances (median / p90), per robot."""
+    median shift of the replaced labels and the prediction-to-optimum distances (median / p90, and ``n``: over how
+    many attempts; NaN where none), per robot."""
     label = store.read("label").astype(int)
     solved = label != NOT_A_SUCCESS
     rep = label == REPLACED
@@ -303,8 +307,8 @@ def summary(store: Store) -> dict[str, Any]:
 
     def q(x):
         x = x[np.isfinite(x)]
-        return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90))} if x.size else \
-            {"median": float("nan"), "p90": float("nan")}
+        return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90)), "n": int(x.size)} if x.size else \
+            {"median": float("nan"), "p90": float("nan"), "n": 0}
 
     return {"round": store.attrs.get("provenance", {}).get("round"), "attempts": int(len(label)),
             "counts": {name: int(np.sum(label == c)) for c, name in enumerate(LABELS)},

@@ -59,6 +59,39 @@ def test_bad_files_are_one_line_and_exit_2(tmp_path, capsys):
         assert needle in line, (what, line)
 
 
+def test_a_file_where_a_directory_is_needed_is_one_line_and_exit_2(tmp_path, capsys):
+    """``--out`` of the writing commands and ``--data`` (a store) of the reading ones given a plain file, or a
+    store that is not there: each told in one line naming the path, before any solve or training."""
+    f = tmp_path / "x"
+    f.write_text("not a directory")
+    none = str(tmp_path / "nostore")
+    cases = {
+        "generate --out FILE": (["generate", "--n", "1", "--out", str(f)], f"{f} is a file, not a store directory"),
+        "generate --out FILE/sub": (["generate", "--n", "1", "--out", str(f / "sub")], f"{f} is a file, not a directory"),
+        "relabel --out FILE": (["relabel", "--data", none, "--out", str(f)], f"{f} is a file, not a store directory"),
+        "train --out FILE": (["train", "--data", none, "--out", str(f)], f"{f} is a file, not a run directory"),
+        "benchmark --out FILE": (["benchmark", "--n", "1", "--out", str(f)], f"{f} is a file, not a directory"),
+        "benchmark --scenes --out FILE": (["benchmark", "--scenes", "--n", "1", "--out", str(f)], f"{f} is a file"),
+        "relabel --data FILE": (["relabel", "--data", str(f), "--out", str(tmp_path / "o")], f"no expert store at {f}: it is a file"),
+        "train --data FILE": (["train", "--data", str(f), "--out", str(tmp_path / "r")], f"no expert store at {f}: it is a file"),
+        "data-summary FILE": (["data-summary", str(f)], f"no expert store at {f}: it is a file"),
+        "relabel, no store": (["relabel", "--data", none, "--out", str(tmp_path / "o")], f"no expert store at {none}"),
+        "train, no store": (["train", "--data", none, "--out", str(tmp_path / "r")], f"no expert store at {none}"),
+    }
+    for what, (argv, needle) in cases.items():
+        line = _one_line_exit_2(argv, capsys)
+        assert line.startswith(f"jaxho {argv[0]}: ") and needle in line, (what, line)
+    assert f.read_text() == "not a directory" and not (tmp_path / "o").exists() and not (tmp_path / "r").exists()
+
+
+def test_the_benchmark_refuses_a_store_that_is_a_file_or_missing(tmp_path, capsys):
+    f = tmp_path / "x"
+    f.write_text("")
+    for data, needle in ((str(f), f"no expert store at {f}: it is a file"), (str(tmp_path / "none"), "no expert store")):
+        line = _one_line_exit_2(["benchmark", "--n", "1", "--data", data, "--out", str(tmp_path / "b")], capsys)
+        assert needle in line, line
+
+
 def test_a_task_outside_its_box_names_the_entry(tmp_path, cfg, capsys):
     from jaxho.tasks import sample_task
 
@@ -95,3 +128,39 @@ def test_the_public_api_resolves_lazily():
     assert issubclass(jaxho.TaskError, jaxho.JaxhoError) and issubclass(jaxho.TaskError, ValueError)
     with pytest.raises(AttributeError, match="nonesuch"):
         jaxho.nonesuch  # noqa: B018
+
+
+def test_a_solve_that_ended_in_an_error_prints_no_plan_rather_than_nan(cfg, monkeypatch, capsys):
+    """A solve CasADi stopped with an error holds NaN where its plan would be (``planner.solve``): ``jaxho solve``
+    says there is no plan, and prints no cost, mission or fidelity as nan."""
+    import re
+
+    import numpy as np
+
+    import jaxho.planner
+    from jaxho.planner import Solution
+
+    N, nan = cfg.nlp.horizon, float("nan")
+
+    class Crashing:
+        build_time = 0.5
+
+        def __init__(self, cfg):
+            self.cfg = cfg
+
+        def solve(self, task):
+            def full(*shape):
+                return np.full(shape, nan)
+
+            return Solution(task, False, "Error: evaluation failed", 0, 0.01, 0.0,
+                            {"time": nan, "kappa": nan, "state": nan, "total": nan}, full(N + 1, 12), full(N + 1, 4),
+                            full(N, 4), full(N, 2), full(N), full(N + 1), full(N), full(N), 0, full(7), full(7), full(3),
+                            cfg=self.cfg)
+
+    monkeypatch.setattr(jaxho.planner, "HandoverPlanner", Crashing)
+    assert main(["solve"]) == 1
+    out = capsys.readouterr().out
+    assert "status:      Error: evaluation failed (FAILED)" in out and "plan:        none (the solve ended in an error" in out
+    assert not re.search(r"\bnan\b", out.lower()), out
+    fid = Crashing(cfg).solve(np.zeros(32)).fidelity
+    assert fid.summary() == "undefined (the plan has no finite values)" and not fid.faithful()
