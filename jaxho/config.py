@@ -93,7 +93,7 @@ class UGVParams:
         _need(self.mass > 0, "ugv", "mass must be positive")
 
 
-#: the NLP's meshes (``nlp.mesh``) and cost weightings (``nlp.cost_weighting``): docs/formulation.md §2, §2.2
+#: the NLP's meshes (``nlp.mesh``) and cost weightings (``nlp.cost_weighting``): docs/formulation.md §2, §2.3
 MESHES = ("per-node", "phases")
 COST_WEIGHTINGS = ("nodes", "time")
 

@@ -1,16 +1,21 @@
 """The one place that knows where everything lives in the NLP's flat vectors.
 
-Decision vector, stage by stage, each stage's states first and then its controls::
+Decision vector, stage by stage, each stage's states first and then its controls; a formulation
+(:mod:`jaxho.formulation`) names its stage's fields and its rows per stage. The default, the uniform phases
+(docs/formulation.md §2)::
+
+    w_k = [x_uav,k (12), x_ugv,k (4), h_k | u_uav,k (4), u_ugv,k (2)]                            k < N
+    w_N = [x_uav,N (12), x_ugv,N (4), h_N]
+
+the paper's per-node mesh (§2.3)::
 
     w_k = [x_uav,k (12), x_ugv,k (4), kappa_k | u_uav,k (4), u_ugv,k (2), eps_k, nu_k, dt_k]   k < N
     w_N = [x_uav,N (12), x_ugv,N (4), kappa_N]
 
-Constraint vector, per stage ``k < N``: the 17 gap constraints ``[uav (12), ugv (4), kappa (1)]``,
-then the complementarity; then the start/goal equalities, if any; then, in a scene NLP, the node-time
-and obstacle rows. That is the per-node mesh (docs/formulation.md §2); a formulation
-(:mod:`jaxho.formulation`) names its own stage fields and rows per stage (the uniform phases of §2.2:
-``[x_uav, x_ugv, h | u_uav, u_ugv]``). The NLP builder, the guesses, the solutions and the dataset all
-pack and unpack through :class:`Layout`.
+Constraint vector: each stage's rows (the formulation's: the dynamics gaps first), then the start/goal
+equalities, if any; then, in a scene NLP, the node-time and obstacle rows. The per-node mesh's fields are
+also the shapes in which every formulation reports its trajectories (:data:`FIELDS`). The NLP builder, the
+guesses, the solutions and the dataset all pack and unpack through :class:`Layout`.
 """
 
 from __future__ import annotations
@@ -26,12 +31,12 @@ NX_UAV, NX_UGV = UAV_DIM, UGV_DIM
 NU_UAV, NU_UGV = 4, 2  # rotor thrusts; force magnitude and heading
 
 #: a stage's fields in order, ``(name, per-node width, nodes relative to N: 1 = N+1 nodes, 0 = N)``; the node
-#: fields (states) come first. The per-node mesh's (docs/formulation.md §2):
+#: fields (states) come first. The per-node mesh's (docs/formulation.md §2.3):
 PER_NODE_FIELDS: tuple[tuple[str, int, int], ...] = (
     ("x_uav", NX_UAV, 1), ("x_ugv", NX_UGV, 1), ("kappa", 1, 1),
     ("u_uav", NU_UAV, 0), ("u_ugv", NU_UGV, 0), ("eps", 1, 0), ("nu", 1, 0), ("dt", 1, 0),
 )
-#: the uniform phases' (§2.2): the step length ``h_k`` is a state carried from node to node
+#: the uniform phases' (§2, the default): the step length ``h_k`` is a state carried from node to node
 PHASES_FIELDS: tuple[tuple[str, int, int], ...] = (
     ("x_uav", NX_UAV, 1), ("x_ugv", NX_UGV, 1), ("h", 1, 1), ("u_uav", NU_UAV, 0), ("u_ugv", NU_UGV, 0),
 )

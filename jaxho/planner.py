@@ -252,7 +252,7 @@ class HandoverPlanner:
         return self.nlp.layout
 
     def cold_start(self, task, obstacles=None) -> Guess:
-        """The formulation's cold start (docs/formulation.md §2, §2.2); with ``obstacles``, moved out of them
+        """The formulation's cold start (docs/formulation.md §2, §2.3); with ``obstacles``, moved out of them
         (a scene, §2.1)."""
         return self.formulation.cold_start(task, obstacles)
 

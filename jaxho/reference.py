@@ -1,7 +1,7 @@
 """An independent formulation of the same NLP, typed out directly in CasADi SX in a different style on purpose, for cross-checks.
 
-docs/formulation.md §1 (the models) and §2 (the NLP) written out by hand, stage by stage, without
-jaxho's JAX code or its index tables (the literals here are on purpose: a shared table would let one
+docs/formulation.md §1 (the models) and §2 (the NLP: the default's uniform phases, the paper's per-node mesh) written
+out by hand, stage by stage, without jaxho's JAX code or its index tables (the literals here are on purpose: a shared table would let one
 mistake pass both). The tests check jaxho's dynamics, NLP (its equality-boundary, handed-over and scene
 variants too: the obstacle rows of §2.1 are written out here apart from ``jaxho/obstacles.py``) and optima
 against it, and ``benchmarks/cold_start.py`` compares IPOPT's time per iteration on the translated NLP with this one.
@@ -106,7 +106,7 @@ def cost_np(x_uav, kappa, dt, cfg):
 
 
 class HandwrittenNLP:
-    """docs/formulation.md §2 typed out directly in CasADi SX, stage by stage, same variable order, with
+    """The per-node NLP (docs/formulation.md §2.3) typed out directly in CasADi SX, stage by stage, same variable order, with
     ``cfg.nlp.substeps`` midpoint sub-steps per interval.
 
     ``cfg.nlp.boundary = "equalities"``: the 32 rows ``x - p`` after the stages, start and goal left free
@@ -233,7 +233,7 @@ def hover_thrust(cfg):
 
 
 class HandwrittenPhasesNLP:
-    """docs/formulation.md §2.2 (uniform steps within phases) typed out directly in CasADi SX: per stage
+    """The default NLP, uniform steps within phases (docs/formulation.md §2), typed out directly in CasADi SX: per stage
     ``[x (12), xg (4), h | u (4), ug (2)]``, the node ``N`` ``[x, xg, h]``; rows per stage: 12 + 4 gaps, ``h``
     carried on unless a phase starts at the next node, the meeting at node ``N1``; the cost by its weighting."""
 

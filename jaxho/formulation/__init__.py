@@ -1,4 +1,4 @@
-"""What a formulation of the handover NLP is, and the two jaxho has (docs/formulation.md §2, §2.2).
+"""What a formulation of the handover NLP is, and the two jaxho has (docs/formulation.md §2, §2.3).
 
 A :class:`Formulation` owns everything that depends on how the mission is transcribed: its variables
 and rows (:meth:`~Formulation.layout`, :meth:`~Formulation.build_nlp`), their bounds, its cold start,
@@ -6,10 +6,10 @@ how trajectories (a prediction, a stored mission, a plan moved on in time) becom
 point of its NLP reads as the trajectories every other module sees (:meth:`~Formulation.trajectories`:
 ``x_uav, x_ugv, u_uav, u_ugv, dt, kappa, eps, nu`` whatever the mesh). ``nlp.mesh`` picks one:
 
-- ``"per-node"`` (:class:`~jaxho.formulation.per_node.PerNode`): a free step per node and the handover
-  placed by a relaxed complementarity, the paper's;
-- ``"phases"`` (:class:`~jaxho.formulation.phases.Phases`): uniform steps within phases, the robots
-  meeting at the node ``nlp.handover_node`` where the first phase ends.
+- ``"phases"`` (:class:`~jaxho.formulation.phases.Phases`, the default): uniform steps within phases, the robots
+  meeting at the node ``nlp.handover_node`` where the first phase ends;
+- ``"per-node"`` (:class:`~jaxho.formulation.per_node.PerNode`, ``configs/per-node.toml``): a free step per node and
+  the handover placed by a relaxed complementarity, the paper's.
 
 The planner, the guesses, the store, relabelling, the closed loop and the benchmark ask the formulation
 of their config (:func:`formulation`); none of them tests the mesh itself. The module-level entry points
@@ -64,7 +64,7 @@ def variable_bounds(task: np.ndarray, cfg: Config, layout: Layout, handed_over: 
 
 def cold_start(task: np.ndarray, cfg: Config, layout: Layout | None = None, obstacles: np.ndarray | None = None) -> Guess:
     """The cold start of the formulation of ``cfg`` (:meth:`Formulation.cold_start`; the per-node mesh's is
-    docs/formulation.md §2's fixed baseline). ``layout`` is accepted for older callers and not used."""
+    docs/formulation.md §2.3's fixed baseline). ``layout`` is accepted for older callers and not used."""
     return formulation(cfg).cold_start(task, obstacles)
 
 

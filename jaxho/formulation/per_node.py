@@ -1,4 +1,4 @@
-"""The per-node mesh: a free step per node, the handover placed by a relaxed complementarity (docs/formulation.md §2).
+"""The per-node mesh: a free step per node, the handover placed by a relaxed complementarity (docs/formulation.md §2.3).
 
 Stage ``k < N``: ``[x_uav (12), x_ugv (4), kappa | u_uav (4), u_ugv (2), eps, nu, dt]``, the last node its
 states alone (1057 variables); per stage the 17 gaps (UAV, UGV, progress ``kappa_k+1 = kappa_k - eps_k``),
@@ -66,7 +66,7 @@ class PerNode(Formulation):
         return handover_at(x_uav, x_ugv, self.cfg)
 
     def cold_start(self, task, obstacles=None):
-        """docs/formulation.md §2's fixed baseline start.
+        """docs/formulation.md §2.3's fixed baseline start (the paper's).
 
         States linearly interpolated from start to goal over ``k = 0..N``; rotors at hover thrust,
         ``f_ugv = zeta = 0``; ``dt_k = T0 / N`` with ``T0 = clip(max(|dp_uav|, |dp_ugv|) / v0,

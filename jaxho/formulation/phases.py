@@ -1,4 +1,4 @@
-"""Uniform steps within phases, the robots meeting where the first phase ends (docs/formulation.md §2.2).
+"""Uniform steps within phases, the robots meeting where the first phase ends (docs/formulation.md §2; why: §2.2). The default formulation.
 
 The phases are the node ranges between ``0``, ``nlp.handover_node`` (``N1``), any ``nlp.phase_breaks`` and
 ``N``; within a phase every step has the same length. The step length is a state carried from node to
