@@ -3,7 +3,7 @@
 in the idealised loop (``latency="none"``), side by side on the same scenes, seeds and disturbances, one thread.
 
     python benchmarks/closed_loop_latency.py [--n 5] [--seed 2029] [--modes period,none] [--name closed_loop_latency]
-        [--config two-phase --model two-phase] [--no-obstacles] [--workers 2] [--cold-every 5]
+        [--config per-node] [--model MODEL] [--no-obstacles] [--workers 2] [--cold-every 5]
 
 (``--modes 0.2 --name closed_loop_latency_fixed``: a fixed latency of 0.2 s with no deadline, the latency's own
 effect on the flights, apart from the solver's speed.)
@@ -35,7 +35,15 @@ def _part(args_dict: dict, indices: list[int]) -> dict:
 
     a = argparse.Namespace(**args_dict)
     cfg = jaxho.load_config(a.config)
-    planner, scenes, sur = replan_planner(cfg), jaxho.HandoverPlanner(cfg), jaxho.Surrogate.load(a.model)
+    planner, scenes = replan_planner(cfg), jaxho.HandoverPlanner(cfg)
+    loaded = {}
+
+    def surrogate(has_obstacles: bool):  # "auto": the config's shipped model for the case (WarmConfig.source)
+        name = cfg.warm.source(has_obstacles) if a.model == "auto" else a.model
+        if name and name not in loaded:
+            loaded[name] = jaxho.Surrogate.load(name)
+        return loaded.get(name)
+
     runs = {label: [] for label in a.modes_map}
     for i in indices:
         task, obs = jaxho.sample_scene(a.seed, i, cfg, scenes)
@@ -43,7 +51,7 @@ def _part(args_dict: dict, indices: list[int]) -> dict:
             obs = np.zeros((0, 5))
         for label, lat in a.modes_map.items():
             try:
-                r = simulate(task, obs, seed=i, surrogate=sur, planner=planner, cfg=cfg, latency=lat,
+                r = simulate(task, obs, seed=i, surrogate=surrogate(len(obs) > 0), planner=planner, cfg=cfg, latency=lat,
                              compare_cold=a.cold_every or False)
             except Exception as e:  # noqa: BLE001 (no first plan: a mission not flown is a failed one, recorded)
                 runs[label].append({"index": i, "obstacles": len(obs), "success": False, "collision": False,
@@ -70,7 +78,8 @@ def main() -> None:
     ap.add_argument("--modes", default="period,none",
                     help='comma-separated latencies: "period" (measured), "none" (idealised), seconds (fixed, no budget)')
     ap.add_argument("--config", default=None, help="config file or shipped name (default configs/default.toml)")
-    ap.add_argument("--model", default="default", help="the surrogate of the replans' warm starts (its formulation's)")
+    ap.add_argument("--model", default="auto", help="the surrogate of the first plan and the fallback (default: the config's [warm] "
+                    "model, or among obstacles its scene_model; none: cold)")
     ap.add_argument("--no-obstacles", action="store_true", help="each scene's task in an empty world")
     ap.add_argument("--workers", type=int, default=1, help="processes of one thread, each flying its share of the scenes")
     ap.add_argument("--cold-every", type=int, default=0,

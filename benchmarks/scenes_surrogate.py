@@ -25,14 +25,14 @@ from jaxho.states import position_rmse  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True, nargs="+")
-    ap.add_argument("--model", default="scenes")
-    ap.add_argument("--free-model", default="default")
+    ap.add_argument("--model", required=True, help="the scenes model (a run's model/ or a shipped name, e.g. per-node-scenes)")
+    ap.add_argument("--free-model", default=None, help="the obstacle-free model (default: the store's formulation's [warm] model)")
     ap.add_argument("--name", default="scenes_surrogate")
     args = ap.parse_args()
     ds = load(args.data)
     cfg = ds.config
     te = ds.split()["test"]
-    scenes, free = jaxho.Surrogate.load(args.model), jaxho.Surrogate.load(args.free_model)
+    scenes, free = jaxho.Surrogate.load(args.model), jaxho.Surrogate.load(args.free_model or jaxho.load_config().warm.model)
     nearest = NearestMission.from_dataset(ds, "train").primal_only()
     planner = jaxho.HandoverPlanner(cfg)
     M = cfg.obstacles.max

@@ -5,7 +5,7 @@ Lagrangian at every iteration. CasADi evaluates them in its virtual machine; her
 C (``casadi.CodeGenerator``, the same operations in the same order), compiled once into a shared library
 with the system compiler and loaded back (``casadi.nlpsol(name, solver, "lib.so", options)``), so a
 solve takes the same iterations to the same optimum in less time per iteration
-(``benchmarks/iteration_cost.py``).
+(``benchmarks/studies/iteration_cost.py``).
 
 The library is cached in :func:`jaxho.runtime.nlp_cache_dir` (``~/.cache/jaxho/nlp``, or
 ``$JAXHO_CACHE_DIR/nlp``) under a hash of everything it depends on: the problem's expressions

@@ -320,7 +320,7 @@ class BenchmarkConfig:
     seed: int
     demo_seed: int
     ood_seed: int
-    scene_seed: int  # the scenes of benchmarks/scenes.py (jaxho.sample_scene)
+    scene_seed: int  # the scenes of benchmarks/studies/scenes.py (jaxho.sample_scene)
     ood_xy: tuple[float, float]
     ood_uav_z: tuple[float, float]
 

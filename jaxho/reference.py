@@ -4,7 +4,7 @@ docs/formulation.md §1 (the models) and §2 (the NLP: the default's uniform pha
 out by hand, stage by stage, without jaxho's JAX code or its index tables (the literals here are on purpose: a shared table would let one
 mistake pass both). The tests check jaxho's dynamics, NLP (its equality-boundary, handed-over and scene
 variants too: the obstacle rows of §2.1 are written out here apart from ``jaxho/obstacles.py``) and optima
-against it, and ``benchmarks/cold_start.py`` compares IPOPT's time per iteration on the translated NLP with this one.
+against it, and ``benchmarks/studies/cold_start.py`` compares IPOPT's time per iteration on the translated NLP with this one.
 """
 
 from __future__ import annotations

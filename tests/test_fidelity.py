@@ -247,7 +247,7 @@ def test_two_substeps_solve_with_the_same_api_and_come_within_centimetres(cfg, p
         assert sol.success, sol.status
         one = planner.solve(task).fidelity.max_step_uav  # the default NLP on the same task
         worst.append(sol.fidelity.max_step_uav)
-        # benchmarks/substeps.py, 20 tasks: median 2.0 cm, max 3.7 cm (3 of 20 above 3 cm); default 9.2 / 24.7 cm
+        # benchmarks/studies/substeps.py, 20 tasks: median 2.0 cm, max 3.7 cm (3 of 20 above 3 cm); default 9.2 / 24.7 cm
         assert worst[-1] <= 0.04 and worst[-1] < one / 3 and sol.fidelity.max_step_ugv < 1e-6
         # the checks use the same discrete step: the plan satisfies it, not the one-step RK2
         r = check(task[None], *_plan(sol)[:2], sol.dt[None], *_plan(sol)[2:4], cfg=cfg2)

@@ -1,6 +1,6 @@
 """Self-consistent labels, round by round (issue 16, docs/formulation.md §3.4): one row per model.
 
-    python benchmarks/relabel_rounds.py \\
+    python benchmarks/studies/relabel_rounds.py \\
         --round model=default labels=DATA/expert relabel=DATA/relabel-1 bench=R0/in.json ood=R0/ood.json \\
         --round model=RUN1/model labels=DATA/relabel-1 relabel=DATA/relabel-2 bench=R1/in.json ood=R1/ood.json
 
@@ -15,8 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys as _sys
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

@@ -1,6 +1,6 @@
 """Cold-start planning: success, iterations, time; the translated NLP against a hand-written SX one.
 
-    python benchmarks/cold_start.py [--n 100] [--seed 0] [--callback-n 5] [--config F --name NAME]
+    python benchmarks/studies/cold_start.py [--n 100] [--seed 0] [--callback-n 5] [--config F --name NAME]
 
 One thread. Each task is solved by jaxho's planner (JAX dynamics translated to SX) and by a
 hand-written CasADi SX version of the same NLP (jaxho/reference.py), interleaved, from the same cold
@@ -14,9 +14,12 @@ either robot) and its cost against the hand-written solve's (the share within 1 
 from __future__ import annotations
 
 import argparse
+import sys as _sys
 import time
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

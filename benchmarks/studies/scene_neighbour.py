@@ -7,14 +7,17 @@ model's start and from blends of the two (blurred starts at chosen distances fro
 This is the bound of a start that is a consistent plan (dynamics, handover and clearance all holding) of a problem d
 away, against blurred plans of the problem itself (the model's start and the blends):
 
-    python benchmarks/scene_neighbour.py --data STORE [STORE ...] [--n 16] [--model scenes]
+    python benchmarks/studies/scene_neighbour.py --data STORE [STORE ...] [--n 16] [--model scenes]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys as _sys
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, moved_scene, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, moved_scene, single_thread, write  # noqa: E402
 
 single_thread()
 
@@ -34,7 +37,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True, nargs="+")
     ap.add_argument("--n", type=int, default=16)
-    ap.add_argument("--model", default="scenes")
+    ap.add_argument("--model", default="per-node-scenes")
     ap.add_argument("--name", default="scene_neighbour")
     args = ap.parse_args()
     ds = load(args.data)

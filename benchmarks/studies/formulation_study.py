@@ -7,17 +7,20 @@ and the open-loop end error (:attr:`jaxho.Solution.fidelity`); the cost in the v
 the per-node terms; and how far a 5 cm move of the UGV's start (a random direction per task) moves the
 cold optimum (UAV and UGV position RMSE, and the handover node's change).
 
-    python benchmarks/formulation_study.py --n 30                      # benchmarks/results/formulation/study.md
-    python benchmarks/formulation_study.py --n 100 --seed 2026 --variants per-node phases-20 --name table1
-    python benchmarks/formulation_study.py --n 100 --seed 2027 --ood --variants per-node phases-20 --name ood
+    python benchmarks/studies/formulation_study.py --n 30                      # benchmarks/results/formulation/study.md
+    python benchmarks/studies/formulation_study.py --n 100 --seed 2026 --variants per-node phases-20 --name table1
+    python benchmarks/studies/formulation_study.py --n 100 --seed 2027 --ood --variants per-node phases-20 --name ood
 """
 
 from __future__ import annotations
 
 import argparse
+import sys as _sys
 import time
+from pathlib import Path as _Path
 
-from _common import markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 
@@ -123,7 +126,7 @@ def main() -> None:
     kind = "out-of-distribution tasks" if args.ood else "tasks"
     md = (f"# Formulations' cold optima side by side\n\n{args.n} {kind} of seed {args.seed}, cold start, one thread, "
           f"{machine()}; medians over the successful solves except iterations, time and costs (means). "
-          f"Command: `python benchmarks/formulation_study.py --n {args.n} --seed {args.seed} --variants {' '.join(args.variants)} "
+          f"Command: `python benchmarks/studies/formulation_study.py --n {args.n} --seed {args.seed} --variants {' '.join(args.variants)} "
           f"--name {args.name}{' --ood' * args.ood}` ({time.time() - t0:.0f} s).\n\n{table}\n\nVariants ([nlp] over configs/default.toml):\n\n"
           + "\n".join(f"- `{v}`: {VARIANTS[v]}" for v in args.variants))
     write(f"formulation/{args.name}", md, {"summary": S, "runs": results, "seed": args.seed, "n": args.n})

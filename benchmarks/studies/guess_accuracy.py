@@ -1,6 +1,6 @@
 """How accurate must a warm start be? (issues 4 and 6)
 
-    python benchmarks/guess_accuracy.py [--n 20] [--seed 4242] [--model PATH]
+    python benchmarks/studies/guess_accuracy.py [--n 20] [--seed 4242] [--model PATH]
 
 Each task is solved cold; then warm from trajectories between the cold optimum and the surrogate's
 prediction, ``(1 - a) * optimum + a * prediction`` for the states and steps of both robots, turned
@@ -15,10 +15,13 @@ table does not depend on the machine's load.
 from __future__ import annotations
 
 import argparse
+import sys as _sys
 import time
+from pathlib import Path as _Path
 from types import SimpleNamespace
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

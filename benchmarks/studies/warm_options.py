@@ -1,6 +1,6 @@
 """The study behind the warm-start presets (issue 6): every source under every preset.
 
-    python benchmarks/warm_options.py [--n 30] [--seed 4242] [--data ../data/expert] [--model PATH]
+    python benchmarks/studies/warm_options.py [--n 30] [--seed 4242] [--data ../data/expert] [--model PATH]
                                       [--sources lstm,nearest,oracle] [--config FILE] [--name warm_options]
 
 Each task is solved cold with the default options, then warm from the surrogate, from the nearest
@@ -14,9 +14,12 @@ not the benchmark's, so that the presets are not chosen on the tasks they are re
 from __future__ import annotations
 
 import argparse
+import sys as _sys
 import time
+from pathlib import Path as _Path
 
-from _common import ROOT, machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import ROOT, machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 
@@ -32,7 +35,7 @@ def main() -> None:
     ap.add_argument("--data", default=str(ROOT / "data" / "expert"))
     ap.add_argument("--model", default=None)
     ap.add_argument("--sources", default="lstm,nearest,oracle", help="which starts (nearest needs --data)")
-    ap.add_argument("--config", default=None, help="a config file over configs/default.toml (e.g. configs/two-phase.toml)")
+    ap.add_argument("--config", default=None, help="a config file over configs/default.toml (e.g. per-node)")
     ap.add_argument("--name", default="warm_options")
     args = ap.parse_args()
     wanted = set(args.sources.split(","))

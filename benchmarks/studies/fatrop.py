@@ -1,10 +1,10 @@
 """FATROP (shipped with CasADi) on the handover NLP, against IPOPT: success, iterations, optimum, time per iteration.
 
-    python benchmarks/fatrop.py [--config FILE] [--n 5] [--seed 4242] [--timeout 30] [--max-iter 1000]
+    python benchmarks/studies/fatrop.py [--config FILE] [--n 5] [--seed 4242] [--timeout 30] [--max-iter 1000]
                                 [--boundary bounds equalities] [--cost nlp stagewise] [--name NAME]
 
 The planner's NLP (``jaxho.formulation.build_nlp`` of ``--config``: the per-node mesh by default, the two phases with
-``configs/two-phase.toml``), with FATROP's structure detection ``auto`` (it reads the stages from the
+``the default``; ``configs/per-node.toml``), with FATROP's structure detection ``auto`` (it reads the stages from the
 constraint Jacobian's sparsity and the ``equality`` flags), cold (the planner's cold start) and warm from
 IPOPT's optimum. IPOPT is the planner's (``HandoverPlanner(cfg).solve``); both run CasADi's virtual machine
 (``[codegen]`` off), so the time per iteration compares the two algorithms' own work on the same functions.
@@ -28,11 +28,14 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import sys as _sys
 import tempfile
 import time
 from pathlib import Path
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 
@@ -119,7 +122,7 @@ def fatrop(config, boundary, cost, task, w0, warm, timeout, max_iter):
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--config", default=None, help="a config file (the NLP's formulation), e.g. configs/two-phase.toml")
+    ap.add_argument("--config", default=None, help="a config file (the NLP's formulation), e.g. per-node")
     ap.add_argument("--n", type=int, default=5)
     ap.add_argument("--seed", type=int, default=4242)
     ap.add_argument("--timeout", type=float, default=30.0, help="wall seconds per FATROP solve (after its set-up)")

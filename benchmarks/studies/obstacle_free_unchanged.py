@@ -1,7 +1,7 @@
 """Issue 17's line "with obstacles=None results are unchanged": cold solves of Table 1's tasks by this
 checkout and by the last commit before obstacles existed, side by side on one machine, task by task.
 
-    python benchmarks/obstacle_free_unchanged.py [--n 100] [--before 685bc5c]
+    python benchmarks/studies/obstacle_free_unchanged.py [--n 100] [--before 685bc5c]
 
 One thread each. The earlier commit's ``jaxho/`` and ``configs/`` are extracted with ``git archive`` into a
 temporary directory and run in a subprocess with the same interpreter, so both see the same IPOPT build:
@@ -15,9 +15,12 @@ import argparse
 import json
 import subprocess
 import sys
+import sys as _sys
 import tempfile
+from pathlib import Path as _Path
 
-from _common import RESULTS, ROOT, machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import RESULTS, ROOT, machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

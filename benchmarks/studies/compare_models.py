@@ -1,6 +1,6 @@
 """Warm starts of several surrogates side by side: the same tasks, the same planner, paired.
 
-    python benchmarks/compare_models.py [VARIANT ...] [--n 50] [--ood]
+    python benchmarks/studies/compare_models.py [VARIANT ...] [--n 50] [--ood]
 
 A variant is ``MODEL[:IMAGES[:FUSE]]``: ``MODEL`` a model directory or ``default`` (the shipped one),
 ``IMAGES`` one of ``configured`` (``[inference] reflections``, the default), ``both`` (both
@@ -16,9 +16,12 @@ the first variant with its standard error. Solve times are measured in one proce
 from __future__ import annotations
 
 import argparse
+import sys as _sys
 import time
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

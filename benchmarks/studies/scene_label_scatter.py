@@ -4,14 +4,17 @@ obstacle-free model's start and from the scenes model's start; the table gives h
 (UAV position RMSE over the nodes). On obstacle-free tasks the optima reached from the surrogate's starts moved
 0.019 m where the cold ones moved 0.25 m (issue 16), which is why relabelling helps there.
 
-    python benchmarks/scene_label_scatter.py --data STORE [STORE ...] [--n 14] [--model scenes]
+    python benchmarks/studies/scene_label_scatter.py --data STORE [STORE ...] [--n 14] [--model scenes]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys as _sys
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, moved_scene, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, moved_scene, single_thread, write  # noqa: E402
 
 single_thread()
 
@@ -27,13 +30,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True, nargs="+")
     ap.add_argument("--n", type=int, default=14)
-    ap.add_argument("--model", default="scenes")
+    ap.add_argument("--model", default="per-node-scenes")
     ap.add_argument("--step", type=float, default=0.05, help="m: how far the UGV's start moves")
     ap.add_argument("--name", default="scene_label_scatter")
     args = ap.parse_args()
     ds = load(args.data)
     cfg = ds.config
-    free, sc = jaxho.Surrogate.load("default"), jaxho.Surrogate.load(args.model)
+    free, sc = jaxho.Surrogate.load("per-node"), jaxho.Surrogate.load(args.model)
     planner = jaxho.HandoverPlanner(cfg)
     rng = np.random.default_rng(0)
     starts = {"cold": lambda t, o: None, "obstacle-free model": lambda t, o: free.predict(t[None]),

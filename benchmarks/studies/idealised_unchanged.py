@@ -1,7 +1,7 @@
 """Issue 33 item 3's check: ``simulate`` split into pieces flies the same flights, bit for bit, in the idealised
 mode (``latency="none"``) as the code before the split.
 
-    python benchmarks/idealised_unchanged.py [--before d102eee] [--name idealised_unchanged]
+    python benchmarks/studies/idealised_unchanged.py [--before d102eee] [--name idealised_unchanged]
 
 The earlier commit's ``jaxho/``, ``configs/`` and ``models/`` are extracted with ``git archive`` into a temporary
 directory and flown in a subprocess with the same interpreter (one thread), so both see the same IPOPT build:
@@ -17,9 +17,12 @@ import argparse
 import json
 import subprocess
 import sys
+import sys as _sys
 import tempfile
+from pathlib import Path as _Path
 
-from _common import ROOT, machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import ROOT, machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

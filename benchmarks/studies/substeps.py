@@ -1,6 +1,6 @@
 """Plan fidelity against the price of more accurate dynamics: RK2 sub-steps per interval and a shorter dt_max.
 
-    python benchmarks/substeps.py [--n 20] [--seed <benchmark.seed>] [--max-time-ratio 1.3]
+    python benchmarks/studies/substeps.py [--n 20] [--seed <benchmark.seed>] [--max-time-ratio 1.3]
 
 One thread. The same tasks are solved cold with ``nlp.substeps`` = 1 (the default, the paper's
 formulation), 2 and 3, and with ``nlp.dt_max`` halved at one sub-step; one planner per variant, the
@@ -16,8 +16,11 @@ and at most ``--max-time-ratio`` times the default's mean cold time.
 from __future__ import annotations
 
 import argparse
+import sys as _sys
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

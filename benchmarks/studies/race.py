@@ -1,6 +1,6 @@
 """Racing warm starts against one-core warm starts and the cold start (issue 16, item 4).
 
-    python benchmarks/race.py [--n 100] [--seed 2026] [--processes 2] [--model PATH] [--ood] [--name race]
+    python benchmarks/studies/race.py [--n 100] [--seed 2026] [--processes 2] [--model PATH] [--ood] [--name race]
 
 Per task, in one run: the cold start and the default warm start in this process (one thread), then a
 race of the first ``--processes`` starts of ``[warm] race`` (jaxho.race, one process each, one thread
@@ -11,8 +11,11 @@ the caller sees it (dispatch to the first success). The race uses ``--processes`
 from __future__ import annotations
 
 import argparse
+import sys as _sys
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

@@ -1,6 +1,6 @@
 """Cold solves of scenes with obstacles (docs/formulation.md §2.1): success, iterations, time, dense clearance.
 
-    python benchmarks/scenes.py [--n 100] [--seed S] [--name scenes]
+    python benchmarks/studies/scenes.py [--n 100] [--seed S] [--name scenes]
 
 One thread. Scene ``i`` of ``[benchmark] scene_seed`` (``jaxho.sample_scene``) is solved cold with its
 obstacles, and its task without them (side by side, the time ratio). Each scene plan is held to the
@@ -11,8 +11,11 @@ dynamics (``jaxho.feasibility.check``, 1e-6) and to the dense continuous-time cl
 from __future__ import annotations
 
 import argparse
+import sys as _sys
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

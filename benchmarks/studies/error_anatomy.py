@@ -1,6 +1,6 @@
 """Where the surrogate's position error lies: nodes, axes, timing, the handover place, bias vs variance.
 
-    python benchmarks/error_anatomy.py --data data/expert [data/expert-1 ...] [--model DIR ...] [--train-sample 2000]
+    python benchmarks/studies/error_anatomy.py --data data/expert [data/expert-1 ...] [--model DIR ...] [--train-sample 2000]
 
 For the first ``--model`` (default: the shipped one), on the test split of the stores and on a sample
 of their training split, with the configured ``[inference]`` (and on the test split without the
@@ -21,9 +21,13 @@ With several ``--model``s: each model's own medians and those of the average of 
 from __future__ import annotations
 
 import argparse
+import sys as _sys
+from pathlib import Path as _Path
 
 import numpy as np  # noqa: E402
-from _common import machine, markdown_table, write
+
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, write  # noqa: E402
 
 from jaxho.data import load  # noqa: E402
 from jaxho.states import COLUMNS  # noqa: E402

@@ -1,7 +1,7 @@
 """Where one IPOPT iteration's time goes (issue 36): function evaluations, MUMPS factorisations and solves,
 IPOPT itself; the virtual machine against compiled functions, and MUMPS's settings.
 
-    python benchmarks/iteration_cost.py [--n 20] [--seed 2026] [--config FILE] [--scenes M] [--scene-seed S]
+    python benchmarks/studies/iteration_cost.py [--n 20] [--seed 2026] [--config FILE] [--scenes M] [--scene-seed S]
                                         [--variants vm compiled ...] [--fresh-cache] [--name NAME]
 
 Cold solves of ``--n`` tasks (``jaxho.sample_task(seed, i)``), or with ``--scenes M`` of the first ``--n``
@@ -36,11 +36,14 @@ import os
 import re
 import resource
 import sys
+import sys as _sys
 import tempfile
 import time
 from pathlib import Path
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 

@@ -2,8 +2,8 @@
 its cold optimum, and how much of that is a change of side around an obstacle.
 
 For each of ``--n`` unseen scenes (``jaxho.sample_scene(seed, i)`` of the default config, so both formulations see
-the same scenes) and each formulation (``per-node``: ``jaxho.load_config()``; ``two-phase``:
-``jaxho.load_config("two-phase")``, docs/formulation.md §2.2; or any ``--config`` file), one planner per
+the same scenes) and each formulation (``phases``: the default, ``jaxho.load_config()``, docs/formulation.md §2; ``per-node``:
+``jaxho.load_config("per-node")``, §2.3; or any ``--config`` file), one planner per
 formulation, every solve cold (``planner.solve(task, obstacles=obs)``, the elastic retry included as a user gets
 it):
 
@@ -24,26 +24,29 @@ the sign of ``cross(q_k*+1 - q_k*-1, -q_k*)`` (+1: the centre on the left of the
 approach at an interior node counts (one at a start or goal has no side); a perturbation changes side where a
 (robot, obstacle) pair has a side in both optima and the signs differ.
 
-    nice -n 10 env JAXHO_CODEGEN=off python benchmarks/scene_scatter.py --n 30      # benchmarks/results/scene_scatter.md
-    python benchmarks/scene_scatter.py --n 10 --variants two-phase --name scene_scatter_phases
-    python benchmarks/scene_scatter.py --n 10 --config configs/my.toml --variants per-node
+    nice -n 10 env JAXHO_CODEGEN=off python benchmarks/studies/scene_scatter.py --n 30      # benchmarks/results/scene_scatter.md
+    python benchmarks/studies/scene_scatter.py --n 10 --variants phases --name scene_scatter_phases
+    python benchmarks/studies/scene_scatter.py --n 10 --config configs/my.toml --variants per-node
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys as _sys
 import time
 from pathlib import Path
+from pathlib import Path as _Path
 
-from _common import machine, markdown_table, single_thread, write
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))  # a study: benchmarks/_common.py is one folder up
+from _common import machine, markdown_table, single_thread, write  # noqa: E402
 
 single_thread()
 
 import numpy as np  # noqa: E402
 
 #: name -> the argument of jaxho.load_config
-VARIANTS = {"per-node": None, "two-phase": "two-phase"}
+VARIANTS = {"per-node": "per-node", "phases": None}
 ROBOTS = ("uav", "ugv")
 
 
@@ -280,7 +283,7 @@ def main() -> None:
         shift_rows += s
 
     codegen = os.environ.get("JAXHO_CODEGEN", "")
-    cmd = (f"python benchmarks/scene_scatter.py --n {args.n} --seed {args.seed} --move {args.move}"
+    cmd = (f"python benchmarks/studies/scene_scatter.py --n {args.n} --seed {args.seed} --move {args.move}"
            + (f" --variants {' '.join(variants)}" if variants else "")
            + (f" --config {' '.join(args.config)}" if args.config else "") + f" --name {args.name}")
     cm = f"{100 * args.move:.0f} cm"
