@@ -248,6 +248,9 @@ class WarmConfig:
     model: str  # the shipped surrogate of this formulation (a name or a path; "": none): the default start source
     scene_model: str  # ... among obstacles ("": none beats the cold start there)
     fallback_cold: bool
+    repair: bool  # project a prediction onto the RK2 model before it starts IPOPT (jaxho.repair)
+    repair_iterations: int
+    repair_weights: tuple  # sorted (name, weight) pairs: position, attitude, velocity, rate, step, thrust, force, heading
     preset: str
     dual_preset: str
     presets: tuple
@@ -255,6 +258,7 @@ class WarmConfig:
 
     def __post_init__(self):
         _need(len(self.race) >= 1, "warm", "race needs at least one start")
+        _need(self.repair_iterations >= 1, "warm", f"repair_iterations = {self.repair_iterations} must be >= 1")
         for axes in self.race:
             _need(all(a in ("x", "y") for a in axes) and len(set(axes)) == len(axes), "warm",
                   f"race start {list(axes)} must list distinct axes of 'x', 'y'")
@@ -523,6 +527,9 @@ def _build(cls, raw: Mapping[str, Any], section: str):
         if cls is WarmConfig and name == "presets":
             vals[name] = _presets(v)
             continue
+        if cls is WarmConfig and name == "repair_weights":
+            vals[name] = _repair_weights(v, f"config [{section}] repair_weights")
+            continue
         if cls is WarmConfig and name == "race":
             if not isinstance(v, (list, tuple)) or not all(isinstance(a, (list, tuple)) for a in v):
                 raise ConfigError(f"config [{section}]: race = {v!r} must be a list of lists of axis names")
@@ -606,6 +613,21 @@ def _check_numbers(section: str, name: str, kind: str, v) -> None:
 
 #: the Python types a TOML value of a scalar field may have (an int is a float too)
 _SCALARS = {"float": (numbers.Real,), "int": (numbers.Integral,), "bool": (bool, np.bool_), "str": (str,)}
+
+
+#: what ``[warm] repair_weights`` weighs (jaxho.repair.weights)
+REPAIR_WEIGHTS = ("attitude", "force", "heading", "position", "rate", "step", "thrust", "velocity")
+
+
+def _repair_weights(v, where: str) -> tuple:
+    """``{name: weight}`` over :data:`REPAIR_WEIGHTS`, each a finite number > 0 -> sorted pairs."""
+    table = dict(v.items() if isinstance(v, Mapping) else v)
+    if set(table) != set(REPAIR_WEIGHTS):
+        raise ConfigError(f"{where} must name each of {list(REPAIR_WEIGHTS)}, got {sorted(map(str, table))}")
+    for k, w in table.items():
+        if isinstance(w, bool) or not isinstance(w, numbers.Real) or not math.isfinite(w) or w <= 0:
+            raise ConfigError(f"{where}: {k} = {w!r} must be a finite number > 0")
+    return tuple(sorted((str(k), float(w)) for k, w in table.items()))
 
 
 def _presets(v) -> tuple:
