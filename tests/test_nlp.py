@@ -41,18 +41,29 @@ def test_callback_and_translation_give_the_same_nlp(cfg):
     np.testing.assert_array_equal(a.ubg, b.ubg)
 
 
-@pytest.mark.parametrize("variant", ["default", "paper-literal"])
-def test_translated_nlp_equals_handwritten_reference(cfg, variant):
-    if variant != "default":  # the paper's literal Q = I (configs/paper-literal.toml)
-        from jaxho.config import load_config
-        from jaxho.resources import config_dir
+@pytest.mark.parametrize("variant", ["per-node", "paper-literal"])
+def test_translated_nlp_equals_handwritten_reference(variant):
+    """The per-node formulation (configs/per-node.toml) and the paper's literal Q = I on it
+    (configs/paper-literal.toml) against jaxho.reference.HandwrittenNLP."""
+    from jaxho.config import load_config
 
-        cfg = load_config(config_dir() / f"{variant}.toml")
+    cfg = load_config(variant)
+    assert cfg.nlp.mesh == "per-node"
     nlp, hand = build_nlp(cfg), ref.HandwrittenNLP(cfg)
     assert_equals_reference(nlp, hand, cfg)
 
 
-def test_exact_complementarity_and_equality_boundary_options(cfg):
+def test_the_default_nlp_equals_its_handwritten_reference(cfg):
+    """The default formulation (the uniform phases, configs/default.toml) against
+    jaxho.reference.HandwrittenPhasesNLP."""
+    assert cfg.nlp.mesh == "phases"
+    nlp, hand = build_nlp(cfg), ref.HandwrittenPhasesNLP(cfg)
+    assert nlp.layout.n_w == 937 and nlp.layout.n_g == 680
+    assert_equals_reference(nlp, hand, cfg)
+
+
+def test_exact_complementarity_and_equality_boundary_options(per_node_cfg):
+    cfg = per_node_cfg
     exact = build_nlp(cfg.replace(nlp={"delta_c": 0.0}))
     comp = exact.layout.complementarity_index()
     assert np.all(exact.ubg[comp] == 0.0) and np.all(exact.lbg[comp] == 0.0)
@@ -69,7 +80,22 @@ def test_exact_complementarity_and_equality_boundary_options(cfg):
     np.testing.assert_allclose(np.abs(g_other[-32:]), 0.1, atol=1e-12)
 
 
-def test_cold_start_is_inside_the_boxes_and_matches_the_task(cfg):
+def test_the_defaults_equality_boundary_rows_vanish_where_start_and_goal_are_the_tasks(cfg):
+    eq = build_nlp(cfg.replace(nlp={"boundary": "equalities"}))
+    assert eq.layout.n_g == build_nlp(cfg).layout.n_g + 32 == 680 + 32
+    task = sample_tasks(1, 0, cfg)[0]
+    lo, hi = variable_bounds(task, cfg, eq.layout)
+    assert np.all(lo[eq.layout.index("x_uav")[0]] < hi[eq.layout.index("x_uav")[0]])  # free, p pins them
+    w = cold_start(task, cfg).w0
+    g = np.asarray(eq.functions()(w, task)[1]).ravel()
+    np.testing.assert_allclose(g[-32:], 0.0, atol=1e-14)
+    g_other = np.asarray(eq.functions()(w, task + 0.1)[1]).ravel()
+    np.testing.assert_allclose(np.abs(g_other[-32:]), 0.1, atol=1e-12)
+
+
+def test_cold_start_is_inside_the_boxes_and_matches_the_task(per_node_cfg):
+    """The per-node formulation's straight-line cold start (the default's: tests/test_formulation.py)."""
+    cfg = per_node_cfg
     L = Layout(cfg.nlp.horizon)
     for task in sample_tasks(5, 7, cfg):
         w0 = cold_start(task, cfg, L).w0
