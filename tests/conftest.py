@@ -89,3 +89,12 @@ def per_node_planner(per_node_cfg):
     from jaxho.planner import HandoverPlanner
 
     return HandoverPlanner(per_node_cfg)
+
+
+@pytest.fixture(scope="session")
+def per_node_solved(per_node_cfg, per_node_planner):
+    """The tasks of :func:`solved` solved cold once in the per-node formulation: list of (task, Solution)."""
+    from jaxho.tasks import sample_tasks
+
+    tasks = sample_tasks(len(FIXED_TASK_IDS), seed=12345, cfg=per_node_cfg)
+    return [(t, per_node_planner.solve(t)) for t in tasks]

@@ -21,7 +21,7 @@ def test_fixed_tasks_solve(solved):
         assert sol.x_uav.shape == (41, 12) and sol.x_ugv.shape == (41, 4) and sol.u_uav.shape == (40, 4)
         assert sol.u_ugv.shape == (40, 2) and sol.eps.shape == (40,) and sol.kappa.shape == (41,)
         assert sol.nu.shape == (40,) and sol.dt.shape == (40,)
-        assert sol.lam_x.shape == (1057,) and sol.lam_g.shape == (720,)
+        assert sol.lam_x.shape == (937,) and sol.lam_g.shape == (680,)  # the default's (uniform phases) NLP
 
 
 def test_solution_satisfies_the_jax_and_independent_dynamics(cfg, solved):
@@ -77,18 +77,37 @@ def test_reported_cost_equals_an_independent_recomputation(cfg, solved):
         assert sol.cost["total"] == pytest.approx(sum(r.values()), rel=1e-12)
 
 
-def test_handwritten_reference_nlp_reaches_the_same_optimum(cfg, solved):
+def test_handwritten_reference_nlp_reaches_the_same_optimum(per_node_cfg, per_node_solved):
+    cfg = per_node_cfg
     hand = ref.HandwrittenNLP(cfg)
     solver = hand.solver({"print_time": False, "ipopt.sb": "yes", **cfg.ipopt.options()})
     from jaxho.formulation import cold_start
     from jaxho.layout import Layout
 
-    task, sol = solved[0]
+    task, sol = per_node_solved[0]
     lo, hi = hand.bounds(task)
     res = solver(x0=cold_start(task, cfg, Layout(40)).w0, lbx=lo, ubx=hi, lbg=hand.lbg, ubg=hand.ubg)
     assert solver.stats()["return_status"] == "Solve_Succeeded"
     assert float(res["f"]) == pytest.approx(sol.cost["total"], rel=1e-6)
     # the same NLP: rounding differs (other operation order), so iterate counts may differ a little
+    assert abs(solver.stats()["iter_count"] - sol.iterations) <= 0.2 * sol.iterations
+
+
+def test_the_defaults_handwritten_reference_nlp_reaches_the_same_optimum(cfg, solved):
+    """The default formulation (uniform phases) typed out apart (jaxho.reference.HandwrittenPhasesNLP), solved by
+    IPOPT from the default's cold start: the planner's optimum."""
+    import casadi as ca
+
+    from jaxho.formulation import cold_start
+
+    hand = ref.HandwrittenPhasesNLP(cfg)
+    solver = ca.nlpsol("ref", "ipopt", {"x": hand.w, "f": hand.f, "g": hand.g},
+                       {"print_time": False, "ipopt.sb": "yes", **cfg.ipopt.options()})
+    task, sol = solved[0]
+    lo, hi = hand.bounds(task)
+    res = solver(x0=cold_start(task, cfg).w0, lbx=lo, ubx=hi, lbg=hand.lbg, ubg=hand.ubg)
+    assert solver.stats()["return_status"] == "Solve_Succeeded"
+    assert float(res["f"]) == pytest.approx(sol.cost["total"], rel=1e-6)
     assert abs(solver.stats()["iter_count"] - sol.iterations) <= 0.2 * sol.iterations
 
 
@@ -132,7 +151,7 @@ def _set(t, i, v):
 
 def test_bad_guesses_raise(planner, cfg):
     task = sample_tasks(1, 0, cfg)[0]
-    with pytest.raises(ValueError, match="1057"):
+    with pytest.raises(ValueError, match="the NLP has 937"):
         planner.solve(task, init=Guess(np.zeros(5)))
     w = planner.cold_start(task).w0.copy()
     w[3] = np.nan
