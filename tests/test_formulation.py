@@ -15,12 +15,8 @@ TOL = 1e-6  # IPOPT's optima hold their rows to its tolerance (tol 1e-8, constra
 
 @pytest.fixture(scope="module")
 def phases_cfg(cfg):
+    """The uniform phases as configs/default.toml has them, spelled out (so these tests stay the phases' own)."""
     return cfg.replace(nlp={"mesh": "phases", "handover_node": 20, "phase_breaks": [], "cost_weighting": "time"})
-
-
-@pytest.fixture(scope="module")
-def per_node_cfg(cfg):
-    return cfg.replace(nlp={"mesh": "per-node", "cost_weighting": "nodes"})
 
 
 def test_the_mesh_picks_the_formulation(phases_cfg, per_node_cfg):
@@ -108,7 +104,7 @@ def test_a_model_or_store_of_another_formulation_is_refused(phases_cfg, per_node
     assert mismatch(per_node_cfg, per_node_cfg) is None
     line = mismatch(phases_cfg, per_node_cfg)
     assert "nlp.mesh 'per-node' (model) vs 'phases' (planner)" in line and "cost_weighting" in line
-    sur = Surrogate.load("default")  # trained on the per-node formulation's optima
+    sur = Surrogate.load("per-node")  # trained on the per-node formulation's optima
     task = sample_tasks(1, 0, phases_cfg)[0]
     with pytest.raises(ConfigError, match=r"another formulation \(nlp\.mesh 'per-node' \(model\) vs 'phases'"):
         HandoverPlanner(phases_cfg).solve(task, init=sur)
@@ -205,17 +201,17 @@ def test_a_failed_solve_says_why(cfg, mesh):
 
 
 @pytest.mark.slow
-def test_the_shipped_two_phase_config_and_model_plan_together():
-    """configs/two-phase.toml by name and models/two-phase: the model predicts its own formulation's missions (its
-    positions within 0.15 m of the optimum it leads to, median over the nodes), the warm solve succeeds in fewer
-    iterations than cold to the same optimum; the default planner refuses the model."""
+def test_the_shipped_default_config_and_model_plan_together(per_node_cfg):
+    """configs/default.toml (the uniform phases) and models/default: the model predicts its own formulation's
+    missions (its positions within 0.15 m of the optimum it leads to, median over the nodes), the warm solve
+    succeeds in fewer iterations than cold to the same optimum; the per-node planner refuses the model."""
     import jaxho
     from jaxho.errors import ConfigError
     from jaxho.surrogate import Surrogate
 
-    cfg = jaxho.load_config("two-phase")
-    assert cfg.nlp.mesh == "phases" and cfg.nlp.handover_node == 20
-    sur = Surrogate.load("two-phase")
+    cfg = jaxho.load_config()
+    assert cfg.nlp.mesh == "phases" and cfg.nlp.handover_node == 20 and cfg.warm.model == "default"
+    sur = Surrogate.load("default")
     assert mismatch(sur.cfg, cfg) is None
     planner = jaxho.HandoverPlanner(cfg)
     task = sample_tasks(3, 2026, cfg)[1]
@@ -227,17 +223,17 @@ def test_the_shipped_two_phase_config_and_model_plan_together():
     pred = sur.predict(task)
     assert np.median(np.linalg.norm(pred.x_uav[0, :, :3] - warm.x_uav[:, :3], axis=1)) < 0.15
     with pytest.raises(ConfigError, match="another formulation"):
-        jaxho.HandoverPlanner(jaxho.load_config()).solve(task, init=sur)
+        jaxho.HandoverPlanner(per_node_cfg).solve(task, init=sur)
 
 
 def test_a_shipped_config_loads_by_name(tmp_path, monkeypatch):
     import jaxho
     from jaxho.errors import ConfigError
 
-    assert jaxho.load_config("two-phase") == jaxho.load_config(jaxho.resources.config_dir() / "two-phase.toml")
-    assert jaxho.load_config("per-node").nlp.mesh == "per-node"
-    with pytest.raises(ConfigError, match=r"no config file nope and no shipped config of that name \(shipped: .*two-phase"):
+    assert jaxho.load_config("per-node") == jaxho.load_config(jaxho.resources.config_dir() / "per-node.toml")
+    assert jaxho.load_config("per-node").nlp.mesh == "per-node" and jaxho.load_config("default").nlp.mesh == "phases"
+    with pytest.raises(ConfigError, match=r"no config file nope and no shipped config of that name \(shipped: .*per-node"):
         jaxho.load_config("nope")
     monkeypatch.chdir(tmp_path)  # a file of that name here wins over the shipped one
-    (tmp_path / "two-phase").write_text("[nlp]\nhorizon = 30\n")
-    assert jaxho.load_config("two-phase").nlp.horizon == 30
+    (tmp_path / "per-node").write_text("[nlp]\nhorizon = 30\n")
+    assert jaxho.load_config("per-node").nlp.horizon == 30
