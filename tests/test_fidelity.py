@@ -78,22 +78,26 @@ def test_discrete_steps_follow_the_config(cfg):
     np.testing.assert_array_equal(d.discrete_steps(cfg)[0](x, u, dt), d.uav_step(cfg.uav)(x, u, dt))
 
 
-def test_stored_configs_without_substeps_keep_loading_and_their_fingerprint(cfg):
-    from jaxho.config import _OPTIONAL, config_from_stored
+def test_stored_configs_without_substeps_keep_loading_and_their_fingerprint(cfg, per_node_cfg):
+    from jaxho.config import _OPTIONAL, RUNTIME_SECTIONS, config_from_stored
 
-    old = cfg.to_dict()
-    # as written before nlp.substeps (and the formulation's keys, added later still)
+    # a config stored before nlp.substeps (and the formulation's keys, added later still) is the per-node one's
+    old = per_node_cfg.to_dict()
     old["nlp"] = {k: v for k, v in old["nlp"].items() if k not in _OPTIONAL["nlp"]}
     old.pop("fidelity")
     got = config_from_stored(old)
-    assert got.nlp.substeps == 1 and got == cfg and got.fidelity == cfg.fidelity
+    assert got.nlp.substeps == 1 and got.nlp == per_node_cfg.nlp and got.fidelity == cfg.fidelity
+    stored = {k: v for k, v in got.to_dict().items() if k not in RUNTIME_SECTIONS}  # the runtime ones are today's
+    assert stored == {k: v for k, v in per_node_cfg.to_dict().items() if k not in RUNTIME_SECTIONS}
+    assert config_from_stored(cfg.to_dict()) == cfg  # the default (phases), stored with every key, comes back
     # a store's fingerprint made before the key existed is still the fingerprint of substeps = 1 ...
     import hashlib
 
     before = hashlib.sha256(json.dumps({"nlp": old["nlp"]}, sort_keys=True).encode()).hexdigest()[:16]
-    assert cfg.fingerprint(("nlp",)) == before
-    # ... and any other number of sub-steps is another config
-    assert cfg.replace(nlp={"substeps": 2}).fingerprint(("nlp",)) != before
+    assert per_node_cfg.fingerprint(("nlp",)) == before
+    # ... and any other number of sub-steps is another config, as is another formulation
+    assert per_node_cfg.replace(nlp={"substeps": 2}).fingerprint(("nlp",)) != before
+    assert cfg.fingerprint(("nlp",)) != before
     # a stored [fidelity] is a runtime setting: today's defaults win
     got = config_from_stored({**cfg.to_dict(), "fidelity": {"substeps": 3, "tolerance": 1.0}})
     assert got.fidelity == cfg.fidelity
@@ -119,7 +123,8 @@ def test_fidelity_agrees_with_an_independent_fine_integration(cfg, solved):
         # the fine integration has converged: the numbers are the plan's, not the integrator's
         fine = fidelity(*_plan(sol), cfg=cfg.replace(fidelity={"substeps": 2 * cfg.fidelity.substeps}))
         np.testing.assert_allclose(fine.step_uav, f.step_uav, atol=1e-6)
-        # a plan of the default NLP satisfies RK2, not the continuous dynamics: errors of centimetres
+        # a plan satisfies RK2, not the continuous dynamics: errors of millimetres on the default's uniform steps
+        # (centimetres on the per-node mesh's)
         assert 1e-3 < f.max_step_uav[0] < 1.0 and f.max_step_ugv[0] < 1e-6
 
 
@@ -145,7 +150,10 @@ def test_a_perturbed_input_is_reported_unfaithful_at_its_step(cfg, solved):
     good = fidelity(xa[None], xg[None], ua[None], ug[None], dt[None], cfg=cfg)
     assert good.faithful()[0] and good.max_step[0] < 1e-9 and good.open_loop_uav[0] < 1e-9
     k = int(np.argmax(dt))
-    ua[k] += 1.0  # one newton more on every rotor over one step
+    # more thrust on every rotor over one step, enough to move the UAV about three tolerances in it
+    # (0.5 (4 du / m) dt_k^2 = 3 tol: 3.8 N on the default's 0.11 s, where 1 N moves it 1.6 cm; 0.2 N on a 0.5 s step)
+    du = 3 * cfg.fidelity.tolerance * cfg.uav.mass / (2 * dt[k] ** 2)
+    ua[k] += du
     bad = fidelity(xa[None], xg[None], ua[None], ug[None], dt[None], cfg=cfg)
     assert not bad.faithful()[0] and int(np.argmax(bad.step_uav[0])) == k
     assert bad.step_uav[0, k] > cfg.fidelity.tolerance
@@ -157,7 +165,7 @@ def test_a_perturbed_input_is_reported_unfaithful_at_its_step(cfg, solved):
     # on a solved plan the perturbed step's error changes, the others stay as they were
     s = copy.deepcopy(sol)
     before = s.fidelity.step_uav.copy()
-    s.u_uav[k] += 1.0
+    s.u_uav[k] += du
     after = s.fidelity.step_uav  # the cache follows the plan's arrays
     assert abs(after[k] - before[k]) > 1e-2
     np.testing.assert_array_equal(np.delete(after, k), np.delete(before, k))
@@ -213,41 +221,48 @@ def test_the_benchmark_records_fidelity(cfg, solved):
 
 # ----------------------------------------------------------------------------- the NLP with sub-steps
 
-def test_translated_substep_nlp_equals_the_reference(cfg):
-    import casadi as ca  # noqa: F401
-
+@pytest.mark.parametrize("name, reference", [("per-node", "HandwrittenNLP"), ("default", "HandwrittenPhasesNLP")])
+def test_translated_substep_nlp_equals_the_reference(name, reference):
+    """Two RK2 sub-steps in each formulation's NLP against its hand-written one (jaxho.reference)."""
+    from jaxho.config import load_config
     from jaxho.formulation import build_nlp, variable_bounds
 
+    cfg = load_config(name)
+    Hand = getattr(ref, reference)
     cfg2 = cfg.replace(nlp={"substeps": 2})
-    nlp, hand = build_nlp(cfg2), ref.HandwrittenNLP(cfg2)
+    nlp, hand = build_nlp(cfg2), Hand(cfg2)
     F = nlp.functions()
     p = sample_tasks(1, 0, cfg)[0]
     rng = np.random.default_rng(4)
     lo, hi = variable_bounds(p, cfg2, nlp.layout)
     lo, hi = np.clip(lo, -3, 3), np.clip(hi, -3, 3)
-    default = ref.HandwrittenNLP(cfg).fun
+    one_step = Hand(cfg).fun
     for _ in range(3):
         w = rng.uniform(lo, hi)
         f, g = F(w, p)
         fr, gr = hand.fun(w)
         np.testing.assert_allclose(float(f), float(fr), rtol=1e-12)
         np.testing.assert_allclose(np.asarray(g).ravel(), np.asarray(gr).ravel(), rtol=1e-11, atol=1e-12)
-        assert np.max(np.abs(np.asarray(g).ravel() - np.asarray(default(w)[1]).ravel())) > 1e-3  # not the 1-step NLP
+        assert np.max(np.abs(np.asarray(g).ravel() - np.asarray(one_step(w)[1]).ravel())) > 1e-3  # not the 1-step NLP
 
 
 @pytest.mark.slow
-def test_two_substeps_solve_with_the_same_api_and_come_within_centimetres(cfg, planner):
+@pytest.mark.parametrize("planner_fixture", ["planner", "per_node_planner"])
+def test_two_substeps_solve_with_the_same_api_and_come_within_centimetres(request, planner_fixture):
     from jaxho.planner import HandoverPlanner
 
+    planner = request.getfixturevalue(planner_fixture)  # the default (uniform phases) or the per-node formulation
+    cfg = planner.cfg
     cfg2 = cfg.replace(nlp={"substeps": 2})
     planner2 = HandoverPlanner(cfg2)
     worst = []
     for task in sample_tasks(2, 777, cfg):
         sol = planner2.solve(task)
         assert sol.success, sol.status
-        one = planner.solve(task).fidelity.max_step_uav  # the default NLP on the same task
+        one = planner.solve(task).fidelity.max_step_uav  # the one-step NLP on the same task
         worst.append(sol.fidelity.max_step_uav)
-        # benchmarks/substeps.py, 20 tasks: median 2.0 cm, max 3.7 cm (3 of 20 above 3 cm); default 9.2 / 24.7 cm
+        # per-node, benchmarks/substeps.py, 20 tasks: median 2.0 cm, max 3.7 cm (3 of 20 above 3 cm); one step
+        # 9.2 / 24.7 cm. The default's uniform steps are within millimetres with one sub-step already.
         assert worst[-1] <= 0.04 and worst[-1] < one / 3 and sol.fidelity.max_step_ugv < 1e-6
         # the checks use the same discrete step: the plan satisfies it, not the one-step RK2
         r = check(task[None], *_plan(sol)[:2], sol.dt[None], *_plan(sol)[2:4], cfg=cfg2)
@@ -259,7 +274,7 @@ def test_two_substeps_solve_with_the_same_api_and_come_within_centimetres(cfg, p
     from types import SimpleNamespace
 
     pred = SimpleNamespace(x_uav=sol.x_uav, x_ugv=sol.x_ugv, dt=sol.dt)
-    f = planner2.layout.unpack(planner2.guess(task, init=pred).w0)
+    f = planner2.formulation.trajectories(planner2.guess(task, init=pred).w0)
     r = check(task[None], f["x_uav"][None], f["x_ugv"][None], f["dt"][None], f["u_uav"][None], f["u_ugv"][None], cfg=cfg2)
     assert r.defect_uav[0] < 1e-6 and r.defect_ugv[0] < 1e-6
     one_step = check(task[None], f["x_uav"][None], f["x_ugv"][None], f["dt"][None], f["u_uav"][None], f["u_ugv"][None],
