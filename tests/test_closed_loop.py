@@ -24,7 +24,12 @@ def test_without_feedback_or_disturbance_the_plant_flies_the_plans_inputs_like_t
     assert set(np.round(Plan.of(plan).times, 9)) <= set(np.round(f.t, 9))  # inputs switch at the plan's nodes
 
 
-def test_with_feedback_and_no_disturbance_the_flight_keeps_to_the_plan_within_the_models_own_error(cfg, plan):
+def test_with_feedback_and_no_disturbance_the_flight_keeps_to_the_plan_within_the_models_own_error(per_node_cfg,
+                                                                                                  per_node_solved):
+    """On the per-node mesh, whose model error (centimetres on steps up to 0.5 s) is what the tracker has to absorb.
+    (On the default's uniform 0.08-0.11 s steps the model error is 1.2 mm a step and the tracker's own lag behind it
+    is larger: 3.7 mm at most on this task, 3.1x the model's error.)"""
+    cfg, plan = per_node_cfg, per_node_solved[0][1]
     f = fly(plan, cfg, disturbances=False)
     xa, xg = f.at(Plan.of(plan).times)
     step = plan.fidelity.max_step_uav  # the RK2 model's largest one-step error on this plan
@@ -97,11 +102,16 @@ def test_the_plants_grid_has_every_node_and_no_long_step(plan, cfg):
     assert np.all(np.min(np.abs(ts[None] - p.times[:, None]), axis=1) < 1e-12)
 
 
-def test_after_the_handover_the_uav_flies_to_its_goal_without_one(planner, solved):
+@pytest.mark.parametrize("formulation", ["default", "per-node"])
+def test_after_the_handover_the_uav_flies_to_its_goal_without_one(request, formulation):
+    prefix = "" if formulation == "default" else "per_node_"
+    planner, solved = request.getfixturevalue(prefix + "planner"), request.getfixturevalue(prefix + "solved")
     task, full = solved[0]
     alone = planner.solve(task, handed_over=True)
-    assert alone.success and np.all(np.abs(alone.kappa) < 1e-6) and np.all(np.abs(alone.eps) < 1e-6)
-    assert alone.cost["kappa"] == pytest.approx(0.0, abs=1e-5)
+    assert alone.success
+    if formulation == "per-node":  # no handover left: its variables at 0 (the phases have none; their row is lifted)
+        assert np.all(np.abs(alone.kappa) < 1e-6) and np.all(np.abs(alone.eps) < 1e-6)
+        assert alone.cost["kappa"] == pytest.approx(0.0, abs=1e-5)
     length = np.sum(np.linalg.norm(np.diff(alone.x_uav[:, :3], axis=0), axis=1))
     straight = np.linalg.norm(task[20:23] - task[4:7])
     assert length < 1.3 * straight < np.sum(np.linalg.norm(np.diff(full.x_uav[:, :3], axis=0), axis=1))
@@ -221,11 +231,13 @@ def _step_in_middle(t, dt_min, after=1):
     return k, 0.5 * (t[k] + t[k + 1])
 
 
-def test_the_shifted_start_is_the_old_optimum_moved_node_for_node(cfg, planner, solved):
+def test_the_shifted_start_is_the_old_optimum_moved_node_for_node(per_node_cfg, per_node_planner, per_node_solved):
+    """The per-node mesh's shifted start (jaxho.formulation.PerNode.shifted); the default's: the next test."""
     from jaxho.closed_loop import shifted_start
     from jaxho.dynamics import discrete_steps
 
-    task, sol = solved[0]
+    cfg, planner = per_node_cfg, per_node_planner
+    task, sol = per_node_solved[0]
     L, N, dt_min = planner.layout, planner.layout.N, cfg.nlp.dt_min
     np.testing.assert_array_equal(shifted_start(sol, 0.0, task, cfg, L).w0, sol.w)  # nothing elapsed: the optimum itself
     f = L.unpack(sol.w)
@@ -254,6 +266,46 @@ def test_the_shifted_start_is_the_old_optimum_moved_node_for_node(cfg, planner, 
         assert int(np.argmax(L.unpack(shifted_start(sol, e, task, cfg, L, new_handover=True).w0)["eps"])) >= 2
 
 
+def test_the_defaults_shifted_start_is_the_old_plan_re_meshed_onto_the_phases_left(cfg, planner, solved):
+    """jaxho.formulation.Phases.shifted: the plan sampled at the new node times, node 0 the measured state and node
+    N the goal; before the handover the first phase's 20 steps share the time left to it and the second phase keeps
+    its duration, after it (or with new_handover) the time left is spread over the whole horizon."""
+    from jaxho.closed_loop import shifted_start
+    from jaxho.feasibility import check
+
+    task, sol = solved[0]
+    form, N, N1 = planner.formulation, cfg.nlp.horizon, cfg.nlp.handover_node
+    t = np.concatenate([[0.0], np.cumsum(sol.dt)])
+
+    def start(e, **kw):
+        return form.trajectories(shifted_start(sol, e, task, cfg, planner.layout, **kw).w0)
+
+    g = start(0.0)  # nothing elapsed: the optimum's states and steps, inputs fitted to them
+    np.testing.assert_allclose(g["dt"], sol.dt, rtol=1e-12)
+    np.testing.assert_allclose(g["x_uav"], sol.x_uav, atol=1e-9)
+    np.testing.assert_allclose(g["x_ugv"], sol.x_ugv, atol=1e-9)
+    r = check(task[None], g["x_uav"][None], g["x_ugv"][None], g["dt"][None], g["u_uav"][None], g["u_ugv"][None], cfg=cfg)
+    assert r.defect_uav[0] < 1e-6 and r.defect_ugv[0] < 1e-6
+
+    def sampled(g, e):  # the old plan at the new node times (its goal held after its end), but for node 0 and N
+        tn = e + np.concatenate([[0.0], np.cumsum(g["dt"])])
+        for name, x in (("x_uav", sol.x_uav), ("x_ugv", sol.x_ugv)):
+            want = np.stack([np.interp(tn, t, x[:, i]) for i in range(x.shape[1])], axis=1)
+            np.testing.assert_allclose(g[name][1:N], want[1:N], atol=1e-12)
+        np.testing.assert_array_equal(g["x_uav"][0], task[4:16])
+        np.testing.assert_array_equal(g["x_uav"][N], task[20:32])
+
+    e = 0.5 * t[N1]  # half way to the handover
+    g = start(e)
+    assert np.ptp(g["dt"][:N1]) < 1e-15 and np.ptp(g["dt"][N1:]) < 1e-15
+    assert g["dt"][:N1].sum() == pytest.approx(t[N1] - e) and g["dt"][N1:].sum() == pytest.approx(t[N] - t[N1])
+    sampled(g, e)
+    for after, kw in ((e, {"new_handover": True}), (t[N1] + 0.1, {})):  # the time left, evenly
+        g = start(after, **kw)
+        assert np.ptp(g["dt"]) < 1e-15 and g["dt"].sum() == pytest.approx(t[N] - after)
+        sampled(g, after)
+
+
 def test_after_the_handover_the_ugv_is_started_braking_to_where_it_can_stop(cfg, planner, solved):
     from jaxho.closed_loop import _braking, _stop, shifted_start
     from jaxho.dynamics import discrete_steps
@@ -264,10 +316,10 @@ def test_after_the_handover_the_ugv_is_started_braking_to_where_it_can_stop(cfg,
     v = np.hypot(0.6, 0.3)
     np.testing.assert_allclose(_stop(xg, a), [1.0 + 0.6 * v / (2 * a), 2.0 - 0.3 * v / (2 * a), 0.0, 0.0])
     g = _braking(shifted_start(sol, 0.0, task, cfg, planner.layout), xg, a, cfg, planner.layout)
-    f = planner.layout.unpack(g.w0)
+    f = planner.formulation.trajectories(g.w0)
     t = np.concatenate([[0.0], np.cumsum(f["dt"])])
     _, ugv = discrete_steps(cfg)
-    for k in range(planner.layout.N):  # RK2 is exact for the UGV under a constant force: every step but the stop's
+    for k in range(cfg.nlp.horizon):  # RK2 is exact for the UGV under a constant force: every step but the stop's
         if t[k + 1] <= v / a or t[k] >= v / a:
             np.testing.assert_allclose(np.asarray(ugv(f["x_ugv"][k], f["u_ugv"][k], f["dt"][k])), f["x_ugv"][k + 1], atol=1e-9)
     if t[-1] >= v / a:
