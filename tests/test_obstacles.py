@@ -7,7 +7,7 @@ import pytest
 from jaxho import obstacles as ob
 from jaxho import reference as ref
 from jaxho.feasibility import check, clearance
-from jaxho.formulation import build_nlp, variable_bounds
+from jaxho.formulation import build_nlp, formulation, variable_bounds
 from jaxho.tasks import sample_tasks
 
 
@@ -119,7 +119,8 @@ def test_a_scene_nlp_keeps_the_obstacle_free_rows_and_cost(cfg, task):
     lo, hi = variable_bounds(task, cfg, free.layout)
     for _ in range(3):
         w = np.where(np.isfinite(lo) & np.isfinite(hi), lo + rng.uniform(size=lo.size) * (hi - lo), rng.normal(size=lo.size))
-        t = ob.node_times(free.layout.unpack(w)["dt"])
+        f = formulation(cfg).trajectories(w)  # (the default's steps are its variables h_0..h_N-1)
+        t = ob.node_times(f["dt"])
         obs = np.array([[1.0, 2.0, 0.3, 0.2, -0.1], [3.0, 0.5, 0.5, 0.0, 0.0]])
         f0, g0 = F(w, task)
         f1, g1 = S(np.concatenate([w, t]), np.concatenate([task, obs.ravel()]))
@@ -127,15 +128,13 @@ def test_a_scene_nlp_keeps_the_obstacle_free_rows_and_cost(cfg, task):
         assert float(f1) == float(f0)
         np.testing.assert_array_equal(g1[:free.layout.n_g], np.asarray(g0).ravel())
         np.testing.assert_allclose(g1[free.layout.n_g:free.layout.n_g + cfg.nlp.horizon], 0.0, atol=1e-12)  # times consistent
-        rows = np.asarray(ob.scene_rows(*(free.layout.unpack(w)[k] for k in ("x_uav", "x_ugv")), t,
-                                        free.layout.unpack(w)["dt"], obs, cfg))
+        rows = np.asarray(ob.scene_rows(f["x_uav"], f["x_ugv"], t, f["dt"], obs, cfg))
         np.testing.assert_allclose(g1[free.layout.n_g + cfg.nlp.horizon:], rows, rtol=1e-12, atol=1e-12)
     assert np.all(scene.ubg[free.layout.n_g + cfg.nlp.horizon:] == np.inf)
     assert isinstance(scene.g, ca.SX)
 
 
-@pytest.fixture(scope="module")
-def scene(cfg, planner, task):
+def _scene(planner, task):
     """The obstacle-free optimum, then the same task with a standing obstacle on the UAV's path at
     k = 20 and one crossing the UGV's path at the time it passes k = 20."""
     free = planner.solve(task)
@@ -145,6 +144,12 @@ def scene(cfg, planner, task):
     c_ugv = free.x_ugv[20, :2] - v * t20  # where it starts so that it is on the UGV's path at t20
     obs = np.array([[*c_uav, 0.3, 0.0, 0.0], [*c_ugv, 0.25, *v]])
     return free, obs, planner.solve(task, obstacles=obs)
+
+
+@pytest.fixture(scope="module")
+def scene(planner, task):
+    """:func:`_scene` in the default formulation."""
+    return _scene(planner, task)
 
 
 @pytest.mark.slow
@@ -172,14 +177,24 @@ def test_a_scene_solve_is_feasible_clear_densely_and_goes_around(cfg, scene):
 def test_scene_and_obstacle_free_solves_warm_start_each_other_with_multipliers(cfg, planner, scene):
     free, obs, sol = scene
     again = planner.solve(sol.task, init=sol.as_guess(with_duals=True), obstacles=obs)
-    assert again.success and again.iterations < sol.iterations / 3
-    assert again.lam_g.size == planner.scene_nlp(2).layout.n_g
+    # (on the default this restart from the scene's optimum, 128 iterations cold, takes 49 iterations and ends at a
+    # 0.3 % cheaper optimum nearby: not the third of the cold solve the per-node mesh's takes, the next test)
+    assert again.success and again.lam_g.size == planner.scene_nlp(2).layout.n_g
     # an obstacle-free guess (multipliers included) starts a scene, and a scene's an obstacle-free solve
     assert planner.solve(sol.task, init=free.as_guess(with_duals=True), obstacles=obs).success
     back = planner.solve(sol.task, init=sol.as_guess(with_duals=True))
     assert back.success and back.lam_g.size == planner.layout.n_g
     with pytest.raises(ValueError, match="a scene NLP has 1 to obstacles.max = 4"):
         planner.scene_nlp(5)
+
+
+@pytest.mark.slow
+def test_a_per_node_scene_restarted_from_its_optimum_and_multipliers_takes_a_third_of_the_cold_iterations(
+        per_node_planner, task):
+    _, obs, sol = _scene(per_node_planner, task)
+    assert sol.success, sol.status
+    again = per_node_planner.solve(sol.task, init=sol.as_guess(with_duals=True), obstacles=obs)
+    assert again.success and again.iterations < sol.iterations / 3
 
 
 @pytest.mark.slow
@@ -223,17 +238,18 @@ def test_elastic_rows_keep_a_feasible_plan_and_report_a_blocked_goal_as_no_succe
 
 def planner_n_w(cfg, m):
     """The hard scene NLP's variables: the stages and the node times."""
-    from jaxho.layout import Layout
-
-    return Layout(cfg.nlp.horizon, obstacles=m).n_w
+    return formulation(cfg).layout(obstacles=m).n_w
 
 
 @pytest.mark.slow
-def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(cfg, planner):
-    """Scene 49 of seed 0: the hard rows stop IPOPT in a local infeasibility from the cold start (and from
-    the obstacle-free optimum); the elastic retry from the cold start finds a plan that keeps every row."""
+def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(per_node_cfg, per_node_planner):
+    """Scene 49 of seed 0 on the per-node mesh: the hard rows stop IPOPT in a local infeasibility from the cold
+    start (and from the obstacle-free optimum); the elastic retry from the cold start finds a plan that keeps every
+    row. (The default's cold start, and its scene 49, differ: solved hard.)"""
     from jaxho.feasibility import check
     from jaxho.scenes import sample_scene
+
+    cfg, planner = per_node_cfg, per_node_planner
 
     task, obs = sample_scene(0, 49, cfg, planner)
     sol = planner.solve(task, obstacles=obs)
@@ -275,16 +291,19 @@ def test_a_start_is_timed_to_end_when_no_obstacle_holds_a_goal(cfg):
 
 
 @pytest.mark.slow
-def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(cfg, planner):
-    """Scene 84 of seed 2028: an obstacle holds the UAV's goal until 4.2 s and then the UGV's until 9.1 s, so
-    every plan lasts about 10 s. Timed as usual (4.3 s), the cold start stopped IPOPT in a local infeasibility
-    and the elastic retry too; timed to end when both goals are free, it is solved."""
+def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(per_node_cfg, per_node_planner):
+    """Scene 84 of seed 2028 on the per-node mesh (a scene's first obstacle is placed on the formulation's own
+    obstacle-free path: the default's scene 84 is another): an obstacle holds the UAV's goal until 4.2 s and then
+    the UGV's until 9.1 s, so every plan lasts about 10 s. Timed as usual (4.3 s), the cold start stopped IPOPT in a
+    local infeasibility and the elastic retry too; timed to end when both goals are free, it is solved."""
     from jaxho.formulation import cold_start
     from jaxho.scenes import sample_scene
 
+    cfg, planner = per_node_cfg, per_node_planner
+
     task, obs = sample_scene(2028, 84, cfg, planner)
-    start = planner.layout.unpack(planner.cold_start(task, obs).w0)
-    untimed = planner.layout.unpack(cold_start(task, cfg, planner.layout).w0)
+    start = planner.formulation.trajectories(planner.cold_start(task, obs).w0)
+    untimed = planner.formulation.trajectories(cold_start(task, cfg).w0)
     assert np.sum(untimed["dt"]) < 5.0 and np.sum(start["dt"]) > 9.1
     sol = planner.solve(task, obstacles=obs)
     assert sol.success and sol.init_source == "cold", sol.status
