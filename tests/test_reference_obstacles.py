@@ -1,6 +1,7 @@
 """The obstacle rows (docs/formulation.md §2.1) against an independent computation: jaxho.reference writes them
 out sample by sample, sharing no code with jaxho/obstacles.py, and its hand-written scene NLP (node times, their
-rows, the obstacle rows, elastic slacks) is held against the translated one and against a scene optimum."""
+rows, the obstacle rows, elastic slacks) is held against the translated per-node one (configs/per-node.toml: the
+hand-written phases NLP has no scene variant) and against a scene optimum."""
 
 import numpy as np
 import pytest
@@ -44,11 +45,11 @@ def test_obstacle_rows_equal_the_independent_computation_on_random_scenes(cfg):
 
 
 @pytest.mark.parametrize("m, slack_weight", [(1, 0.0), (3, 0.0), (2, 50.0)])
-def test_the_scene_nlp_equals_the_handwritten_one(cfg, m, slack_weight):
+def test_the_scene_nlp_equals_the_handwritten_one(per_node_cfg, m, slack_weight):
     """The translated scene NLP (hard, or elastic with a slack per row) against the hand-written one: cost and
     every row at random points and random obstacles, and the bounds of both. Measured: the rows agree to 4e-15
     relative, the cost exactly."""
-    c = cfg.replace(obstacles={"slack_weight": slack_weight})
+    c = per_node_cfg.replace(obstacles={"slack_weight": slack_weight})
     nlp, hand = build_nlp(c, obstacles=m), ref.HandwrittenNLP(c, obstacles=m)
     assert nlp.layout.elastic == (slack_weight > 0)
     F = nlp.functions()
@@ -70,7 +71,7 @@ def test_the_scene_nlp_equals_the_handwritten_one(cfg, m, slack_weight):
 
 
 @pytest.mark.slow
-def test_a_scene_optimum_is_a_kkt_point_of_the_handwritten_scene_nlp(cfg, planner):
+def test_a_scene_optimum_is_a_kkt_point_of_the_handwritten_scene_nlp(per_node_cfg, per_node_planner):
     """Scene 5 of seed 2028 (two obstacles) solved by the planner: with its multipliers, a KKT point of the
     hand-written scene NLP (the reference's own gradient and Jacobian). Measured on it: rows and boxes within
     IPOPT's bound relaxation (1e-8 max(1, |bound|)), stationarity 1.4e-8, complementarity 3.5e-7, no multiplier on
@@ -79,6 +80,7 @@ def test_a_scene_optimum_is_a_kkt_point_of_the_handwritten_scene_nlp(cfg, planne
     returned (0 where their bounds are inactive); t_0's fixed bound is left out of stationarity."""
     from jaxho.scenes import sample_scene
 
+    cfg, planner = per_node_cfg, per_node_planner
     task, obs = sample_scene(2028, 5, cfg, planner)
     sol = planner.solve(task, obstacles=obs)
     assert sol.success and sol.init_source == "cold", sol.status

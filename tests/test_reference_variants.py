@@ -1,6 +1,7 @@
 """The ``nlp.boundary = "equalities"`` and the handed-over (``kappa_0 = 0``, docs/formulation.md §10) variants of
-the NLP against the independent hand-written one (jaxho.reference): their rows and bounds, and their optima as
-KKT points of the reference, not only against themselves."""
+the per-node NLP (configs/per-node.toml) against the independent hand-written one (jaxho.reference.HandwrittenNLP):
+their rows and bounds, and their optima as KKT points of the reference, not only against themselves. The default's
+(uniform phases) hand-written NLP has neither variant: its handed-over bounds are its own."""
 
 import types
 
@@ -15,8 +16,8 @@ from jaxho.tasks import sample_tasks
 
 
 @pytest.fixture(scope="module")
-def eq_cfg(cfg):
-    return cfg.replace(nlp={"boundary": "equalities"})
+def eq_cfg(per_node_cfg):
+    return per_node_cfg.replace(nlp={"boundary": "equalities"})
 
 
 def test_the_equality_boundary_nlp_equals_the_handwritten_one_row_for_row(eq_cfg):
@@ -44,10 +45,10 @@ def test_the_equality_boundary_nlp_equals_the_handwritten_one_row_for_row(eq_cfg
 
 
 @pytest.mark.parametrize("boundary, m", [("bounds", 0), ("equalities", 0), ("bounds", 2)])
-def test_the_handed_over_bounds_equal_the_handwritten_ones(cfg, boundary, m):
+def test_the_handed_over_bounds_equal_the_handwritten_ones(per_node_cfg, boundary, m):
     """``handed_over``: the same NLP with kappa_0 = 0 and everything else as before (the UGV's start and goal
     still fixed, in every variant)."""
-    c = cfg.replace(nlp={"boundary": boundary})
+    c = per_node_cfg.replace(nlp={"boundary": boundary})
     hand = ref.HandwrittenNLP(c, obstacles=m)
     layout = Layout(c.nlp.horizon, equalities=boundary == "equalities", obstacles=m)
     for task in sample_tasks(2, 9, c):
@@ -57,6 +58,19 @@ def test_the_handed_over_bounds_equal_the_handwritten_ones(cfg, boundary, m):
             np.testing.assert_array_equal(lo, lr)
             np.testing.assert_array_equal(hi, hr)
         assert lr[16] == hr[16] == 0.0
+
+
+def test_the_defaults_handed_over_bounds_are_its_handwritten_ones(cfg):
+    """The default (uniform phases) has no kappa: handed over, its variables keep the hand-written NLP's bounds (only
+    the handover row is lifted: tests/test_formulation.py)."""
+    hand = ref.HandwrittenPhasesNLP(cfg)
+    layout = build_nlp(cfg).layout
+    for task in sample_tasks(2, 9, cfg):
+        lr, hr = hand.bounds(task)
+        for handed in (False, True):
+            lo, hi = variable_bounds(task, cfg, layout, handed_over=handed)
+            np.testing.assert_array_equal(lo, lr)
+            np.testing.assert_array_equal(hi, hr)
 
 
 def _check_kkt(hand, sol, task, lo, hi):
@@ -69,7 +83,7 @@ def _check_kkt(hand, sol, task, lo, hi):
 
 
 @pytest.mark.slow
-def test_an_equality_boundary_optimum_is_the_references_and_one_of_the_same_problem(eq_cfg, solved):
+def test_an_equality_boundary_optimum_is_the_references_and_one_of_the_same_problem(eq_cfg, per_node_solved):
     """The same task with start and goal as equalities: the planner's optimum is a KKT point of the hand-written
     equalities NLP, and IPOPT on that NLP from the cold start reaches it (measured: the same cost to 2e-16).
     One problem, two statements: the default (bounds) planner's optimum is a KKT point of the equalities NLP too,
@@ -78,7 +92,7 @@ def test_an_equality_boundary_optimum_is_the_references_and_one_of_the_same_prob
     from jaxho.formulation import cold_start
     from jaxho.planner import HandoverPlanner
 
-    task, bounds_sol = solved[0]
+    task, bounds_sol = per_node_solved[0]
     planner = HandoverPlanner(eq_cfg)
     sol = planner.solve(task)
     assert sol.success and sol.lam_g.size == 752
@@ -98,11 +112,12 @@ def test_an_equality_boundary_optimum_is_the_references_and_one_of_the_same_prob
 
 
 @pytest.mark.slow
-def test_a_handed_over_optimum_is_a_kkt_point_of_the_handwritten_nlp(cfg, planner, solved):
+def test_a_handed_over_optimum_is_a_kkt_point_of_the_handwritten_nlp(per_node_cfg, per_node_planner, per_node_solved):
     """After the handover (kappa_0 = 0): the planner's optimum, with its multipliers, is a KKT point of the
     hand-written NLP with the handed-over bounds; IPOPT on the hand-written NLP from the same start reaches it
     (measured: the same cost, exactly)."""
-    task, _ = solved[0]
+    cfg, planner = per_node_cfg, per_node_planner
+    task, _ = per_node_solved[0]
     sol = planner.solve(task, handed_over=True)
     assert sol.success
     hand = ref.HandwrittenNLP(cfg)
