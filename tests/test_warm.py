@@ -45,7 +45,7 @@ def test_guess_from_any_trajectory_holds_start_goal_and_boxes(cfg, planner):
     g = from_trajectories(task, xa, xg, rng.normal(0, 1, 40), cfg, planner.layout)
     lo, hi = variable_bounds(task, cfg, planner.layout)
     assert np.all(g.w0 >= lo) and np.all(g.w0 <= hi)
-    f = planner.layout.unpack(g.w0)
+    f = planner.formulation.trajectories(g.w0)
     np.testing.assert_array_equal(f["x_uav"][0], task[4:16])
     np.testing.assert_array_equal(f["x_uav"][40], task[20:32])
     np.testing.assert_array_equal(f["x_ugv"][0], task[0:4])
@@ -69,16 +69,15 @@ def test_warm_start_from_expert_trajectories_converges_to_the_cold_optimum(small
 
 @pytest.mark.slow
 def test_cold_fallback_after_a_failed_warm_start(cfg):
-    task = sample_task(0, 2, cfg)  # converges cold in 124 iterations
-    planner = HandoverPlanner(cfg, ipopt={"max_iter": 150})
+    task = sample_task(0, 2, cfg)  # converges cold in 40 iterations (the per-node mesh: 124), the bad start below in 114
+    planner = HandoverPlanner(cfg, ipopt={"max_iter": 60})
     assert planner.solve(task).success
-    layout = planner.layout
-    w = planner.cold_start(task).w0.copy()
-    f = layout.unpack(w)
+    form = planner.formulation
+    f = form.trajectories(planner.cold_start(task).w0)
     f["dt"][:] = cfg.nlp.dt_max
     f["x_uav"][1:40, 0:3] = [5.9, -1.9, 5.9]  # the far corner of the box
     f["u_uav"][:] = 0.0
-    bad = Guess(layout.pack(f), source="custom")
+    bad = Guess(form.point(f), source="custom")
     failed = planner.solve(task, init=bad, fallback=False)
     assert not failed.success
     sol = planner.solve(task, init=bad)
@@ -102,7 +101,7 @@ def test_a_prediction_for_another_task_is_refused(tiny_cfg, tmp_path, cfg, plann
         planner.guess(b, pred)
 
 
-def test_a_model_for_another_objective_is_refused(cfg, planner):
+def test_a_model_for_another_objective_is_refused(cfg, planner, per_node_cfg, per_node_planner):
     from jaxho.config import load_config
     from jaxho.errors import ConfigError
     from jaxho.planner import HandoverPlanner
@@ -110,20 +109,28 @@ def test_a_model_for_another_objective_is_refused(cfg, planner):
     from jaxho.surrogate import Surrogate
     from jaxho.tasks import sample_task
 
-    literal = load_config(config_dir() / "paper-literal.toml")
-    assert literal.nlp.state_weight == (1.0,) * 12 and literal.nlp.w_time == cfg.nlp.w_time  # nothing else changes
-    assert literal.replace(nlp={"state_weight": cfg.nlp.state_weight}, training={"mirror_y": cfg.training.mirror_y}) == cfg
-    sur = Surrogate.load()  # trained for the default objective
+    literal = load_config(config_dir() / "paper-literal.toml")  # the paper's Q = I on the per-node formulation
+    assert literal.nlp.state_weight == (1.0,) * 12 and literal.nlp.w_time == cfg.nlp.w_time
+    # nothing else changes (but the names of the shipped models that go with it)
+    pn = per_node_cfg
+    assert literal.replace(nlp={"state_weight": pn.nlp.state_weight}, training={"mirror_y": pn.training.mirror_y},
+                           warm={"model": pn.warm.model, "scene_model": pn.warm.scene_model}) == pn
+    sur = Surrogate.load("per-node")  # trained for the per-node formulation's default objective
     task = sample_task(0, 0, cfg)
-    assert planner.guess(task, sur).source  # the default planner takes it
+    assert per_node_planner.guess(task, sur).source  # the per-node planner takes it
     with pytest.raises(ConfigError, match=r"another objective \(nlp\.state_weight"):
         HandoverPlanner(literal).solve(task, init=sur)
+    default = Surrogate.load()  # the default's: the default planner takes it, the literal one refuses it
+    assert planner.guess(task, default).source
+    with pytest.raises(ConfigError, match="another formulation"):
+        HandoverPlanner(literal).solve(task, init=default)
 
 
 @pytest.mark.slow
-def test_the_shipped_paper_literal_model_serves_its_own_planner_only(cfg, planner):
+def test_the_shipped_paper_literal_model_serves_its_own_planner_only(cfg, planner, per_node_planner):
     """models/paper-literal (issue 15): trained for Q = I, it reads the anchor, averages no mirror images,
-    warm-starts a literal planner in fewer iterations than cold, and the default planner refuses it."""
+    warm-starts a literal planner in fewer iterations than cold, and the per-node planner (the same formulation,
+    another objective) and the default planner (another formulation) refuse it."""
     from jaxho.config import load_config
     from jaxho.errors import ConfigError
     from jaxho.planner import HandoverPlanner
@@ -143,4 +150,6 @@ def test_the_shipped_paper_literal_model_serves_its_own_planner_only(cfg, planne
     assert all(w.success for w in warm) and all(c.success for c in cold)
     assert sum(w.iterations for w in warm) < sum(c.iterations for c in cold)
     with pytest.raises(ConfigError, match="another objective"):
+        per_node_planner.solve(tasks[0], init=sur)
+    with pytest.raises(ConfigError, match="another formulation"):
         planner.solve(tasks[0], init=sur)
