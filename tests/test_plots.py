@@ -10,12 +10,12 @@ from types import SimpleNamespace
 import matplotlib
 import matplotlib.figure
 import jaxho
+from jaxho.formulation import formulation
 
 cfg = jaxho.load_config()
 task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
-layout = jaxho.Layout(cfg.nlp.horizon)
-w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
-guess = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], handover_index=cfg.nlp.horizon // 2)
+w = formulation(cfg).trajectories(jaxho.cold_start(task, cfg).w0)
+guess = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], handover_index=int(w["eps"].argmax()))
 fig = jaxho.plot_mission(guess, sys.argv[1], labels=["cold"], title="cold start")
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 assert "matplotlib.pyplot" not in sys.modules
@@ -70,10 +70,10 @@ def test_a_scene_figure_draws_every_obstacle_from_above_at_the_handover(tmp_path
     import numpy as np
 
     import jaxho
+    from jaxho.formulation import formulation
 
     task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
-    layout = jaxho.Layout(cfg.nlp.horizon)
-    w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+    w = formulation(cfg).trajectories(jaxho.cold_start(task, cfg).w0)
     obs = np.array([[1.0, 1.0, 0.3, 0.0, 0.0], [2.0, 0.0, 0.2, 0.1, 0.2]])
     plan = SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], dt=w["dt"], handover_index=10, obstacles=obs)
     fig = jaxho.plot_mission(plan, tmp_path / "scene.png", labels=["cold"])
@@ -96,10 +96,10 @@ def _three_plans(cfg):
     import numpy as np
 
     import jaxho
+    from jaxho.formulation import formulation
 
     task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
-    layout = jaxho.Layout(cfg.nlp.horizon)
-    w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+    w = formulation(cfg).trajectories(jaxho.cold_start(task, cfg).w0)
     dt = np.linspace(0.05, 0.11, cfg.nlp.horizon)  # steps that differ, so index and time differ
     shifted = w["x_uav"] + np.array([0.02, -0.01, 0.0] + [0.0] * 9)
     return [SimpleNamespace(x_uav=shifted, x_ugv=w["x_ugv"], dt=dt * 1.1, handover_index=12),
@@ -187,10 +187,11 @@ from IPython.core.interactiveshell import InteractiveShell
 import jaxho
 
 shell = InteractiveShell.instance()  # a plain IPython session: no inline backend, no pyplot
+from jaxho.formulation import formulation
+
 cfg = jaxho.load_config()
 task = jaxho.sample_tasks(1, seed=0, cfg=cfg)[0]
-layout = jaxho.Layout(cfg.nlp.horizon)
-w = layout.unpack(jaxho.cold_start(task, cfg, layout).w0)
+w = formulation(cfg).trajectories(jaxho.cold_start(task, cfg).w0)
 fig = jaxho.plot_mission(SimpleNamespace(x_uav=w["x_uav"], x_ugv=w["x_ugv"], handover_index=20), labels=["cold"])
 data, _ = shell.display_formatter.format(fig)
 assert "image/png" in data and data["image/png"][:4] == b"\\x89PNG", sorted(data)
