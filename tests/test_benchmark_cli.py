@@ -77,16 +77,19 @@ def test_the_scenes_benchmark_writes_its_table_with_the_clearance(tmp_path, caps
     written = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("written: "))
     assert sorted(written[len("written: "):].split(", ")) == sorted(str(p) for p in out.iterdir())
     assert main(["benchmark", "--workers", "2"]) == 2
-    assert "--workers, --free-model and --beside go with --scenes" in capsys.readouterr().err
+    # (--beside goes with obstacle-free tasks too since the default moved to the uniform phases)
+    assert "--workers and --free-model go with --scenes" in capsys.readouterr().err
 
 
 @pytest.mark.slow
 def test_the_scenes_benchmark_puts_another_formulation_beside_on_the_same_scenes(tmp_path, capsys):
     out = tmp_path / "res"
-    assert main(["benchmark", "--scenes", "--n", "1", "--seed", "16", "--config", "two-phase", "--model", "two-phase",
-                 "--free-model", "two-phase", "--beside", "per-node", "default", "--out", str(out)]) == 0
+    # the default (no scenes model of its own: its obstacle-free model in that row) beside the per-node formulation
+    # with its shipped scenes and obstacle-free models ([warm] of configs/per-node.toml)
+    assert main(["benchmark", "--scenes", "--n", "1", "--seed", "16", "--model", "default", "--beside", "per-node",
+                 "--out", str(out)]) == 0
     text = (out / "table1_scenes.md").read_text()
-    assert "## phases (two-phase) and per-node (per-node) side by side" in text and "## per-node (per-node): its Table" in text
+    assert "## phases (default) and per-node (per-node) side by side" in text and "## per-node (per-node): its Table" in text
     data = json.loads((out / "table1_scenes.json").read_text())
     other = data["beside"]
     assert other["label"] == "per-node (per-node)" and other["obstacles"] == data["obstacles"]  # the same scene
@@ -103,9 +106,11 @@ def test_beside_takes_a_config_and_up_to_two_models(capsys):
     from jaxho.cli import _beside
 
     assert _beside(None) is None
-    cfg, model, free = _beside(["per-node"])
-    assert cfg.nlp.mesh == "per-node" and (model, free) == ("scenes", "default")
-    assert _beside(["two-phase", "m"])[1:] == ("m", "default") and _beside(["two-phase", "m", "f"])[1:] == ("m", "f")
+    cfg, model, free = _beside(["per-node"])  # its [warm] models by default
+    assert cfg.nlp.mesh == "per-node" and (model, free) == ("per-node-scenes", "per-node")
+    cfg, model, free = _beside(["default"])  # the default ships no scenes model
+    assert cfg.nlp.mesh == "phases" and (model, free) == ("", "default")
+    assert _beside(["default", "m"])[1:] == ("m", "default") and _beside(["default", "m", "f"])[1:] == ("m", "f")
     assert main(["benchmark", "--scenes", "--beside", "per-node", "a", "b", "c"]) == 2
     assert "--beside takes CONFIG [MODEL [FREE_MODEL]], got 4 values" in capsys.readouterr().err
 
