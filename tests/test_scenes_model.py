@@ -119,11 +119,15 @@ def test_the_obstacle_free_model_refuses_obstacles_and_takes_an_empty_list(cfg, 
     np.testing.assert_array_equal(a.x_uav, b.x_uav)
 
 
-def test_the_shipped_scenes_model_sees_obstacles_and_is_equivariant_under_its_mirror_images(cfg, tasks):
+def test_the_shipped_scenes_model_sees_obstacles_and_is_equivariant_under_its_mirror_images(cfg, per_node_cfg, tasks):
+    """models/per-node-scenes, the one shipped scenes model (the default formulation ships none: [warm] scene_model)."""
     from jaxho import Surrogate
+    from jaxho.formulation import mismatch
 
-    sur = Surrogate.load("scenes")
-    assert sur.obstacle_slots == cfg.obstacles.max and sur.reflections["uav"] == ("x", "y")
+    assert cfg.warm.scene_model == "" and per_node_cfg.warm.scene_model == "per-node-scenes"
+    sur = Surrogate.load(per_node_cfg.warm.scene_model)
+    assert mismatch(per_node_cfg, sur.cfg) is None
+    assert sur.obstacle_slots == per_node_cfg.obstacles.max and sur.reflections["uav"] == ("x", "y")
     task = tasks[:1]
     rows = np.array([[2.2, 1.0, 0.3, 0.0, 0.2]])  # between the starts and goals of task 0 of seed 77
     seen, blind = sur.predict(task, obstacles=rows), sur.predict(task)
