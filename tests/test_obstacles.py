@@ -250,7 +250,6 @@ def test_a_scene_that_stops_locally_infeasible_succeeds_in_the_elastic_retry(per
     from jaxho.scenes import sample_scene
 
     cfg, planner = per_node_cfg, per_node_planner
-
     task, obs = sample_scene(0, 49, cfg, planner)
     sol = planner.solve(task, obstacles=obs)
     assert sol.success and sol.init_source == "cold+elastic"
@@ -300,7 +299,6 @@ def test_a_scene_whose_goals_are_free_only_late_is_solved_cold(per_node_cfg, per
     from jaxho.scenes import sample_scene
 
     cfg, planner = per_node_cfg, per_node_planner
-
     task, obs = sample_scene(2028, 84, cfg, planner)
     start = planner.formulation.trajectories(planner.cold_start(task, obs).w0)
     untimed = planner.formulation.trajectories(cold_start(task, cfg).w0)
