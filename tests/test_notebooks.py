@@ -75,7 +75,8 @@ def test_notebook_runs(name, executed):
 #: a refusal (the scenes notebook catches ObstacleError itself), each of the refusals
 SHOWS = {
     "quickstart": {r"Solve_Succeeded": 2, r"worst UAV defect \d": 1, r"handover at k = \d+": 1,
-                   r"iterations: per-node \d+, two-phase \d+": 1},
+                   r"iterations: default \d+, per-node \d+": 1,
+                   r"refused: the surrogate at \S+ was trained for another formulation": 2},
     "surrogate": {r"task 0: cold \d+ it .* warm \d+ it": 1, r"task 1: cold \d+ it .* warm \d+ it": 1},
     "benchmark": {r"\| average iterations \| \d": 1, r"speedup \(ratio of mean times": 1},
     "scenes": {r"refused: obstacles\[0\]\.radius is -0\.2: it must be > 0": 1, r"refused: obstacles\[0\]\.x is nan": 1,
