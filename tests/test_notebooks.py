@@ -81,7 +81,9 @@ SHOWS = {
     "benchmark": {r"\| average iterations \| \d": 1, r"speedup \(ratio of mean times": 1},
     "scenes": {r"refused: obstacles\[0\]\.radius is -0\.2: it must be > 0": 1, r"refused: obstacles\[0\]\.x is nan": 1,
                r"refused: obstacles\[0\] \(x, y, radius\) holds the UAV's start": 1, r"refused: ": 3,
-               r"obstacle-free: Solve_Succeeded": 1, r"speedup of the scenes model: \d": 1},
+               r"obstacle-free: Solve_Succeeded": 1, r"the default start among obstacles: cold": 1,
+               r"dense clearance: UAV [+-]\d": 1, r"speedup of the obstacle-free model: \d": 1,
+               r"speedup of the scenes model \(per-node\): \d": 1},
     "closed_loop": {r"handover error \d\.\d+ m at": 1, r"warm solves: (median )?\d": 1, r"latency 0\.2 s \(measured\)": 1,
                     r"\d+ of \d+ replans missed the deadline": 1},
 }
