@@ -84,8 +84,8 @@ SHOWS = {
                r"obstacle-free: Solve_Succeeded": 1, r"the default start among obstacles: cold": 1,
                r"dense clearance: UAV [+-]\d": 1, r"speedup of the obstacle-free model: \d": 1,
                r"speedup of the scenes model \(per-node\): \d": 1},
-    "closed_loop": {r"handover error \d\.\d+ m at": 1, r"warm solves: (median )?\d": 1, r"latency 0\.2 s \(measured\)": 1,
-                    r"\d+ of \d+ replans missed the deadline": 1},
+    "closed_loop": {r"handover error \d\.\d+ m at": 1, r"warm solves: (median )?\d": 1, r"deadline: \d+ iterations": 1,
+                    r"latency 0\.2 s \(iterations\): \d+ replans solved": 1, r"\d+ of \d+ replans missed the deadline": 1},
 }
 
 
