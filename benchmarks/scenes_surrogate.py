@@ -46,7 +46,7 @@ def main() -> None:
         ua = position_rmse(p.x_uav, ds.x_uav[te], "uav")
         ug = position_rmse(p.x_ugv, ds.x_ugv[te], "ugv")
         # each start as the planner makes it (inputs fitted, nodes pushed out), then its dense clearance
-        starts = [planner.layout.unpack(planner.guess(ds.tasks[i], p[k], o if len(o) else None).w0)
+        starts = [planner.formulation.trajectories(planner.guess(ds.tasks[i], p[k], o if len(o) else None).w0)
                   for k, (i, o) in enumerate(zip(te, obs))]
         st = {f: np.stack([s[f] for s in starts]) for f in ("x_uav", "x_ugv", "u_uav", "u_ugv", "dt")}
         mask = np.arange(M)[None] < ds.n_obstacles[te][:, None]

@@ -283,6 +283,10 @@ class HandwrittenPhasesNLP:
                 hi += [ua.thrust_max] * 4 + [ug.force_max, ug.zeta_max]
         self.lbw0, self.ubw0 = np.array(lo), np.array(hi)
 
+    def solver(self, opts):
+        """IPOPT on this NLP (the task enters through :meth:`bounds`)."""
+        return ca.nlpsol("ref_phases", "ipopt", {"x": self.w, "f": self.f, "g": self.g}, opts)
+
     def bounds(self, task):
         lo, hi = self.lbw0.copy(), self.ubw0.copy()
         last = 23 * self.N

@@ -65,7 +65,7 @@ def main() -> None:
     tasks = jaxho.sample_tasks(args.n, args.seed, cfg)
     planner = HandoverPlanner(cfg)
     t0 = time.perf_counter()
-    hand = ref.HandwrittenNLP(cfg)
+    hand = ref.HandwrittenNLP(cfg) if cfg.nlp.mesh == "per-node" else ref.HandwrittenPhasesNLP(cfg)
     hand_solver = hand.solver(planner.options)
     hand_build = time.perf_counter() - t0
 
