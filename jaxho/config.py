@@ -251,6 +251,7 @@ class WarmConfig:
     repair: bool  # project a prediction onto the RK2 model before it starts IPOPT (jaxho.repair)
     repair_iterations: int
     repair_weights: tuple  # sorted (name, weight) pairs: position, attitude, velocity, rate, step, thrust, force, heading
+    duals: str  # "none" or "least-squares": multipliers fitted to a start made from trajectories
     preset: str
     dual_preset: str
     presets: tuple
@@ -259,6 +260,7 @@ class WarmConfig:
     def __post_init__(self):
         _need(len(self.race) >= 1, "warm", "race needs at least one start")
         _need(self.repair_iterations >= 1, "warm", f"repair_iterations = {self.repair_iterations} must be >= 1")
+        _need(self.duals in ("none", "least-squares"), "warm", f'duals = {self.duals!r} must be "none" or "least-squares"')
         for axes in self.race:
             _need(all(a in ("x", "y") for a in axes) and len(set(axes)) == len(axes), "warm",
                   f"race start {list(axes)} must list distinct axes of 'x', 'y'")

@@ -289,8 +289,8 @@ class HandoverPlanner:
         lam_x, lam_g = getattr(pred, "lam_x", None), getattr(pred, "lam_g", None)
         if lam_x is not None and lam_g is not None:
             lam_x, lam_g = np.asarray(lam_x).reshape(-1), np.asarray(lam_g).reshape(-1)
-        else:
-            lam_x = lam_g = None
+        else:  # the start's own fit, if any ([warm] duals)
+            lam_x, lam_g = g.lam_x0, g.lam_g0
         return Guess(g.w0, source=source, lam_x0=lam_x, lam_g0=lam_g, init_time=time.perf_counter() - t0)
 
     def _check_objective(self, surrogate) -> None:

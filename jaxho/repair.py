@@ -13,8 +13,8 @@ onto the linearised rows,
 NLP is made of), the step length carried as a node state ``h_k`` (``h_k+1 = h_k`` within a phase) and the
 handover distance at its node. Each iteration solves one linearised projection; its normal matrix
 ``J W^-1 J^T`` is block tridiagonal in the stages (a row block per stage: 16 gaps, the step's continuity, the
-handover), so a block Cholesky sweep (``jax.lax.scan``) solves it in ``O(N)`` small factorisations. Inputs that
-leave their box are clipped and held there in the next iteration. Everything is ``jax.numpy``, jitted once per
+handover), so a block Cholesky sweep (``jax.lax.scan``) solves it in ``O(N)`` small factorisations. Inputs and steps that
+leave their box are clipped and held there from the next iteration on. Everything is ``jax.numpy``, jitted once per
 config and vectorised over a batch of tasks.
 
 :func:`least_squares_duals` fits the rows' multipliers to a point (least squares on the Lagrangian's
@@ -181,8 +181,9 @@ def _programs(cfg: Config):
         active = (dist(Z0[st.handover_node if st.handover_node is not None else 0]) > nlp.nu_max).astype(Z0.dtype)
 
         def it(carry, _):
-            Z, U, held_u = carry
-            wz = (1.0 - held_z) / weights_z
+            Z, U, held_u, held_h = carry
+            held = held_z.at[:, NX].set(held_h)
+            wz = (1.0 - held) / weights_z
             wu = (1.0 - held_u) / weights_u
             Jz, Ju, Jn = jacobians(Z, U)
             Jz, Ju, Jn, m = masked(Jz, Ju, Jn, active)
@@ -195,11 +196,13 @@ def _programs(cfg: Config):
             Z = Z - wz * gZ
             U = U - wu * gU
             out = (U < lo_u) | (U > hi_u)
+            out_h = (Z[:, NX] < lo_h) | (Z[:, NX] > hi_h)
             U = jnp.clip(U, lo_u, hi_u)
             Z = Z.at[:, NX].set(jnp.clip(Z[:, NX], lo_h, hi_h))
-            return (Z, U, jnp.maximum(held_u, out.astype(U.dtype))), None
+            return (Z, U, jnp.maximum(held_u, out.astype(U.dtype)), jnp.maximum(held_h, out_h.astype(Z.dtype))), None
 
-        (Z, U, _), _ = jax.lax.scan(it, (Z0, U0, jnp.zeros_like(U0)), None, length=iterations)
+        start = (Z0, U0, jnp.zeros_like(U0), jnp.zeros(N + 1, Z0.dtype))
+        (Z, U, _, _), _ = jax.lax.scan(it, start, None, length=iterations)
         r = rows(Z, U, jnp.ones(()))
         defect = jnp.max(jnp.abs(r[:, :NX]))
         hand_out = jnp.maximum(jnp.max(r[:, NX + 1]), 0.0) if st.handover_node is not None else jnp.zeros(())
@@ -224,6 +227,7 @@ def _programs(cfg: Config):
         Jz, Ju, Jn = jacobians(Z, U)
         Jz, Ju, Jn, m = masked(Jz, Ju, Jn, jnp.asarray(active, Z.dtype))
         D, E = normal(Jz, Ju, Jn, m, free_z, free_u)
+        D = D + 1e-9 * jnp.eye(ROWS)  # rows that the free variables do not reach (all at bounds): their least norm
         y = -_blocks_solve(D, E, apply_J(Jz, Ju, Jn, gz * free_z, gu * free_u))
         rz, ru = apply_JT(Jz, Ju, Jn, y)
         return y * m, gz + rz, gu + ru

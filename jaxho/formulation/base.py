@@ -241,8 +241,23 @@ class Formulation:
         dt = self.project_steps(np.clip(np.asarray(dt, dtype=np.float64), self.cfg.nlp.dt_min, self.cfg.nlp.dt_max))
         push_clear(xa, xg, dt, obstacles, self.cfg)
         ua, ug = fit_inputs(xa, xg, dt, self.cfg)
+        warm = self.cfg.warm
+        if warm.repair and obstacles is None:  # onto the RK2 model (jaxho.repair); a scene's start keeps its push-out
+            from ..repair import repair
+
+            r = repair(task[None], xa[None], xg[None], dt[None], ua[None], ug[None], self.cfg)
+            xa, xg, ua, ug, dt = r.x_uav[0], r.x_ugv[0], r.u_uav[0], r.u_ugv[0], r.dt[0]
         fields = {"x_uav": xa, "x_ugv": xg, "u_uav": ua, "u_ugv": ug, "dt": dt, **self.handover(xa, xg)}
-        return Guess(self.point(fields), source=source, init_time=init_time + time.perf_counter() - t0)
+        w0 = self.point(fields)
+        lam_x = lam_g = None
+        if warm.duals == "least-squares" and obstacles is None:
+            lam_x, lam_g = self.duals(task, w0)
+        return Guess(w0, source=source, lam_x0=lam_x, lam_g0=lam_g, init_time=init_time + time.perf_counter() - t0)
+
+    def duals(self, task: np.ndarray, w0: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Multipliers fitted to the point ``w0`` (``[warm] duals = "least-squares"``, :func:`jaxho.repair.least_squares_duals`);
+        ``(None, None)`` where the formulation has no such fit."""
+        return None, None
 
     def shifted(self, sol, elapsed: float, task: np.ndarray, obstacles=None, duals: bool = False,
                 new_handover: bool = False) -> Guess:

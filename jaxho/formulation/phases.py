@@ -113,6 +113,39 @@ class Phases(Formulation):
         return self.layout().pack({"x_uav": fields["x_uav"], "x_ugv": fields["x_ugv"], "h": np.append(dt, dt[-1]),
                                    "u_uav": fields["u_uav"], "u_ugv": fields["u_ugv"]})
 
+    def duals(self, task, w0):
+        """The rows' multipliers by least squares on the Lagrangian's stationarity at ``w0`` and the bounds' from what is
+        left on the variables at a bound (:func:`jaxho.repair.least_squares_duals`), in this NLP's row order (a stage's
+        16 gaps, its step's continuity, the handover at ``N1``) and variable order; the handover's kept >= 0 (its row is
+        an upper bound)."""
+        from ..repair import NX, least_squares_duals
+
+        L = self.layout()
+        f = L.unpack(np.asarray(w0, dtype=np.float64))
+        lo, hi = (L.unpack(b) for b in self.bounds(task, L))
+
+        def nodes(d):
+            return np.concatenate([d["x_uav"], d["x_ugv"], d["h"][:, None]], axis=1)[None]
+
+        def inputs(d):
+            return np.concatenate([d["u_uav"], d["u_ugv"]], axis=1)[None]
+
+        y, rz, ru = least_squares_duals(f["x_uav"][None], f["x_ugv"][None], f["h"][None, :self.N], f["u_uav"][None],
+                                        f["u_ugv"][None], nodes(lo), nodes(hi), inputs(lo), inputs(hi), self.cfg)
+        y, rz, ru = y[0], rz[0], ru[0]
+        lam_g = []
+        for k in range(self.N):
+            lam_g.append(y[k, :NX])
+            if k + 1 not in self.breaks:
+                lam_g.append(y[k, NX:NX + 1])
+            if k == self.N1:
+                lam_g.append(np.maximum(y[k, NX + 1:NX + 2], 0.0))
+        lam_g = np.concatenate(lam_g)
+        if L.equalities:
+            lam_g = np.concatenate([lam_g, np.zeros(L.n_g - lam_g.size)])
+        lam_x = L.pack({"x_uav": rz[:, :12], "x_ugv": rz[:, 12:NX], "h": rz[:, NX], "u_uav": ru[:, :4], "u_ugv": ru[:, 4:]})
+        return lam_x, lam_g
+
     # ------------------------------------------------------------------ starts
     def project_steps(self, dt):
         """Each phase's steps replaced by their mean (the phase's duration kept)."""
