@@ -265,7 +265,7 @@ class _Arm:
                 self.variants[label].append(record(i, c, failed=True))
                 continue
             w = self.planner.solve(task, init=init, preset=self.presets[which])
-            self.variants[label].append(record(i, w, cfg=self.cfg, flight=self.flight))
+            self.variants[label].append(record(i, w, cfg=self.cfg, flight=self.flight and label in (PAPER_ROW, WARM_ROW)))
             first = w if first is None else first
         self.solutions.append((c, first))
         return c, first
@@ -287,8 +287,8 @@ def run_benchmark(n: int, seed: int, surrogate, cfg=None, progress: bool = True,
     ``res["cold"]``/``res["warm"]`` are Table 1's columns (the surrogate with the cold options);
     ``res["variants"]`` maps every source's label to its runs. ``beside = (label, cfg, surrogate)``: another
     formulation measured on the same tasks, interleaved with this one task by task (its cold solve and its
-    surrogate's two rows), in ``res["beside"] = (label, result)``; then every solved plan is also flown by the
-    tracker (:attr:`Run.flown_handover`, :attr:`Run.flown_goal`), outside the timings.
+    surrogate's two rows), in ``res["beside"] = (label, result)``; then every solved plan of the cold start and the
+    surrogate is also flown by the tracker (:attr:`Run.flown_handover`, :attr:`Run.flown_goal`), outside the timings.
     """
     from .config import load_config
     from .tasks import sample_tasks

@@ -320,8 +320,9 @@ def _build_library(build: Path, source: str, library: Path, command: list[str], 
 
 
 def _background_main(spec_path: str) -> int:
-    """The background compile (``python -m jaxho.compiled SPEC``): compile, put the library in place, or leave the
-    reason in ``nlp-KEY.failed``; the build folder removed either way."""
+    """The background compile (``python -m jaxho.compiled SPEC``): compile (one such compile at a time per cache, so a
+    planner that builds several NLPs, e.g. a scene's for each obstacle count, does not load every core), put the
+    library in place, or leave the reason in ``nlp-KEY.failed``; the build folder removed either way."""
     spec = json.loads(Path(spec_path).read_text())
     build, library = Path(spec["build"]), Path(spec["library"])
     try:
@@ -329,8 +330,9 @@ def _background_main(spec_path: str) -> int:
     except (AttributeError, OSError):
         pass
     try:
-        _build_library(build, spec["source"], library, spec["command"], spec["flags"], spec["timeout"], spec["compiler"],
-                       spec["functions"], background=True)
+        with _lock(library.parent / "background.lock"):  # one background compile at a time on this machine's cache
+            _build_library(build, spec["source"], library, spec["command"], spec["flags"], spec["timeout"], spec["compiler"],
+                           spec["functions"], background=True)
         return 0
     except _CompileError as e:
         library.with_suffix(".failed").write_text(f"{e}\n")
