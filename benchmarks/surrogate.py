@@ -144,7 +144,7 @@ def main() -> None:
     scan = {}
     if args.fuse_scan:
         va = ds.split()["val"]
-        grid = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0]
+        grid = [0.0, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0, 1280.0]
         raw = sur.predict(ds.tasks[va], fuse=0.0)
         for robot in ("uav", "ugv"):
             pos, vel = COLUMNS[robot]["position"], COLUMNS[robot]["velocity"]

@@ -244,11 +244,11 @@ def _prediction_view(pred, i: int = 0):
     return SimpleNamespace(x_uav=pred.x_uav[i], x_ugv=pred.x_ugv[i], dt=pred.dt[i], handover_index=int(pred.handover_index[i]))
 
 
-def _load_surrogate(path):
-    """The surrogate at ``path`` (``None``: the shipped one)."""
+def _load_surrogate(path, cfg=None):
+    """The surrogate at ``path`` (``None``: the shipped one), predicting with ``cfg``'s ``[inference]`` settings."""
     from .surrogate import Surrogate
 
-    return Surrogate.load(path)
+    return Surrogate.load(path, cfg=cfg)
 
 
 def cmd_benchmark(args) -> int:
@@ -271,7 +271,7 @@ def cmd_benchmark(args) -> int:
         from .errors import ConfigError
 
         raise ConfigError("--workers and --free-model go with --scenes")
-    sur = _load_surrogate(args.model or cfg.warm.model)
+    sur = _load_surrogate(args.model or cfg.warm.model, cfg)
     beside = _beside(args.beside)
     if beside is not None:
         if len(args.beside) > 2:
@@ -280,7 +280,7 @@ def cmd_benchmark(args) -> int:
             raise ConfigError("--beside takes CONFIG [MODEL] without --scenes (a scenes model goes with --scenes)")
         bcfg, _, bfree = beside
         bmodel = args.beside[1] if len(args.beside) > 1 else bfree
-        beside = (args.beside[0], bcfg, _load_surrogate(bmodel))
+        beside = (args.beside[0], bcfg, _load_surrogate(bmodel, bcfg))
     n = args.n if args.n is not None else cfg.benchmark.n
     nearest = None
     if args.data:
@@ -332,9 +332,10 @@ def _scene_part(cfg_dict: dict, indices: list, seed: int, model, free_model, dat
 
         nearest = NearestMission.from_store(data, split="train")
     scene_cfg = None if scene_cfg_dict is None else config_from_dict(scene_cfg_dict)
-    res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model) if model else None, Surrogate.load(free_model),
-                                 config_from_dict(cfg_dict), nearest=nearest, progress=progress, oracle=oracle,
-                                 scene_cfg=scene_cfg)
+    cfg = config_from_dict(cfg_dict)
+    res = bm.run_scene_benchmark(indices, seed, Surrogate.load(model, cfg=cfg) if model else None,
+                                 Surrogate.load(free_model, cfg=cfg), cfg, nearest=nearest, progress=progress,
+                                 oracle=oracle, scene_cfg=scene_cfg)
     for c, w in res["solutions"]:  # the figures need the plans only
         for s in (c, w):
             s.cfg = None
@@ -444,7 +445,7 @@ def cmd_demo(args) -> int:
     print(f"mission {args.index} of seed {seed}: UGV {task[0:2].round(2)} -> {task[16:18].round(2)}, "
           f"UAV {task[4:7].round(2)} -> {task[20:23].round(2)}")
     _say("loading the surrogate ...")
-    sur = _load_surrogate(args.model or cfg.warm.model)
+    sur = _load_surrogate(args.model or cfg.warm.model, cfg)
     _say("building the NLP (JAX dynamics -> CasADi -> IPOPT) ...")
     planner = HandoverPlanner(cfg)
     _say(f"  built in {planner.build_time:.1f} s; first prediction (compiles the networks once) ...")

@@ -424,7 +424,7 @@ class _Mission:
         if isinstance(surrogate, str):
             from .surrogate import Surrogate
 
-            surrogate = Surrogate.load(surrogate)
+            surrogate = Surrogate.load(surrogate, cfg=cfg)
         self.surrogate = surrogate
         self.max_time = 2 * N * cfg.nlp.dt_max if max_time is None else float(max_time)
         self.pcfg = getattr(self.planner, "cfg", cfg)  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)

@@ -729,10 +729,11 @@ _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps", "mesh", 
 RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop", "codegen")
 
 
-def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>") -> Config:
+def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>", runtime: Config | None = None) -> Config:
     """The config recorded beside a result (a store, a model): its own sections, with the runtime
-    sections and any section added to jaxho after it was made taken from ``configs/default.toml``."""
-    raw = load_config().to_dict()
+    sections and any section added to jaxho after it was made taken from ``runtime`` (default
+    ``configs/default.toml``)."""
+    raw = (runtime or load_config()).to_dict()
     for k, v in stored.items():
         if k not in RUNTIME_SECTIONS:
             raw[k] = {**_OPTIONAL.get(k, {}), **v}

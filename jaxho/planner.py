@@ -270,7 +270,12 @@ class HandoverPlanner:
         if hasattr(init, "predict"):
             self._check_objective(init)
             sees = obstacles is not None and len(obstacles) and getattr(init, "obstacle_slots", 0)
-            pred = init.predict(np.asarray(task)[None], **({"obstacles": obstacles} if sees else {}))
+            kw = {"obstacles": obstacles} if sees else {}
+            from .surrogate.predict import Surrogate
+
+            if isinstance(init, Surrogate):  # the planner's own fusion weights ([inference] fuse of its config)
+                kw["fuse"] = dict(self.cfg.inference.fuse)
+            pred = init.predict(np.asarray(task)[None], **kw)
             source = getattr(init, "source", "surrogate")
         elif hasattr(init, "x_uav") and hasattr(init, "dt"):
             pred, source = init, "prediction"

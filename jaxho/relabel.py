@@ -87,7 +87,7 @@ def relabel_attempt(cfg_dict: dict, model: str, index: int, task: np.ndarray, ob
     task = np.asarray(task, dtype=np.float64)
     obs = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=np.float64)
     sees = obs is not None and getattr(sur, "obstacle_slots", 0)
-    pred = sur.predict(task[None], **({"obstacles": [obs]} if sees else {}))
+    pred = sur.predict(task[None], fuse=dict(cfg.inference.fuse), **({"obstacles": [obs]} if sees else {}))
     sol = planner.solve(task, init=pred, fallback=False, obstacles=obs, elastic=False)
     rec = {
         "task_index": index, "success": sol.success, "status": status_code(sol.status), "iterations": sol.iterations,

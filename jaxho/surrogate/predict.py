@@ -111,9 +111,11 @@ class Surrogate:
         self._run = jax.jit(run, static_argnames=("robot", "matmul"))
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> Surrogate:
+    def load(cls, path: str | Path | None = None, cfg: Config | None = None) -> Surrogate:
         """Load a model: ``None`` is the shipped ``"default"``, a bare name another shipped model
-        (:func:`jaxho.resources.shipped_models`), anything else a model directory.
+        (:func:`jaxho.resources.shipped_models`), anything else a model directory. ``cfg``: the config whose runtime
+        sections (``[inference]``: mirror images, fusion, products) the model predicts with (default
+        ``configs/default.toml``; e.g. ``load_config("per-node")`` for the per-node model's own fusion weights).
 
         Turns on JAX's persistent compilation cache (:func:`jaxho.runtime.enable_compilation_cache`),
         so a process after the first does not compile the networks again, and compiles what a warm start of
@@ -123,7 +125,7 @@ class Surrogate:
         weights, meta = load_model(path)
         enable_compilation_cache()
         try:
-            cfg = config_from_stored(meta["config"], source=f"{path}/meta.json")
+            cfg = config_from_stored(meta["config"], source=f"{path}/meta.json", runtime=cfg)
             norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
