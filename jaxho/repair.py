@@ -72,12 +72,11 @@ class Structure:
 
 
 def structure(cfg: Config) -> Structure:
-    """The projection's :class:`Structure` for ``cfg``'s formulation: the phases' breaks and meeting node; on the
-    per-node mesh every step its own length and no handover row."""
-    N = cfg.nlp.horizon
-    if cfg.nlp.mesh == "phases":
-        return Structure(tuple(cfg.nlp.phase_nodes[1:-1]), cfg.nlp.handover_node)
-    return Structure(tuple(range(1, N)), None)
+    """The projection's :class:`Structure` for ``cfg``'s formulation (:meth:`jaxho.formulation.Formulation.step_groups`)."""
+    from .formulation import formulation
+
+    breaks, handover = formulation(cfg).step_groups()
+    return Structure(tuple(breaks), handover)
 
 
 def _blocks_solve(D, E, b):

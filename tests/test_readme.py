@@ -78,11 +78,8 @@ print("RESULT " + json.dumps({"solves": [[s.status, s.init_source, s.iterations]
 
 @pytest.mark.slow
 def test_the_python_example_runs_as_written_and_every_solve_succeeds(tmp_path, cfg):
-    from jaxho.data import generate
-
     code = re.search(r"```python\n(.*?)```", TEXT, re.S).group(1)
-    assert 'from_store("data/expert")' in code  # the store of the pipeline's step 1, made here small
-    generate(tmp_path / "data" / "expert", cfg, n=3, seed=0, workers=1, progress=False)
+    assert "jaxho.data.generate(" in code and "from_store(store.path)" in code  # it makes the store it retrieves from
     run = subprocess.run([sys.executable, "-c", RUN_EXAMPLE, code], cwd=tmp_path, capture_output=True, text=True,
                          timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]
@@ -91,5 +88,5 @@ def test_the_python_example_runs_as_written_and_every_solve_succeeds(tmp_path, c
     for status, source, _ in out["solves"]:
         assert status == "Solve_Succeeded" and "+cold" not in source, out  # no warm start needed the cold fallback
     assert out["flight"] and out["fidelity"] == "float"
-    assert (tmp_path / "mission.png").stat().st_size > 10_000
+    assert (tmp_path / "mission.png").stat().st_size > 10_000 and (tmp_path / "my-store" / "zarr.json").is_file()
     assert "Solve_Succeeded" in run.stdout and "success:" in run.stdout

@@ -209,6 +209,11 @@ class Formulation:
     def cold_start(self, task: np.ndarray, obstacles: np.ndarray | None = None) -> Guess:
         raise NotImplementedError
 
+    def step_groups(self) -> tuple[tuple[int, ...], int | None]:
+        """Which nodes begin a new step length (node ``k + 1`` listed: ``dt_k+1`` is free of ``dt_k``) and the node of a
+        handover row on the states (``None``: none), as :mod:`jaxho.repair` projects a start onto the model."""
+        raise NotImplementedError
+
     def project_steps(self, dt: np.ndarray) -> np.ndarray:
         """Steps ``(N,)`` (already in their box) moved onto this formulation's mesh."""
         return dt

@@ -65,6 +65,10 @@ class PerNode(Formulation):
         """At the node where the UAV is closest to the point above the UGV (:func:`jaxho.guess.handover_at`)."""
         return handover_at(x_uav, x_ugv, self.cfg)
 
+    def step_groups(self):
+        """Every step its own length; the handover is placed by the complementarity, not a row on the states."""
+        return tuple(range(1, self.N)), None
+
     def cold_start(self, task, obstacles=None):
         """docs/formulation.md §2.3's fixed baseline start (the paper's).
 

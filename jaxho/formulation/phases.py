@@ -147,6 +147,10 @@ class Phases(Formulation):
         return lam_x, lam_g
 
     # ------------------------------------------------------------------ starts
+    def step_groups(self):
+        """The phases' breaks (a new uniform step begins there) and the meeting node ``N1``."""
+        return tuple(self.nodes[1:-1]), self.N1
+
     def project_steps(self, dt):
         """Each phase's steps replaced by their mean (the phase's duration kept)."""
         out = np.array(dt, dtype=np.float64, copy=True)
