@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -23,20 +22,10 @@ def single_thread() -> None:
 
 
 def machine() -> str:
-    """The CPU as /proc/cpuinfo names it, whether it has AVX-512 and AMX-BF16 (what bfloat16 speed depends
-    on), cores and Python: enough to say which machine gave an absolute time."""
-    model, flags = platform.processor() or platform.machine(), set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name" and model in ("", platform.machine(), platform.processor()):
-                model = value.strip()
-            elif key.strip() == "flags" and not flags:
-                flags = set(value.split())
-    except OSError:
-        pass
-    units = f"AVX-512 {'yes' if 'avx512f' in flags else 'no'}, AMX-BF16 {'yes' if 'amx_bf16' in flags else 'no'}"
-    return f"{model} ({platform.machine()}; {units}), {os.cpu_count()} cores, Python {platform.python_version()}"
+    """The machine a time was measured on (:func:`jaxho.runtime.machine`)."""
+    from jaxho.runtime import machine as which
+
+    return which()
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:

@@ -373,7 +373,7 @@ def markdown(res: dict[str, Any], machine: str = "") -> str:
 PAPER_ROW, WARM_ROW = "lstm, cold options (paper)", "lstm"
 
 
-def headline_markdown(res: dict[str, Any], own: str) -> str:
+def headline_markdown(res: dict[str, Any], own: str, machine: str = "") -> str:
     """The README's Table 1: the paper's columns, this formulation's (``own``) and the one measured beside it
     (``res["beside"]``) on the same tasks, cold and warm, in iterations, time, success, speedup and the plans'
     faithfulness; and the speedup of this formulation's warm solve over the other's cold solve."""
@@ -407,7 +407,8 @@ def headline_markdown(res: dict[str, Any], own: str) -> str:
     lines = [f"## Table 1 ({own} beside {label})\n",
              f"{res['n']} tasks (seed {res['seed']}, unseen in training), both formulations on the same tasks, every "
              "solve of a task one after the other in one process, one thread; warm times include inference and the "
-             "guess. Faithfulness: against the continuous dynamics (RK4 of the plan's held inputs, docs/formulation.md §6) "
+             f"guess{'; ' + machine if machine else ''}. Faithfulness: against the continuous dynamics (RK4 of the plan's "
+             "held inputs, docs/formulation.md §6) "
              "and as the tracker flies the plan without disturbances (jaxho.closed_loop.flown).\n",
              "| metric | " + " | ".join(c[0] for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for name, key in rows:
@@ -513,7 +514,7 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
     data = _data(res)
     if res.get("beside"):
         label, other = res["beside"]
-        md = (headline_markdown(res, own) + "\n\n" + md + "\n\n" +
+        md = (headline_markdown(res, own, machine) + "\n\n" + md + "\n\n" +
               sources_markdown(other).replace("## Warm-start sources (issue 6)", f"## {label}: its warm-start sources"))
         data["beside"] = {"label": label, **_data(other)}
     (out / f"{name}.md").write_text(md + "\n")

@@ -298,7 +298,9 @@ def cmd_benchmark(args) -> int:
     res = bm.run_benchmark(n, seed, sur, cfg, nearest=nearest, oracle=args.oracle, tasks=tasks, beside=beside)
     res["ood"] = bool(args.ood)
     out = Path(args.out)
-    md = bm.save(res, out, name=args.name, own=f"{cfg.nlp.mesh} ({args.config or 'default'})")
+    from .runtime import machine
+
+    md = bm.save(res, out, name=args.name, machine=machine(), own=f"{cfg.nlp.mesh} ({args.config or 'default'})")
     raincloud(res, out / f"{args.name}_iterations.png")
     written = [md, md.with_suffix(".json"), out / f"{args.name}_iterations.png"]  # every file this run writes
     if len(res["sources"]) > 1:
@@ -396,7 +398,9 @@ def _benchmark_scenes(args, cfg) -> int:
         res["beside"] = (f"{bcfg.nlp.mesh} ({args.beside[0]})", bm.merge_scene_results(done[len(parts_idx):]),
                          f"{cfg.nlp.mesh} ({args.config or 'default'})")
     out = Path(args.out)
-    md = bm.save_scenes(res, out, name=name)
+    from .runtime import machine
+
+    md = bm.save_scenes(res, out, name=name, machine=machine())
     cold_it = [r.iterations for r in res["cold"]]
     ok = [k for k, r in enumerate(res["cold"]) if r.success and r.obstacles >= 2] or list(range(len(cold_it)))
     k = min(ok, key=lambda j: abs(cold_it[j] - np.median(cold_it)))

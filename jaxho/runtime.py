@@ -112,3 +112,24 @@ def enable_compilation_cache() -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     return d
+
+
+def machine() -> str:
+    """The CPU as /proc/cpuinfo names it, whether it has AVX-512 and AMX-BF16 (what bfloat16 speed depends on), its
+    cores and Python: what a recorded time says about the machine that gave it."""
+    import os
+    import platform
+    from pathlib import Path
+
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model in ("", platform.machine(), platform.processor()):
+                model = value.strip()
+            elif key.strip() == "flags" and not flags:
+                flags = set(value.split())
+    except OSError:
+        pass
+    units = f"AVX-512 {'yes' if 'avx512f' in flags else 'no'}, AMX-BF16 {'yes' if 'amx_bf16' in flags else 'no'}"
+    return f"{model} ({platform.machine()}; {units}), {os.cpu_count()} cores, Python {platform.python_version()}"
