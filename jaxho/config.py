@@ -774,7 +774,7 @@ def overlay(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
 def load_config(path: str | Path | None = None) -> Config:
     """Load a config; ``None`` gives ``configs/default.toml``. Any other file is laid over the
     defaults (:func:`overlay`), so it needs to hold only what it changes. A bare name that is no file
-    here (``"two-phase"``, ``"per-node"``, ``"paper-literal"``) is the shipped ``configs/NAME.toml``,
+    here (``"per-node"``, ``"paper-literal"``, ``"scenes"``) is the shipped ``configs/NAME.toml``,
     so the named configs load from an installed wheel too."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
     if not path.exists() and not path.suffix and len(path.parts) == 1:

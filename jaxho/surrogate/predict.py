@@ -253,7 +253,8 @@ class Surrogate:
             return None
         if not self.obstacle_slots:
             raise ValueError("this model was trained without obstacles ([surrogate] obstacle_slots = 0): it cannot "
-                             "take them; load a scenes model (Surrogate.load('scenes')) or predict without obstacles")
+                             "take them; load a scenes model (e.g. Surrogate.load('per-node-scenes'), the per-node formulation's) "
+                             "or predict without obstacles")
         out = np.zeros((n, self.obstacle_slots, 5))
         for i, p in enumerate(per):
             if len(p) > self.obstacle_slots:
