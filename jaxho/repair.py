@@ -63,20 +63,13 @@ class Repaired:
 
 @dataclass(frozen=True)
 class Structure:
-    """What the projection needs to know of a formulation's mesh: which nodes begin a new step length
-    (``breaks``: node ``k + 1`` in it means ``h_k+1`` is free of ``h_k``) and the handover node (``None``: no
-    handover row, e.g. the per-node mesh, whose handover variables are not projected)."""
+    """What the projection needs to know of a formulation's mesh (its
+    :meth:`~jaxho.formulation.Formulation.step_groups`): which nodes begin a new step length (``breaks``: node
+    ``k + 1`` in it means ``h_k+1`` is free of ``h_k``) and the handover node (``None``: no handover row, e.g. the
+    per-node mesh, whose handover variables are not projected)."""
 
     breaks: tuple[int, ...]
     handover_node: int | None
-
-
-def structure(cfg: Config) -> Structure:
-    """The projection's :class:`Structure` for ``cfg``'s formulation (:meth:`jaxho.formulation.Formulation.step_groups`)."""
-    from .formulation import formulation
-
-    breaks, handover = formulation(cfg).step_groups()
-    return Structure(tuple(breaks), handover)
 
 
 def _blocks_solve(D, E, b):
@@ -110,12 +103,11 @@ def _blocks_solve(D, E, b):
 
 
 @lru_cache(maxsize=8)
-def _programs(cfg: Config):
-    """The jitted batch projection and dual fit for ``cfg`` (one per config and process)."""
+def _programs(cfg: Config, st: Structure):
+    """The jitted batch projection and dual fit for ``cfg`` and its mesh ``st`` (one per config and process)."""
     from .cost import cost_terms
 
     N, nlp = cfg.nlp.horizon, cfg.nlp
-    st = structure(cfg)
     fa, fg = discrete_steps(cfg)
     cont = np.array([0.0 if (k + 1) in st.breaks else 1.0 for k in range(N)])  # stage k carries h on to k+1
     hand = np.zeros(N)
@@ -252,8 +244,9 @@ def weights(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     return wz, wu
 
 
-def repair(tasks, x_uav, x_ugv, dt, u_uav, u_ugv, cfg: Config, iterations: int | None = None) -> Repaired:
-    """Project a batch of trajectories onto the RK2 model (the module's docstring): ``tasks (B, 32)``, states
+def repair(tasks, x_uav, x_ugv, dt, u_uav, u_ugv, cfg: Config, structure: Structure, iterations: int | None = None) -> Repaired:
+    """Project a batch of trajectories onto the RK2 model (the module's docstring) of the mesh ``structure`` (the
+    formulation's, e.g. ``Structure(*jaxho.formulation.formulation(cfg).step_groups())``): ``tasks (B, 32)``, states
     ``(B, N+1, 12)``, ``(B, N+1, 4)``, steps ``(B, N)`` and inputs ``(B, N, 4)``, ``(B, N, 2)`` (e.g. the
     inputs :func:`jaxho.guess.fit_inputs` gives); the task's start and goal states are put at nodes 0 and ``N``
     and held. ``iterations`` (default ``[warm] repair_iterations``) Gauss-Newton steps."""
@@ -268,7 +261,7 @@ def repair(tasks, x_uav, x_ugv, dt, u_uav, u_ugv, cfg: Config, iterations: int |
     xg[:, 0], xg[:, N] = tasks[:, SLICES["ugv_start"]], tasks[:, SLICES["ugv_goal"]]
     Z0 = _nodes(xa, xg, dt)
     U0 = np.concatenate([np.asarray(u_uav, dtype=np.float64), np.asarray(u_ugv, dtype=np.float64)], axis=-1)
-    project, _ = _programs(cfg)
+    project, _ = _programs(cfg, structure)
     wz, wu = weights(cfg)
     its = cfg.warm.repair_iterations if iterations is None else int(iterations)
     Z, U, defect, hand = (np.asarray(a) for a in project(Z0, U0, wz, wu, its))
@@ -276,11 +269,12 @@ def repair(tasks, x_uav, x_ugv, dt, u_uav, u_ugv, cfg: Config, iterations: int |
     return Repaired(Z[..., :NX_UAV], Z[..., NX_UAV:NX], U[..., :NU_UAV], U[..., NU_UAV:], Z[:, :-1, NX], defect, hand, moved)
 
 
-def least_squares_duals(x_uav, x_ugv, dt, u_uav, u_ugv, lbw_nodes, ubw_nodes, lbw_inputs, ubw_inputs, cfg: Config):
+def least_squares_duals(x_uav, x_ugv, dt, u_uav, u_ugv, lbw_nodes, ubw_nodes, lbw_inputs, ubw_inputs, cfg: Config,
+                        structure: Structure):
     """Multipliers for a batch of points (:func:`_programs`' ``duals``): the row blocks' ``(B, N, 18)`` and the
     variables' ``(B, N+1, 17)``, ``(B, N, 6)`` (CasADi's ``lam_x``: nonzero only at a bound). The bounds are given
     per node variable and input like the points."""
-    _, duals = _programs(cfg)
+    _, duals = _programs(cfg, structure)
     Z = _nodes(np.asarray(x_uav), np.asarray(x_ugv), np.asarray(dt))
     U = np.concatenate([np.asarray(u_uav), np.asarray(u_ugv)], axis=-1)
     y, rz, ru = (np.asarray(a) for a in duals(Z, U, lbw_nodes, ubw_nodes, lbw_inputs, ubw_inputs))

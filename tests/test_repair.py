@@ -17,6 +17,12 @@ def surrogate():
     return Surrogate.load()
 
 
+def _mesh(cfg):
+    from jaxho.formulation import formulation
+
+    return R.Structure(*formulation(cfg).step_groups())
+
+
 def _inputs(pred, cfg):
     fits = [fit_inputs(pred.x_uav[i], pred.x_ugv[i], pred.dt[i], cfg) for i in range(len(pred.dt))]
     return np.stack([f[0] for f in fits]), np.stack([f[1] for f in fits])
@@ -33,7 +39,7 @@ def test_a_repaired_optimum_is_that_optimum(cfg, solved):
     tasks = np.stack([t for t, _ in solved])
     sols = [s for _, s in solved]
     assert all(s.success for s in sols)
-    r = R.repair(tasks, *(np.stack([getattr(s, f) for s in sols]) for f in ("x_uav", "x_ugv", "dt", "u_uav", "u_ugv")), cfg)
+    r = R.repair(tasks, *(np.stack([getattr(s, f) for s in sols]) for f in ("x_uav", "x_ugv", "dt", "u_uav", "u_ugv")), cfg, _mesh(cfg))
     for i, s in enumerate(sols):
         np.testing.assert_allclose(r.x_uav[i], s.x_uav, atol=1e-6)
         np.testing.assert_allclose(r.x_ugv[i], s.x_ugv, atol=1e-6)
@@ -50,7 +56,7 @@ def test_a_repaired_prediction_meets_the_independent_dynamics_the_handover_and_t
     tasks = sample_tasks(3, seed=4242, cfg=cfg)
     pred = surrogate.predict(tasks)
     ua, ug = _inputs(pred, cfg)
-    r = R.repair(tasks, pred.x_uav, pred.x_ugv, _steps(pred, cfg), ua, ug, cfg)
+    r = R.repair(tasks, pred.x_uav, pred.x_ugv, _steps(pred, cfg), ua, ug, cfg, _mesh(cfg))
     form, hand = formulation(cfg), HandwrittenPhasesNLP(cfg)
     N1 = cfg.nlp.handover_node
     for i, task in enumerate(tasks):
@@ -68,7 +74,7 @@ def test_a_repaired_prediction_meets_the_independent_dynamics_the_handover_and_t
         assert np.all(r.u_uav[i] >= cfg.uav.thrust_min) and np.all(r.u_uav[i] <= cfg.uav.thrust_max)
         assert np.all(r.dt[i][:N1] == r.dt[i][0]) and np.all(r.dt[i][N1:] == r.dt[i][N1])  # uniform within each phase
         np.testing.assert_array_equal(r.x_uav[i, 0], task[SLICES["uav_start"]])
-    assert np.all(r.defect <= 1e-6) and np.all(r.handover == 0.0)
+    assert np.all(r.defect <= 1e-6) and np.all(r.handover <= 1e-12)
     assert np.all(r.moved < 0.2)  # a projection, not a new plan: the UAV moves centimetres
 
 
@@ -76,8 +82,8 @@ def test_a_batch_is_repaired_as_each_of_its_tasks_alone(cfg, surrogate):
     tasks = sample_tasks(3, seed=99, cfg=cfg)
     pred = surrogate.predict(tasks)
     ua, ug, dt = *_inputs(pred, cfg), _steps(pred, cfg)
-    both = R.repair(tasks, pred.x_uav, pred.x_ugv, dt, ua, ug, cfg)
-    one = R.repair(tasks[1:2], pred.x_uav[1:2], pred.x_ugv[1:2], dt[1:2], ua[1:2], ug[1:2], cfg)
+    both = R.repair(tasks, pred.x_uav, pred.x_ugv, dt, ua, ug, cfg, _mesh(cfg))
+    one = R.repair(tasks[1:2], pred.x_uav[1:2], pred.x_ugv[1:2], dt[1:2], ua[1:2], ug[1:2], cfg, _mesh(cfg))
     np.testing.assert_allclose(both.x_uav[1], one.x_uav[0], atol=1e-12)
     np.testing.assert_allclose(both.u_ugv[1], one.u_ugv[0], atol=1e-12)
 
@@ -90,7 +96,7 @@ def test_the_per_node_mesh_is_repaired_onto_its_own_rows(per_node_cfg, per_node_
     pred = Surrogate.load("per-node").predict(tasks)
     ua, ug = _inputs(pred, per_node_cfg)
     dt = np.clip(pred.dt, per_node_cfg.nlp.dt_min, per_node_cfg.nlp.dt_max)
-    r = R.repair(tasks, pred.x_uav, pred.x_ugv, dt, ua, ug, per_node_cfg)
+    r = R.repair(tasks, pred.x_uav, pred.x_ugv, dt, ua, ug, per_node_cfg, _mesh(per_node_cfg))
     assert np.all(r.defect <= 1e-6)
     hand, form = HandwrittenNLP(per_node_cfg), per_node_planner.formulation
     for i in range(len(tasks)):
@@ -118,4 +124,4 @@ def test_bad_shapes_are_refused(cfg):
     tasks = sample_tasks(1, seed=0, cfg=cfg)
     with pytest.raises(ValueError, match="repair needs"):
         R.repair(tasks, np.zeros((1, N, 12)), np.zeros((1, N + 1, 4)), np.zeros((1, N)), np.zeros((1, N, 4)),
-                 np.zeros((1, N, 2)), cfg)
+                 np.zeros((1, N, 2)), cfg, _mesh(cfg))

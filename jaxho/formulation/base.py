@@ -248,9 +248,9 @@ class Formulation:
         ua, ug = fit_inputs(xa, xg, dt, self.cfg)
         warm = self.cfg.warm
         if warm.repair and obstacles is None:  # onto the RK2 model (jaxho.repair); a scene's start keeps its push-out
-            from ..repair import repair
+            from ..repair import Structure, repair
 
-            r = repair(task[None], xa[None], xg[None], dt[None], ua[None], ug[None], self.cfg)
+            r = repair(task[None], xa[None], xg[None], dt[None], ua[None], ug[None], self.cfg, Structure(*self.step_groups()))
             xa, xg, ua, ug, dt = r.x_uav[0], r.x_ugv[0], r.u_uav[0], r.u_ugv[0], r.dt[0]
         fields = {"x_uav": xa, "x_ugv": xg, "u_uav": ua, "u_ugv": ug, "dt": dt, **self.handover(xa, xg)}
         w0 = self.point(fields)

@@ -118,7 +118,7 @@ class Phases(Formulation):
         left on the variables at a bound (:func:`jaxho.repair.least_squares_duals`), in this NLP's row order (a stage's
         16 gaps, its step's continuity, the handover at ``N1``) and variable order; the handover's kept >= 0 (its row is
         an upper bound)."""
-        from ..repair import NX, least_squares_duals
+        from ..repair import NX, Structure, least_squares_duals
 
         L = self.layout()
         f = L.unpack(np.asarray(w0, dtype=np.float64))
@@ -131,7 +131,8 @@ class Phases(Formulation):
             return np.concatenate([d["u_uav"], d["u_ugv"]], axis=1)[None]
 
         y, rz, ru = least_squares_duals(f["x_uav"][None], f["x_ugv"][None], f["h"][None, :self.N], f["u_uav"][None],
-                                        f["u_ugv"][None], nodes(lo), nodes(hi), inputs(lo), inputs(hi), self.cfg)
+                                        f["u_ugv"][None], nodes(lo), nodes(hi), inputs(lo), inputs(hi), self.cfg,
+                                        Structure(*self.step_groups()))
         y, rz, ru = y[0], rz[0], ru[0]
         lam_g = []
         for k in range(self.N):
