@@ -86,13 +86,19 @@ def test_with_a_fixed_latency_the_old_plan_is_flown_for_exactly_that_long_then_t
 
 
 @pytest.mark.slow
-def test_zero_latency_and_no_disturbance_is_the_idealised_loop_and_reproduces_the_plan(cfg, solved, planner):
+def test_zero_latency_and_no_disturbance_is_the_idealised_loop_and_reproduces_the_plan(per_node_cfg, per_node_solved):
+    """On the per-node mesh, whose model error (centimetres on steps up to 0.5 s) is what the flight's deviation from
+    its plan is made of (tests/test_closed_loop.py keeps its tracking test there too). On the default's uniform
+    0.08-0.11 s steps the model error is 1.2 mm a step and the tracker's own lag behind the plan is larger: measured
+    3.9 mm at most on this task, 3.2x the model error; that lag is the tracker's flying each plan alone (the same to
+    2e-6 m), no bound independent of the flight itself."""
     from jaxho.closed_loop import replan_planner
 
-    task, sol = solved[0]
+    cfg = per_node_cfg
+    task, sol = per_node_solved[0]
     rp = replan_planner(cfg)
-    ideal = simulate(task, planner=rp, max_time=1.0, latency="none", **CALM)
-    zero = simulate(task, planner=rp, max_time=1.0, latency=0.0, **CALM)
+    ideal = simulate(task, planner=rp, cfg=cfg, max_time=1.0, latency="none", **CALM)
+    zero = simulate(task, planner=rp, cfg=cfg, max_time=1.0, latency=0.0, **CALM)
     np.testing.assert_array_equal(zero.t, ideal.t)
     np.testing.assert_array_equal(zero.x_uav, ideal.x_uav)  # bit for bit: no time passes between posing and adoption
     assert [p.adopted_at for p in zero.replans] == [p.t if p.source != "none" else None for p in ideal.replans]
@@ -174,12 +180,14 @@ def test_an_iteration_budget_misses_every_replan_that_needs_more_and_the_first_p
 
 @pytest.mark.slow
 def test_each_start_is_stopped_at_the_deadline(cfg, solved):
-    """The default: each start's solve ends at the deadline (here a budget of 2 IPOPT iterations)."""
+    """The default: each start's solve ends at the deadline, here a budget of 1 IPOPT iteration, which every replan
+    exceeds (the test above). (With 2, the default's first replan, from its re-meshed shifted start, meets the
+    replans' termination in 2 iterations: a solve that ends by itself, not at the deadline.)"""
     from jaxho.closed_loop import STOPPED, replan_planner
 
-    r = simulate(solved[0][0], planner=replan_planner(cfg), max_time=1.0, latency=0.2, deadline_iterations=2, **CALM)
+    r = simulate(solved[0][0], planner=replan_planner(cfg), max_time=1.0, latency=0.2, deadline_iterations=1, **CALM)
     tries = [a for p in r.replans[1:] for a in p.attempts]
-    assert tries and all(a[2] <= 2 for a in tries)
+    assert tries and all(a[2] <= 1 for a in tries)
     assert all(a[1] in STOPPED or a[1].startswith("feasible at the deadline") for a in tries)
 
 
