@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("JAXHO_CODEGEN", "off")
 
 #: session fixtures that generate expert stores (tens of seconds): a test that needs one is slow
-SLOW_FIXTURES = {"small_store", "killed_and_resumed", "scene_store"}
+SLOW_FIXTURES = {"small_store", "killed_and_resumed", "scene_store", "per_node_scene_store"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -98,3 +98,15 @@ def per_node_solved(per_node_cfg, per_node_planner):
 
     tasks = sample_tasks(len(FIXED_TASK_IDS), seed=12345, cfg=per_node_cfg)
     return [(t, per_node_planner.solve(t)) for t in tasks]
+
+
+@pytest.fixture(scope="session")
+def per_node_scene_store(tmp_path_factory, per_node_cfg):
+    """:func:`scene_store`'s scenes (seed 13, the same settings) in the per-node formulation, that of the one shipped
+    scenes model (models/per-node-scenes)."""
+    from jaxho.data import generate
+
+    out = tmp_path_factory.mktemp("per_node_scenes") / "store"
+    generate(out, per_node_cfg.replace(data={"scene_empty_fraction": 0.34, "split": [0.5, 0.25, 0.25]}), n=4, seed=13,
+             workers=2, progress=False, scenes=True)
+    return out

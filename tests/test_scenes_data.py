@@ -92,22 +92,28 @@ def test_the_scenes_model_starts_from_the_obstacle_free_one_and_sees_the_obstacl
     g = planner.guess(task, sur, rows)
     planner.guess(task, free, rows)
     assert calls[0]["obstacles"] is rows and "obstacles" not in calls[1]
-    # and moves the prediction's nodes out of the obstacles
-    f = planner.layout.unpack(g.w0)
+    # and moves the prediction's nodes out of the obstacles (read through the formulation: the default's steps are h)
+    f = planner.formulation.trajectories(g.w0)
     t = jaxho.obstacles.node_times(f["dt"])
     for x, y, r, vx, vy in rows:
         d = np.hypot(f["x_uav"][1:-1, 0] - x - vx * t[1:-1], f["x_uav"][1:-1, 1] - y - vy * t[1:-1])
         assert np.all(d >= r + cfg.obstacles.uav_radius + cfg.obstacles.margin - 1e-9)
 
 
-def test_a_scene_store_is_relabelled_scene_by_scene_keeping_its_obstacles(scene_store, ds, cfg, tmp_path):
+def test_a_scene_store_is_relabelled_scene_by_scene_keeping_its_obstacles(per_node_scene_store, per_node_cfg, tmp_path):
     """``jaxho relabel`` of a scene store with the shipped scenes model: the same attempts, obstacles and
     split; each success's label the optimum reached from the prediction (seeing the obstacles) where the rule
-    takes it, every stored plan clear and feasible, and an attempt solved again gives the same solve."""
+    takes it, every stored plan clear and feasible, and an attempt solved again gives the same solve. The one
+    shipped scenes model is the per-node formulation's (models/per-node-scenes; the default ships none), so its
+    store is the per-node one of the same scenes, relabelled with that formulation's config (its runtime sections:
+    the model's [inference] weights)."""
     from jaxho.relabel import KEPT_COST, NOT_A_SUCCESS, REPLACED, relabel, relabel_attempt
     from jaxho.surrogate import Surrogate
 
-    (new,) = relabel(scene_store, "scenes", tmp_path / "relabelled", progress=False)
+    cfg, scene_store = per_node_cfg, per_node_scene_store
+    ds, model = load(scene_store), cfg.warm.scene_model
+    assert model == "per-node-scenes"
+    (new,) = relabel(scene_store, model, tmp_path / "relabelled", cfg=cfg.replace(**SCENE_CFG), progress=False)
     b = load(new.path)
     assert new.is_scenes and b.has_obstacles and new.committed == Store.open(scene_store).committed
     for name in ("task", "success", "obstacles", "n_obstacles"):
@@ -135,5 +141,5 @@ def test_a_scene_store_is_relabelled_scene_by_scene_keeping_its_obstacles(scene_
     assert float(np.abs(jaxho.batch_defects(ug)(b.x_ugv[ok], b.u_ugv[ok], b.dt[ok])).max()) < 1e-6
     i = int(np.flatnonzero(sc)[0])
     m = int(b.n_obstacles[i])
-    rec = relabel_attempt(new.cfg.to_dict(), str(Surrogate.load("scenes").path), i, b.task[i], b.obstacles[i, :m], True)
+    rec = relabel_attempt(new.cfg.to_dict(), str(Surrogate.load(model).path), i, b.task[i], b.obstacles[i, :m], True)
     assert rec["iterations"] == new.read("warm_iterations")[i] and rec["lam_scene"].shape == b.lam_scene[i].shape
