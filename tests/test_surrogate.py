@@ -497,15 +497,19 @@ def test_a_literal_model_reads_the_anchor_and_refuses_mirror_images(tiny_cfg, tm
 
 
 def test_a_planner_refuses_a_literal_model_and_training_refuses_mirrors_or_another_objective(small_store, tiny_cfg,
-                                                                                             planner, tmp_path):
+                                                                                             planner, per_node_planner,
+                                                                                             tmp_path):
     from jaxho.errors import ConfigError
 
-    lit = _literal(tiny_cfg)
+    lit = _literal(tiny_cfg)  # the paper's Q = I on the per-node formulation (configs/paper-literal.toml)
     _export_tiny(tmp_path / "lit", lit)
-    with pytest.raises(ConfigError, match="another objective"):
-        planner.solve(sample_tasks(1, 0, tiny_cfg)[0], init=Surrogate.load(tmp_path / "lit"))
+    task = sample_tasks(1, 0, tiny_cfg)[0]
+    with pytest.raises(ConfigError, match="another objective"):  # the per-node planner: its formulation, not its objective
+        per_node_planner.solve(task, init=Surrogate.load(tmp_path / "lit"))
+    with pytest.raises(ConfigError, match="another formulation"):  # the default planner: not even its formulation
+        planner.solve(task, init=Surrogate.load(tmp_path / "lit"))
     with pytest.raises(ConfigError, match=r"mirror_y = true.*state_weight\[1\] = 1\.0"):
         train(small_store, tmp_path / "m", cfg=lit.replace(training={"mirror_y": True}), progress=False)
-    with pytest.raises(ConfigError, match="another objective"):  # the store holds the default objective's optima
+    with pytest.raises(ConfigError, match="another objective"):  # the store holds the default formulation's optima
         train(small_store, tmp_path / "m", cfg=lit, progress=False)
     assert not (tmp_path / "m").exists()
