@@ -169,11 +169,14 @@ def test_replans_are_skipped_exactly_while_a_robot_or_a_goal_is_within_a_centime
     a goal) leaves no NLP to pose, and the plan is kept ("skipped"); nearer than the margin but further than
     that, the obstacle is shrunk and the replan made. Recomputed from the record at each replan's time (a sample
     of the flight), the UGV's goal after the handover being where it stops braking from its state at the first
-    replan after it (``ugv_stop_decel``); the last leg's "clear" replans come first and are left out."""
+    replan after it (``ugv_stop_decel``); the last leg's "clear" replans come first and are left out. (No replan is
+    "committed" to a handover ending the step in progress here: the default's handover is node N1 of every start,
+    never the shifted start's node 1, so that rule of the idealised loop is the per-node mesh's; the replans that
+    are neither skipped nor clear are solved.)"""
     _, obs, _, r = blind_flight
     d = _surface_distance(cfg, r, r.obstacles).min(axis=(1, 2))
     statuses = [p.status for p in r.replans]
-    assert "skipped" in statuses and "clear" in statuses and "committed" in statuses
+    assert "skipped" in statuses and "clear" in statuses and "Solve_Succeeded" in statuses[1:]
     first = next(p for p in r.replans if p.handed_over)
     x = r.x_ugv[int(np.flatnonzero(np.isclose(r.t, first.t, rtol=0, atol=1e-9))[-1])]
     stop = x[:2] + x[2:] * np.linalg.norm(x[2:]) / (2 * cfg.closed_loop.ugv_stop_decel)
