@@ -41,9 +41,11 @@ def test_a_solve_stopped_at_the_acceptable_level_is_reported_and_is_no_success(c
 @pytest.mark.slow
 def test_a_start_at_the_optimum_returns_to_it(cfg, planner, solved):
     """A solution's own trajectories, completed as a warm start (inverse dynamics, docs/formulation.md §5), lead
-    IPOPT back to that optimum's handover node and cost (measured on these 3 tasks: within 2.6e-4 relative, local
-    optima that close; repeated cold runs agree exactly); with its multipliers (``dual3``), to its cost within
-    6e-9 relative in a fraction of the cold iterations."""
+    IPOPT back to that optimum's handover node and cost (measured on these 3 tasks: within 9.5e-6 relative, local
+    optima that close; repeated cold runs agree exactly); with its multipliers (``dual3``), to an optimum as close
+    in fewer iterations than cold. (On the default the restart with its multipliers is no tighter than without:
+    measured 9.5e-6, 5e-9 and 1.3e-7 relative in 22, 21 and 62 of the cold 50, 68 and 89 iterations, the third
+    moving the UAV 10 cm along a flat valley; the per-node mesh's returns to 1e-7 in a third: the next test.)"""
     for task, sol in solved:
         g = from_trajectories(task, sol.x_uav, sol.x_ugv, sol.dt, cfg, planner.layout)
         warm = planner.solve(task, init=g)
@@ -52,10 +54,29 @@ def test_a_start_at_the_optimum_returns_to_it(cfg, planner, solved):
         assert warm.cost["total"] == pytest.approx(sol.cost["total"], rel=1e-3)
         dual = planner.solve(task, init=sol.as_guess(with_duals=True))
         assert dual.success and dual.info["preset"] == cfg.warm.dual_preset
-        assert dual.cost["total"] == pytest.approx(sol.cost["total"], rel=1e-7)
-        assert dual.iterations < sol.iterations / 3
+        assert dual.handover_index == sol.handover_index
+        assert dual.cost["total"] == pytest.approx(sol.cost["total"], rel=1e-3)
+        assert dual.iterations < sol.iterations
     again = planner.solve(solved[0][0])  # the same cold solve again: the same numbers, bit for bit
     assert again.cost == solved[0][1].cost and again.iterations == solved[0][1].iterations
+
+
+@pytest.mark.slow
+def test_a_per_node_start_at_the_optimum_with_its_multipliers_returns_to_it_in_a_third_of_the_cold_iterations(
+        per_node_cfg, per_node_planner, per_node_solved):
+    """On the per-node mesh a solution's own trajectories lead back to its handover node and cost (measured on these
+    3 tasks: within 2.6e-4 relative), and with its multipliers (``dual3``) to its cost within 6.4e-9 relative in a
+    fraction of the cold iterations (15, 13 and 54 of 203, 214 and 205)."""
+    cfg, planner = per_node_cfg, per_node_planner
+    for task, sol in per_node_solved:
+        g = from_trajectories(task, sol.x_uav, sol.x_ugv, sol.dt, cfg, planner.layout)
+        warm = planner.solve(task, init=g)
+        assert warm.success and warm.handover_index == sol.handover_index
+        assert warm.cost["total"] == pytest.approx(sol.cost["total"], rel=1e-3)
+        dual = planner.solve(task, init=sol.as_guess(with_duals=True))
+        assert dual.success and dual.info["preset"] == cfg.warm.dual_preset
+        assert dual.cost["total"] == pytest.approx(sol.cost["total"], rel=1e-7)
+        assert dual.iterations < sol.iterations / 3
 
 
 # ------------------------------------------------------------------ named errors
