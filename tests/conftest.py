@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("JAXHO_CODEGEN", "off")
 
 #: session fixtures that generate expert stores (tens of seconds): a test that needs one is slow
-SLOW_FIXTURES = {"small_store", "killed_and_resumed", "scene_store", "per_node_scene_store"}
+SLOW_FIXTURES = {"small_store", "killed_and_resumed", "scene_store", "per_node_small_store", "per_node_scene_store"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -98,6 +98,16 @@ def per_node_solved(per_node_cfg, per_node_planner):
 
     tasks = sample_tasks(len(FIXED_TASK_IDS), seed=12345, cfg=per_node_cfg)
     return [(t, per_node_planner.solve(t)) for t in tasks]
+
+
+@pytest.fixture(scope="session")
+def per_node_small_store(tmp_path_factory, per_node_cfg):
+    """:func:`small_store`'s first 3 tasks (seed 11) solved in the per-node formulation, 2 workers."""
+    from jaxho.data import generate
+
+    out = tmp_path_factory.mktemp("per_node_small") / "store"
+    generate(out, per_node_cfg, n=3, seed=11, workers=2, progress=False)
+    return out
 
 
 @pytest.fixture(scope="session")

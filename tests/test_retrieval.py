@@ -42,20 +42,34 @@ def test_prediction_is_the_neighbour_moved_to_the_new_anchor(bank, small_store, 
     assert bank.primal_only().predict(task).lam_x is None and bank.lam_x is not None
 
 
-def test_primal_dual_warm_start_from_the_optimum_stays_there(bank, small_store, cfg, planner):
+def test_a_bank_starts_primal_dual_with_its_multipliers_and_primal_without(bank, small_store, cfg, planner):
+    """The default's store: its missions' multipliers carried to the solve, under the dual preset unless told (the
+    per-node mesh's restart stays at its optimum, the next test; the default's does not: from this mission, 52
+    iterations cold, dual5 takes 87 and ends 1.6e-4 cheaper 4 cm away, its optimum on a flat valley)."""
     ds = load(small_store)
     i = int(bank.indices[0])
-    # its own optimum with its own multipliers, and options that trust them: a few iterations, same cost
     warm = planner.solve(ds.tasks[i], init=bank, preset="dual5")
     assert warm.init_source == "nearest" and warm.info["preset"] == "dual5"
-    assert warm.success and warm.iterations < ds.iterations[i] / 3
-    assert warm.cost["total"] == pytest.approx(ds.cost[i].sum(), rel=1e-4)
+    assert warm.success and warm.cost["total"] <= ds.cost[i].sum() * (1 + 1e-6)
     default = planner.solve(ds.tasks[i], init=bank)
     assert default.success and default.info["preset"] == cfg.warm.dual_preset
     primal = planner.solve(ds.tasks[i], init=bank.primal_only())
     assert primal.success and primal.info["preset"] == cfg.warm.preset
     with pytest.raises(KeyError, match="nonesuch"):
         planner.solve(ds.tasks[i], init=bank, preset="nonesuch")
+
+
+def test_primal_dual_warm_start_from_the_optimum_stays_there(per_node_small_store, per_node_planner):
+    """On the per-node mesh (a store of its own: small_store's first tasks, seed 11), whose restarts from an
+    optimum stay there (measured: 28 of the cold 233 iterations, the cost within 5e-9)."""
+    ds = load(per_node_small_store)
+    bank = NearestMission.from_store(per_node_small_store, split="all")
+    i = int(bank.indices[0])
+    # its own optimum with its own multipliers, and options that trust them: a few iterations, same cost
+    warm = per_node_planner.solve(ds.tasks[i], init=bank, preset="dual5")
+    assert warm.init_source == "nearest" and warm.info["preset"] == "dual5"
+    assert warm.success and warm.iterations < ds.iterations[i] / 3
+    assert warm.cost["total"] == pytest.approx(ds.cost[i].sum(), rel=1e-4)
 
 
 def test_bad_banks_and_queries_are_refused(bank, cfg, small_store):
