@@ -68,7 +68,8 @@ def test_a_repaired_prediction_meets_the_independent_dynamics_the_handover_and_t
         assert np.all(r.u_uav[i] >= cfg.uav.thrust_min) and np.all(r.u_uav[i] <= cfg.uav.thrust_max)
         assert np.all(r.dt[i][:N1] == r.dt[i][0]) and np.all(r.dt[i][N1:] == r.dt[i][N1])  # uniform within each phase
         np.testing.assert_array_equal(r.x_uav[i, 0], task[SLICES["uav_start"]])
-    assert np.all(r.defect <= 1e-6) and np.all(r.handover == 0.0)
+    # the handover's distance on its bound (nu_max = 0.01 m^2) to rounding: measured 0, 0 and 7e-18 m^2 (4 ulp)
+    assert np.all(r.defect <= 1e-6) and np.all(r.handover <= 1e-15)
     assert np.all(r.moved < 0.2)  # a projection, not a new plan: the UAV moves centimetres
 
 
