@@ -670,6 +670,7 @@ def _say_on_stderr() -> None:
         handler.setFormatter(logging.Formatter("%(message)s"))
         log.addHandler(handler)
         log.setLevel(logging.INFO)
+        log.propagate = False  # once: a library that configures the root logger (absl, via orbax) would print it again
 
 
 def main(argv=None) -> int:

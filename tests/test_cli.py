@@ -164,3 +164,30 @@ def test_a_solve_that_ended_in_an_error_prints_no_plan_rather_than_nan(cfg, monk
     assert not re.search(r"\bnan\b", out.lower()), out
     fid = Crashing(cfg).solve(np.zeros(32)).fidelity
     assert fid.summary() == "undefined (the plan has no finite values)" and not fid.faithful()
+
+
+def test_a_notice_on_the_jaxho_logger_is_printed_once_even_where_a_library_configured_the_root_logger(capsys):
+    """The first-use trial saw the compile notice twice on the command line, once plain and once as a log record: a
+    library (absl, under orbax) had given the root logger a handler. The CLI's own line is the only one."""
+    import io
+    import logging
+
+    from jaxho import cli
+
+    root_stream = io.StringIO()
+    root_handler = logging.StreamHandler(root_stream)
+    logging.getLogger().addHandler(root_handler)
+    log = logging.getLogger("jaxho")
+    saved = (list(log.handlers), log.level, log.propagate)
+    try:
+        log.handlers.clear()
+        cli._say_on_stderr()
+        logging.getLogger("jaxho.compiled").warning("jaxho: compiling the NLP's functions to C in the background")
+        err = capsys.readouterr().err
+        assert err.count("compiling the NLP's functions") == 1 and err.startswith("jaxho: ")
+        assert root_stream.getvalue() == ""
+    finally:
+        logging.getLogger().removeHandler(root_handler)
+        log.handlers[:] = saved[0]
+        log.setLevel(saved[1])
+        log.propagate = saved[2]
