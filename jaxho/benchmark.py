@@ -507,9 +507,6 @@ def _data(res: dict[str, Any]) -> dict[str, Any]:
 def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine: str = "", own: str = "default") -> Path:
     """The Table as ``NAME.md`` and ``NAME.json``; with ``res["beside"]``, the side-by-side Table
     (:func:`headline_markdown`, ``own`` naming this formulation) first and the other formulation's sources after."""
-    out = Path(out_dir)
-    out_directory(out, "directory for the tables")
-    out.mkdir(parents=True, exist_ok=True)
     md = markdown(res, machine)
     data = _data(res)
     if res.get("beside"):
@@ -517,6 +514,14 @@ def save(res: dict[str, Any], out_dir: str | Path, name: str = "table1", machine
         md = (headline_markdown(res, own, machine) + "\n\n" + md + "\n\n" +
               sources_markdown(other).replace("## Warm-start sources (issue 6)", f"## {label}: its warm-start sources"))
         data["beside"] = {"label": label, **_data(other)}
+    return _write(out_dir, name, md, data)
+
+
+def _write(out_dir: str | Path, name: str, md: str, data: dict[str, Any]) -> Path:
+    """A Table as ``out_dir/NAME.md`` and ``NAME.json`` (the folder made if missing; a file there is refused)."""
+    out = Path(out_dir)
+    out_directory(out, "directory for the tables")
+    out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.md").write_text(md + "\n")
     (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
     return out / f"{name}.md"
@@ -680,15 +685,10 @@ def _scene_data(res: dict[str, Any]) -> dict[str, Any]:
 def save_scenes(res: dict[str, Any], out_dir: str | Path, name: str = "table1_scenes", machine: str = "") -> Path:
     """The scenes Table as ``NAME.md`` and ``NAME.json``; with ``res["beside"] = (label, other, own label)`` the
     other formulation's Table on the same scenes beside it (:func:`beside_markdown`)."""
-    out = Path(out_dir)
-    out_directory(out, "directory for the tables")
-    out.mkdir(parents=True, exist_ok=True)
     md = scene_markdown(res, machine)
     data = _scene_data(res)
     if res.get("beside"):
         label, other, own = res["beside"]
         md += "\n\n" + beside_markdown(res, other, (own, label))
         data["beside"] = {"label": label, "own": own, **_scene_data(other)}
-    (out / f"{name}.md").write_text(md + "\n")
-    (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
-    return out / f"{name}.md"
+    return _write(out_dir, name, md, data)
