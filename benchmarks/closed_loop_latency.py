@@ -2,11 +2,12 @@
 "period"``: a replan adopted 0.2 s after it is posed if its measured solve time is within that, else a miss) and
 in the idealised loop (``latency="none"``), side by side on the same scenes, seeds and disturbances, one thread.
 
-    python benchmarks/closed_loop_latency.py [--n 5] [--seed 2029] [--modes period,none] [--name closed_loop_latency]
+    python benchmarks/closed_loop_latency.py [--n 5] [--seed 2029] [--modes period,period/off,none] [--name closed_loop_latency]
         [--config per-node] [--model MODEL] [--no-obstacles] [--workers 2] [--cold-every 5]
 
 (``--modes 0.2 --name closed_loop_latency_fixed``: a fixed latency of 0.2 s with no deadline, the latency's own
-effect on the flights, apart from the solver's speed.)
+effect on the flights, apart from the solver's speed. A mode ending in ``/off`` flies without the safety filter of
+issue 44, ``jaxho.safety``; the others with it, the default.)
 
 Per mode: missions that succeed (handover within closed_loop.handover_tolerance, the UAV within goal_tolerance of
 its goal, no collision), collisions, replans solved, the share that missed the deadline, and the replans' solve
@@ -49,14 +50,15 @@ def _part(args_dict: dict, indices: list[int]) -> dict:
         task, obs = jaxho.sample_scene(a.seed, i, cfg, scenes)
         if a.no_obstacles:
             obs = np.zeros((0, 5))
-        for label, lat in a.modes_map.items():
+        for label, (lat, guard) in a.modes_map.items():
             try:
                 r = simulate(task, obs, seed=i, surrogate=surrogate(len(obs) > 0), planner=planner, cfg=cfg, latency=lat,
-                             compare_cold=a.cold_every or False)
+                             compare_cold=a.cold_every or False, safety=guard)
             except Exception as e:  # noqa: BLE001 (no first plan: a mission not flown is a failed one, recorded)
                 runs[label].append({"index": i, "obstacles": len(obs), "success": False, "collision": False,
                                     "goal_error": float("nan"), "mission_time": 0.0, "solved": 0, "missed": 0, "adopted": 0,
-                                    "solve_times": [], "warm_cold": [], "error": f"{type(e).__name__}: {e}"})
+                                    "solve_times": [], "warm_cold": [], "fallbacks": 0, "filtered": 0.0, "clearance": float("nan"),
+                                    "error": f"{type(e).__name__}: {e}"})
                 print(f"scene {i} ({len(obs)} obstacles), {label}: not flown: {type(e).__name__}: {e}", flush=True)
                 continue
             solved = [p for p in r.replans[1:] if p.attempts]
@@ -65,7 +67,9 @@ def _part(args_dict: dict, indices: list[int]) -> dict:
             runs[label].append({"index": i, "obstacles": len(obs), "success": r.success, "collision": r.collision,
                                 "goal_error": r.goal_error, "mission_time": float(r.t[-1]), "solved": len(solved),
                                 "missed": sum(p.missed for p in solved), "adopted": sum(p.adopted_at is not None for p in r.replans[1:]),
-                                "solve_times": [p.solve_time for p in solved], "warm_cold": pairs})
+                                "solve_times": [p.solve_time for p in solved], "warm_cold": pairs, "fallbacks": len(r.fallbacks),
+                                "filtered": float((r.filter_active > 0).any(axis=1).mean()) if r.filter_active is not None else 0.0,
+                                "clearance": float(r.clearance)})
             print(f"scene {i} ({len(obs)} obstacles), {label}: {r.summary()}", flush=True)
     return runs
 
@@ -76,7 +80,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2029, help="scene stream (unseen: the data use 0, Table 1 2028)")
     ap.add_argument("--name", default="closed_loop_latency")
     ap.add_argument("--modes", default="period,none",
-                    help='comma-separated latencies: "period" (measured), "none" (idealised), seconds (fixed, no budget)')
+                    help='comma-separated latencies: "period" (measured), "none" (idealised), seconds (fixed, no budget); '
+                         'each with "/off" appended: without the safety filter')
     ap.add_argument("--config", default=None, help="config file or shipped name (default configs/default.toml)")
     ap.add_argument("--model", default="auto", help="the surrogate of the first plan and the fallback (default: the config's [warm] "
                     "model, or among obstacles its scene_model; none: cold)")
@@ -93,8 +98,11 @@ def main() -> None:
 
     cfg = jaxho.load_config(args.config)
     names = {"period": f"latency {cfg.closed_loop.replan_period:g} s (measured)", "none": "idealised (none)"}
-    modes = {(names[m] if m in names else f"latency {float(m):g} s fixed, in time unless it fails"): (m if m in names else float(m))
-             for m in args.modes.split(",")}
+    modes = {}
+    for m in args.modes.split(","):
+        lat, _, off = m.partition("/")
+        label = names[lat] if lat in names else f"latency {float(lat):g} s fixed, in time unless it fails"
+        modes[label + (", no safety filter" if off == "off" else "")] = (lat if lat in names else float(lat), off != "off")
     args.modes_map = modes
     todo = list(range(args.n))
     if args.workers == 1:
@@ -112,13 +120,16 @@ def main() -> None:
         solved, missed = sum(x["solved"] for x in rs), sum(x["missed"] for x in rs)
         pairs = np.array([p for x in rs for p in x["warm_cold"]]).reshape(-1, 2)
         ratio = f"{pairs[:, 1].mean() / pairs[:, 0].mean():.2f}x ({len(pairs)})" if len(pairs) else "-"
+        flown = [x for x in rs if "error" not in x]
         return [label, len(rs), f"{sum(x['success'] for x in rs)}/{len(rs)}", sum(x["collision"] for x in rs), solved,
                 f"{100 * missed / max(solved, 1):.1f} %", float(np.median(times)), float(np.percentile(times, 95)),
-                float(np.mean([x["mission_time"] for x in rs if "error" not in x] or [np.nan])), ratio,
-                sum("error" in x for x in rs)]
+                float(np.mean([x["mission_time"] for x in flown] or [np.nan])), ratio,
+                sum(x.get("fallbacks", 0) for x in rs), f"{100 * np.mean([x.get('filtered', 0.0) for x in flown] or [0.0]):.1f} %",
+                float(np.nanmin([x.get("clearance", np.nan) for x in flown] or [np.nan])), sum("error" in x for x in rs)]
 
     header = ["mode", "scenes", "success", "collisions", "replans solved", "missed", "solve median [s]", "solve p95 [s]",
-              "mission [s]", "warm vs cold, same states (pairs)", "not flown (no first plan)"]
+              "mission [s]", "warm vs cold, same states (pairs)", "fallbacks", "steps filtered", "worst clearance [m]",
+              "not flown (no first plan)"]
     parts = []
     for what, sel in (("all", lambda x: True), ("with obstacles", lambda x: x["obstacles"] > 0),
                       ("obstacle-free", lambda x: x["obstacles"] == 0)):

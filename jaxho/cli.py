@@ -415,19 +415,23 @@ def _benchmark_scenes(args, cfg) -> int:
 
 def cmd_simulate(args) -> int:
     _one_thread()
-    from .closed_loop import replan_planner, simulate
+    import os
+
+    from .closed_loop import Latency, replan_planner, simulate
     from .config import load_config
     from .planner import HandoverPlanner
     from .scenes import sample_scene
 
     cfg = load_config(args.config)
+    if Latency.of(args.latency, cfg).clock == "measured":  # deadlines on the measured clock: the compiled NLP, not the VM
+        os.environ.setdefault("JAXHO_CODEGEN", "wait")
     seed = args.scene_seed if args.scene_seed is not None else cfg.benchmark.scene_seed
     planner = HandoverPlanner(cfg)
     task, obstacles = sample_scene(seed, args.index, cfg, planner)
     if args.no_obstacles:
         obstacles = None
     res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or cfg.warm.source(obstacles is not None), planner=replan_planner(cfg),
-                   compare_cold=args.compare_cold, cfg=cfg, latency=args.latency)
+                   compare_cold=args.compare_cold, cfg=cfg, latency=args.latency, safety=False if args.no_safety else None)
     print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
     print(res)  # the summary, then the timeline
     if args.animate:
@@ -612,6 +616,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--latency", type=_latency, default=None,
                    help='"period" (a replan adopted one period after it is posed, if solved by then: the default, '
                         'closed_loop.latency), "none" (idealised: adopted at once) or seconds (fixed)')
+    c.add_argument("--no-safety", action="store_true", help="fly without the safety filter under the tracker (and "
+                   "its fallback's filter; the [safety] section's default is on)")
     c.add_argument("--animate", default=None, help="write a GIF of the flight, seen from above, with the plans as they change")
     c.add_argument("--config", help=CONFIG_HELP)
     c.set_defaults(func=cmd_simulate)

@@ -38,6 +38,8 @@ class Flight:
     u_uav: np.ndarray
     u_ugv: np.ndarray
     wind: np.ndarray
+    active: np.ndarray | None = None  # (K, 2): per step the safety filter's active rows for the UAV and the UGV (None: no filter)
+    barrier: np.ndarray | None = None  # (K, 2): the smallest barrier value (m) over the obstacles in range (inf: none)
 
     def at(self, times) -> tuple[np.ndarray, np.ndarray]:
         """The states at the flight's samples nearest to ``times`` (a plan's node times are samples)."""
@@ -47,26 +49,34 @@ class Flight:
 
 class Simulator:
     """The plant, its disturbances and the tracker, stepped forward plan segment by plan segment; the wind
-    and the random stream persist across segments (a flight is a function of its seed)."""
+    and the random stream persist across segments (a flight is a function of its seed). ``safety``: a
+    :class:`~jaxho.safety.SafetyFilter` between the tracker and the plant, fed the obstacles of the world that
+    :meth:`advance` is given, as they are at each step."""
 
-    def __init__(self, cfg: Config, seed: int = 0, disturbances: bool = True, feedback: bool = True):
+    def __init__(self, cfg: Config, seed: int = 0, disturbances: bool = True, feedback: bool = True, safety=None):
         c = cfg.closed_loop
-        self.cfg, self.disturbances, self.feedback = cfg, disturbances, feedback
+        self.cfg, self.disturbances, self.feedback, self.safety = cfg, disturbances, feedback, safety
         self.rng = np.random.default_rng(seed)
         self.wind = Wind(np.asarray(c.wind_std) * disturbances, c.wind_tau, self.rng)
         self.steps = plant_steps(cfg)
         self.tracker = Tracker(cfg)
 
-    def advance(self, plan: Plan, t0: float, duration: float, x_uav, x_ugv) -> Flight:
-        """Follow ``plan`` from time ``t0`` and the states ``x_uav``, ``x_ugv`` for ``duration`` seconds."""
+    def advance(self, plan: Plan, t0: float, duration: float, x_uav, x_ugv, world=None) -> Flight:
+        """Follow ``plan`` from time ``t0`` and the states ``x_uav``, ``x_ugv`` for ``duration`` seconds, among the
+        obstacles of ``world`` (an :class:`ObstacleWorld`; for the safety filter, which sees them as they are)."""
         c = self.cfg.closed_loop
         ts = _grid(plan, duration, c.rate, t0)
         step_a, step_g = self.steps
         xa, xg = np.array(x_uav, dtype=np.float64), np.array(x_ugv, dtype=np.float64)
         XA, XG, UA, UG, W = [xa], [xg], [], [], []
+        guard = self.safety is not None and world is not None and len(world) > 0
+        active, barrier = [], []
         for k in range(len(ts) - 1):
             h = ts[k + 1] - ts[k]
             ua, ug = self.tracker.control(plan, ts[k], xa, xg, self.feedback)
+            if guard:
+                ua, ug, recs = self.safety.filter(ua, ug, xa, xg, world.observe(float(ts[k])))
+                active.append([r.active for r in recs]), barrier.append([r.h for r in recs])
             force = self.wind.force.copy()
             noise = c.ugv_force_noise * self.disturbances * self.rng.standard_normal(2)  # a force added in the plant
             xa = np.asarray(step_a(xa, ua, force, h))
@@ -74,7 +84,8 @@ class Simulator:
             self.wind.advance(h)
             XA.append(xa), XG.append(xg), UA.append(ua), UG.append(ug), W.append(force)
         return Flight(ts, np.array(XA), np.array(XG), np.array(UA).reshape(-1, 4), np.array(UG).reshape(-1, 2),
-                      np.array(W).reshape(-1, 3))
+                      np.array(W).reshape(-1, 3), np.array(active, dtype=int).reshape(-1, 2) if guard else None,
+                      np.array(barrier, dtype=np.float64).reshape(-1, 2) if guard else None)
 
 
 def fly(plan, cfg: Config | None = None, seed: int = 0, duration: float | None = None, feedback: bool = True,
@@ -149,11 +160,13 @@ class Replan:
     note: str = ""
     adopted_at: float | None = None
     missed: bool = False
+    fallback: str = ""  # the fallback taken at the adoption time of a replan that missed or failed, and why ("" none)
 
 
 @dataclass
 class ClosedLoop:
-    """A mission flown closed loop (:func:`simulate`)."""
+    """A mission flown closed loop (:func:`simulate`): ``plans`` are the plans flown, in order (each adopted
+    replan's, and a fallback's braking plan)."""
 
     success: bool
     collision: bool
@@ -170,6 +183,13 @@ class ClosedLoop:
     radii: np.ndarray  # (m,)
     latency: float = 0.0  # s: from a replan's posing to its adoption (0: the idealised loop)
     clock: str = "none"  # how a replan's deadline was judged: "measured", "iterations", "none" (Latency)
+    filter_active: np.ndarray | None = None  # (len(t) - 1, 2): the safety filter's active rows per step (UAV, UGV); None: off
+    filter_barrier: np.ndarray | None = None  # (len(t) - 1, 2): its smallest barrier value per step (m; inf: none in range)
+
+    @property
+    def fallbacks(self) -> list[Replan]:
+        """The replans at whose adoption time a fallback was taken (``Replan.fallback``)."""
+        return [r for r in self.replans if r.fallback]
 
     def summary(self) -> str:
         """The outcome (handover, goal, clearance, mission time), the replans (how many, from which starts, the
@@ -192,6 +212,12 @@ class ClosedLoop:
             ratio = (f"median ratio {np.median(ratios):.1f}x" if len(ratios) > 1 else
                      f"ratio {ratios[0]:.1f}x" if ratios else "no replan solved both ways")
             line += f"; cold on the same states: {spread(cold, ('median',))} ({ratio})"
+        if self.filter_active is not None and len(self.radii):
+            on = self.filter_active > 0
+            line += (f"\nsafety filter: changed the UAV's command in {100 * on[:, 0].mean():.1f} % of the steps, the UGV's in "
+                     f"{100 * on[:, 1].mean():.1f} %; {len(self.fallbacks)} fallback(s)")
+        elif len(self.radii):
+            line += f"\nsafety filter off; {len(self.fallbacks)} fallback(s)"
         if self.clock != "none":
             posed = [r.solve_time for r in self.replans[1:] if r.attempts]
             missed = sum(r.missed for r in self.replans[1:] if r.attempts)
@@ -210,13 +236,27 @@ class ClosedLoop:
         lines = ["", f"{'posed':>7} {'adopted':>8} {'solve':>8} {'it':>5}  outcome"]
         for r in self.replans:
             adopted = f"{r.adopted_at:8.2f}" if r.adopted_at is not None else f"{'-':>8}"
-            what = "MISSED, plan kept" if r.missed else (r.source if r.source != "none" else f"kept ({r.status})")
+            what = (f"MISSED ({missed_why(r, self.latency, self.clock)}), plan kept" if r.missed else
+                    (r.source if r.source != "none" else f"kept ({r.status})"))
+            what += f"; fallback: {r.fallback}" if r.fallback else ""
             lines.append(f"{r.t:7.2f} {adopted} {r.solve_time:7.3f}s {r.iterations:5d}  {what}")
         return "\n".join(lines)
 
     def __str__(self) -> str:
         """The :meth:`summary` and the :meth:`timeline` below it (``print(flight)``)."""
         return self.summary() + self.timeline()
+
+
+def missed_why(r: Replan, latency: float, clock: str) -> str:
+    """Why a replan missed its deadline, in words: the deadline, then whether its solve was stopped there before its
+    rows held, finished after it, or failed in time."""
+    deadline = f"{latency:g} s deadline" + (", measured" if clock == "measured" else ", iteration budget" if clock == "iterations" else "")
+    last = r.attempts[-1][1] if r.attempts else ""
+    if last in STOPPED:
+        return f"{deadline}: stopped at it after {r.iterations} iterations, its rows not yet holding"
+    if "Succeeded" in last or "Acceptable" in last:
+        return f"{deadline}: solved after it ({r.solve_time:.3f} s, {r.iterations} iterations)"
+    return f"{deadline}: every start failed ({last})"
 
 
 def shifted_start(sol, elapsed: float, task: np.ndarray, cfg: Config, layout=None, obstacles=None, duals: bool = False,
@@ -254,6 +294,65 @@ def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, ste
         if np.any(d < obs[None, :, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin):
             return False
     return True
+
+
+def _first_conflict(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.02) -> str | None:
+    """Where ``plan`` flown from ``t`` to ``until`` (nodes joined by straight lines, its goal held after its end) first
+    comes within the safety filter's distance (radius + robot radius + ``safety.margin``) of an obstacle of ``obs``
+    (rows at ``t``, moving on at their velocities), in words; ``None`` if it stays clear."""
+    from .obstacles import robot_radius
+
+    ts = np.append(np.arange(t, until, step), until)
+    centres = obs[None, :, :2] + (ts - t)[:, None, None] * obs[None, :, 3:5]
+    first = None
+    for robot, x in (("uav", plan.x_uav), ("ugv", plan.x_ugv)):
+        p = np.stack([np.interp(ts, plan.times, x[:, i]) for i in (0, 1)], axis=1)
+        d = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1)) - obs[None, :, 2] - robot_radius(cfg, robot) - cfg.safety.margin
+        hit = np.argwhere(d < 0)
+        if len(hit) and (first is None or hit[0, 0] < first[0]):
+            first = (int(hit[0, 0]), robot, int(hit[0, 1]))
+    if first is None:
+        return None
+    k, robot, j = first
+    return f"the plan in force takes the {robot.upper()} into obstacle {j}'s keep-out circle {ts[k] - t:.2f} s on"
+
+
+def braking_plan(x_uav, x_ugv, t: float, cfg: Config) -> Plan:
+    """A fallback's plan from time ``t``: each robot brakes to rest from its state at a constant deceleration along
+    its velocity (the UAV at ``safety.uav_brake`` in three dimensions, its thrust tilted against its velocity and its
+    yaw held; the UGV at ``safety.ugv_brake``), then holds where it stopped. Exact for both robots' models: the UAV's
+    reference is its node flown with equal rotor forces at that tilt (no torque), the UGV's a constant force; a plan of
+    two steps (the robot that stops first holds at rest in the second), whose end the tracker holds."""
+    s, p, g = cfg.safety, cfg.uav, cfg.ugv
+    xa, xg = np.array(x_uav, dtype=np.float64), np.array(x_ugv, dtype=np.float64)
+    va, vg = xa[6:9], xg[2:4]
+    ta, tg = float(np.linalg.norm(va)) / s.uav_brake, float(np.linalg.norm(vg)) / s.ugv_brake
+
+    def uav_at(tau):  # the UAV's braking state after tau s, and the rotor forces that brake it
+        e = va / max(np.linalg.norm(va), 1e-12)
+        tau = min(tau, ta)
+        x = np.zeros(12)
+        x[:3], x[6:9], x[5] = xa[:3] + va * tau - 0.5 * s.uav_brake * e * tau ** 2, va - s.uav_brake * e * tau, xa[5]
+        if tau < ta:  # still braking: the attitude whose thrust gives -b e against gravity
+            A = -s.uav_brake * e + np.array([0.0, 0.0, p.g])
+            c, sn = np.cos(xa[5]), np.sin(xa[5])
+            bz = np.array([c * A[0] + sn * A[1], -sn * A[0] + c * A[1], A[2]]) / np.linalg.norm(A)
+            x[3], x[4] = np.arcsin(np.clip(-bz[1], -1.0, 1.0)), np.arctan2(bz[0], bz[2])
+            return x, np.full(4, p.mass * float(np.linalg.norm(A)) / 4.0)
+        return x, np.full(4, p.mass * p.g / 4.0)
+
+    def ugv_at(tau):
+        e = vg / max(np.linalg.norm(vg), 1e-12)
+        tau = min(tau, tg)
+        x = np.concatenate([xg[:2] + vg * tau - 0.5 * s.ugv_brake * e * tau ** 2, vg - s.ugv_brake * e * tau])
+        u = [g.mass * s.ugv_brake, float(np.arctan2(-e[1], -e[0]))] if tau < tg else [0.0, 0.0]
+        return x, np.array(u)
+
+    knots = sorted({0.0, min(ta, tg), max(ta, tg, 1e-3)})
+    knots = knots if len(knots) > 2 else [0.0, knots[-1] / 2, knots[-1]]
+    A, G = [uav_at(k) for k in knots], [ugv_at(k) for k in knots]
+    return Plan(float(t), np.stack([a[0] for a in A]), np.stack([q[0] for q in G]), np.stack([a[1] for a in A[:-1]]),
+                np.stack([q[1] for q in G[:-1]]), np.diff(knots))
 
 
 def _within_margins(obs: np.ndarray, task: np.ndarray, cfg: Config) -> tuple[np.ndarray, str]:
@@ -410,7 +509,8 @@ class _Mission:
     replan (:meth:`final_duration`, :meth:`pose`), the replan itself (:meth:`replan`, :meth:`attempts`) and the
     record (:meth:`adopt`, :meth:`result`). Its attributes are the loop's state."""
 
-    def __init__(self, task, obstacles, seed, surrogate, planner, compare_cold, cfg: Config, max_time, latency: Latency):
+    def __init__(self, task, obstacles, seed, surrogate, planner, compare_cold, cfg: Config, max_time, latency: Latency,
+                 safety: bool = True):
         from .obstacles import validate_obstacles
         from .tasks import SLICES, validate_task
 
@@ -430,7 +530,14 @@ class _Mission:
         self.pcfg = getattr(self.planner, "cfg", cfg)  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
         self.rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
         self.world = ObstacleWorld(self.rows0, cfg, np.random.default_rng([seed, 1]), self.max_time + c.settle_time + 1.0)
-        self.sim = Simulator(cfg, seed)
+        self.guard = None
+        if safety:
+            from .safety import SafetyFilter
+
+            self.guard = SafetyFilter(cfg, self._gain(cfg))
+        self.sim = Simulator(cfg, seed, safety=self.guard)
+        self.active, self.barrier = [], []  # the filter's record per plant step
+        self.braking = ""  # why the plan in force is a fallback's braking plan ("": it is a solved plan)
         self.calm = Simulator(cfg, seed, disturbances=False)  # a plan flown ahead without disturbance
         self.goal_uav = task[SLICES["uav_goal"]]
         self.replans: list[Replan] = []
@@ -459,6 +566,7 @@ class _Mission:
         if not sol.success:
             raise RuntimeError(f"no first plan for the mission: {tries}")  # nothing to fly
         self.plan, self.last = Plan.of(sol, 0.0), sol
+        self.solved = self.plan  # the last solved plan (the plan in force but after a fallback)
         self.plans = [self.plan]
         self.replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False,
                                    tries, note=note, adopted_at=0.0))
@@ -495,13 +603,15 @@ class _Mission:
     def final_duration(self, cycle: float) -> float | None:
         """How long the last flight lasts if the mission's last cycle has come (the plan's end is near, or the
         last leg's end or ``max_time`` falls within the cycle), else ``None``."""
-        c, plan, t = self.c, self.plan, self.t
+        c, plan, t = self.c, self.solved, self.t
         remaining = plan.end - t
         near_end = remaining <= self.N * self.cfg.nlp.dt_min + cycle
         if self.handed and len(self.world):  # entering the last leg, or a plan adopted in it (a dodge moves the arrival)
             self.settle_until = _last_leg_end(self.settle_until, plan.end, near_end, c.settle_time)
         su = self.settle_until
         final = (near_end and su is None) or t + cycle > self.max_time or (su is not None and t + cycle > su)
+        if self.braking:  # braking to rest in a fallback: the mission goes on with the next replan
+            final = t + cycle > self.max_time
         if not final:
             return None
         return max(remaining, 0.0) + c.settle_time if su is None else max(su - t, 0.0)
@@ -511,8 +621,13 @@ class _Mission:
         obstacles' clearance and the handover detected on the way."""
         from .obstacles import robot_radius
 
-        seg = self.sim.advance(self.plan, self.t, duration, self.xa, self.xg)
+        seg = self.sim.advance(self.plan, self.t, duration, self.xa, self.xg, self.world)
         self.T.append(seg.t[1:]), self.XA.append(seg.x_uav[1:]), self.XG.append(seg.x_ugv[1:])
+        if seg.active is not None:
+            self.active.append(seg.active), self.barrier.append(seg.barrier)
+        elif self.guard is not None:  # no obstacles: the filter had nothing to do
+            self.active.append(np.zeros((len(seg.t) - 1, 2), dtype=int))
+            self.barrier.append(np.full((len(seg.t) - 1, 2), np.inf))
         if len(self.world):
             centres = self.world.centres(seg.t)
             for robot, x in (("uav", seg.x_uav), ("ugv", seg.x_ugv)):
@@ -559,7 +674,7 @@ class _Mission:
         shrunk = ""
         if obs is not None:  # (before the last leg's check too: a goal within a standing obstacle's margin is kept to)
             obs, shrunk = _within_margins(obs, task_now, pcfg)
-        if self.settle_until is not None and obs is not None and _clear(plan, at, self.settle_until, obs, pcfg):
+        if self.settle_until is not None and obs is not None and not self.braking and _clear(plan, at, self.settle_until, obs, pcfg):
             return Replan(t, "none", 0, 0.0, "clear", self.handed, [],
                           note="kept the plan: the last leg stays clear of the obstacles as now estimated")
         try:
@@ -567,7 +682,7 @@ class _Mission:
                 validate_obstacles(obs, task_now, pcfg)
         except ObstacleError as e:  # a robot (nearly) inside an obstacle, or a goal held: no NLP to pose
             return Replan(t, "none", 0, 0.0, "skipped", self.handed, [], note=f"kept the plan: {e}")
-        guess = shifted_start(self.last, at - plan.t0, task_now, pcfg, self.planner.layout, obs, c.shift_duals)
+        guess = shifted_start(self.last, at - self.solved.t0, task_now, pcfg, self.planner.layout, obs, c.shift_duals)
         if not self.handed and int(np.argmax(formulation(pcfg).trajectories(guess.w0)["eps"])) == 1:
             guess = self._handover_in_step(t, at, xa, xg, task_now, obs)
             if isinstance(guess, Replan):
@@ -581,14 +696,14 @@ class _Mission:
         """The handover ends the step in progress at ``at``: one RK2 step from the states there cannot steer
         sideways, so the plan is kept (a record) if flying it on (no disturbance) meets the tolerance, and else
         the start plans a new handover (returned)."""
-        c, plan = self.c, self.plan
+        c, plan = self.c, self.solved
         t_h = float(plan.times[int(np.argmax(self.last.eps))])
         ahead = self.calm.advance(plan, at, max(t_h - at, 0.0) + 0.5 * c.replan_period, xa, xg)
         miss = float(np.min(_gap(ahead.x_uav, ahead.x_ugv, self.lift)))
         if miss <= c.handover_tolerance:
             return Replan(t, "none", 0, 0.0, "committed", self.handed, [],
                           note=f"kept the plan: its handover ends the current step, {miss:.3f} m flown calm")
-        return shifted_start(self.last, at - plan.t0, task_now, self.pcfg, self.planner.layout, obs, c.shift_duals,
+        return shifted_start(self.last, at - self.solved.t0, task_now, self.pcfg, self.planner.layout, obs, c.shift_duals,
                              new_handover=True)
 
     def replan(self, pose: _Pose):
@@ -613,7 +728,32 @@ class _Mission:
         if new is not None:
             rec.adopted_at = at
             self.plan, self.last = Plan.of(new, at), new
+            self.solved, self.braking = self.plan, ""
             self.plans.append(self.plan)
+        elif (rec.missed or rec.attempts) and len(self.world) and not self.braking:
+            self.fallback(rec)
+
+    def fallback(self, rec: Replan) -> None:
+        """At the adoption time of a replan that missed (or failed): if the plan in force, flown on, comes within the
+        safety filter's distance of an obstacle (moving on as now observed) within ``safety.fallback_horizon``, the
+        fallback of ``safety.fallback``: ``"brake"``, both robots brake to rest where they are (:func:`braking_plan`;
+        the filter under it), recorded in ``rec.fallback``; ``"filter"``: the plan flown on under the filter, recorded."""
+        s = self.cfg.safety
+        hit = _first_conflict(self.plan, self.t, self.t + s.fallback_horizon, self.world.observe(self.t), self.cfg)
+        if hit is None:
+            return
+        if s.fallback == "brake":
+            self.plan, self.braking = braking_plan(self.xa, self.xg, self.t, self.cfg), hit
+            self.plans.append(self.plan)
+            rec.fallback = f"brake to rest ({hit})"
+        else:
+            rec.fallback = f"plan flown on under the safety filter ({hit})"
+
+    @staticmethod
+    def _gain(cfg: Config):
+        from .tracking import hover_lqr
+
+        return hover_lqr(cfg)
 
     def result(self) -> ClosedLoop:
         t_all, xa_all, xg_all = np.concatenate(self.T), np.concatenate(self.XA), np.concatenate(self.XG)
@@ -621,16 +761,20 @@ class _Mission:
         goal_err = float(np.linalg.norm(self.xa[:3] - self.goal_uav[:3]))
         collision = self.min_d < 0.0
         success = self.handed and goal_err <= self.c.goal_tolerance and not collision
+        filt = (np.concatenate(self.active), np.concatenate(self.barrier)) if self.guard is not None else (None, None)
         return ClosedLoop(success, collision, self.h_err, self.h_time, goal_err, self.min_d, t_all, xa_all, xg_all,
                           self.replans, self.plans, centres, self.world.rows[:, 2].copy(), self.latency.seconds,
-                          self.latency.clock)
+                          self.latency.clock, *filt)
 
 
 def simulate(task, obstacles=None, seed: int = 0, surrogate="auto", planner=None, compare_cold: bool | int = False,
-             cfg: Config | None = None, max_time: float | None = None, latency=None, **overrides) -> ClosedLoop:
+             cfg: Config | None = None, max_time: float | None = None, latency=None, safety: bool | None = None,
+             **overrides) -> ClosedLoop:
     """Fly the mission ``task`` closed loop among ``obstacles`` (rows at ``t = 0``, moving as
     :class:`~jaxho.plant.ObstacleWorld` says) with the disturbances of ``[closed_loop]`` (``overrides``
-    replace its keys, e.g. ``wind_std=[0, 0, 0]``), replanning as the module's docstring says.
+    replace its keys, e.g. ``wind_std=[0, 0, 0]``, and those of ``[safety]``), replanning as the module's docstring
+    says, with the safety filter of :mod:`jaxho.safety` under the tracker (``safety``: default ``safety.enabled``)
+    and, at a replan that misses while the plan in force is no longer clear, the fallback of ``safety.fallback``.
 
     ``latency`` (default ``closed_loop.latency``, ``"period"``): a replan posed at ``t`` starts from the states
     predicted at ``t + L`` and takes over then if solved in time, the robots flying the plan in force meanwhile;
@@ -651,12 +795,21 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="auto", planner=None
     mission that has not finished.
     """
     cfg = cfg or load_config()
-    if overrides:
-        cfg = cfg.replace(closed_loop=overrides)
+    if overrides:  # each key to its section: [closed_loop]'s, or [safety]'s
+        from .config import SafetyConfig
+
+        safe = {k: v for k, v in overrides.items() if k in SafetyConfig.__dataclass_fields__}
+        loop = {k: v for k, v in overrides.items() if k not in safe}
+        cfg = cfg.replace(**({"closed_loop": loop} if loop else {}), **({"safety": safe} if safe else {}))
     lat = Latency.of(latency, cfg)
     if isinstance(surrogate, str) and surrogate == "auto":
         surrogate = cfg.warm.source(obstacles is not None and len(obstacles) > 0)
-    m = _Mission(task, obstacles, seed, surrogate, planner, compare_cold, cfg, max_time, lat)
+    if planner is None and lat.clock == "measured":  # a deadline on the measured clock is judged on the compiled NLP
+        from .compiled import waiting
+
+        planner = replan_planner(waiting(cfg))
+    m = _Mission(task, obstacles, seed, surrogate, planner, compare_cold, cfg, max_time, lat,
+                 cfg.safety.enabled if safety is None else bool(safety))
     cycle = max(cfg.closed_loop.replan_period, lat.seconds)
     while True:
         final = m.final_duration(cycle)

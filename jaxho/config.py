@@ -438,6 +438,37 @@ class ClosedLoopConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """The safety filter under the tracker (:mod:`jaxho.safety`, docs/formulation.md §10.2): a control barrier on
+    each robot's horizontal position against every obstacle, as observed at each plant step."""
+
+    enabled: bool  # the closed loop's default; simulate(safety=False) flies without it
+    margin: float  # m: the filter keeps radius + robot radius + this from each centre (a plan's: obstacles.margin)
+    range: float  # m: obstacles farther than this from the robot's keep-out circle are not looked at
+    gamma: float  # 1/s: how fast the barrier may fall, h' >= -gamma h
+    uav_brake: float  # m/s^2: the horizontal braking the UAV's barrier counts on (<= uav_accel_max)
+    uav_accel_max: float  # m/s^2: the largest horizontal acceleration the filter commands the UAV
+    uav_reaction: float  # s: the UAV's lag from a commanded acceleration to its attitude's (the barrier's reaction distance)
+    tilt_max: float  # rad: the largest roll or pitch the filter's UAV command asks for
+    ugv_brake: float  # m/s^2: the braking the UGV's barrier counts on (<= ugv.force_max / ugv.mass)
+    ugv_reaction: float  # s: the UGV's (its noise force's share of the braking distance)
+    turn_speed: float  # m/s: the change of an obstacle's velocity the barrier allows for over its look-ahead
+    fallback: str  # a missed replan whose plan in force is no longer clear: "brake" (a braking plan) or "filter" (fly on)
+    fallback_horizon: float  # s: how far ahead the plan in force is checked for that
+
+    def __post_init__(self):
+        _need(self.margin >= 0 and self.range > 0 and self.gamma > 0, "safety",
+              "margin must be >= 0, range and gamma positive")
+        _need(0 < self.uav_brake <= self.uav_accel_max, "safety", f"uav_brake = {self.uav_brake} must be in (0, uav_accel_max]")
+        _need(self.uav_reaction >= 0 and self.ugv_reaction >= 0 and self.ugv_brake > 0, "safety",
+              "the reactions must be >= 0 and ugv_brake positive")
+        _need(0 < self.tilt_max < 1.5, "safety", f"tilt_max = {self.tilt_max} must be in (0, 1.5) rad")
+        _need(self.fallback in ("brake", "filter"), "safety", f"fallback = {self.fallback!r} must be 'brake' or 'filter'")
+        _need(self.fallback_horizon > 0, "safety", "fallback_horizon must be positive")
+        _need(self.turn_speed >= 0, "safety", "turn_speed must be >= 0")
+
+
+@dataclass(frozen=True)
 class CodegenConfig:
     """The NLP's functions as compiled C (:mod:`jaxho.compiled`): on or off, the compiler and its flags."""
 
@@ -471,6 +502,7 @@ class Config:
     relabel: RelabelConfig
     obstacles: ObstaclesConfig
     closed_loop: ClosedLoopConfig
+    safety: SafetyConfig
     codegen: CodegenConfig
     source: str = field(default="", compare=False)
 
@@ -508,7 +540,7 @@ _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": Ipop
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
              "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
              "fidelity": FidelityConfig, "relabel": RelabelConfig, "obstacles": ObstaclesConfig,
-             "closed_loop": ClosedLoopConfig, "codegen": CodegenConfig}
+             "closed_loop": ClosedLoopConfig, "safety": SafetyConfig, "codegen": CodegenConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -726,7 +758,7 @@ _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps", "mesh", 
                                                       "obstacles": ("retry_slack_weight",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop", "codegen")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop", "safety", "codegen")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>", runtime: Config | None = None) -> Config:

@@ -510,6 +510,9 @@ def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = Non
     ugv_plan, = ax.plot([], [], "--", color="tab:orange", lw=1, alpha=0.6, label="UGV plan")
     uav_dot, = ax.plot([], [], "o", color="tab:blue")
     ugv_dot, = ax.plot([], [], "s", color="tab:orange")
+    uav_ring, = ax.plot([], [], "o", ms=14, mfc="none", mec="tab:red", mew=2, label="safety filter steering")
+    ugv_ring, = ax.plot([], [], "o", ms=16, mfc="none", mec="tab:red", mew=2)
+    active = (np.asarray(res.filter_active) > 0) if getattr(res, "filter_active", None) is not None else np.zeros((0, 2), bool)
     circles = [ax.add_patch(matplotlib.patches.Circle((0, 0), r, color="tab:red", alpha=0.35)) for r in res.radii]
     ax.plot(*res.x_uav[-1, :2], "kX", label="UAV end")
     label = ax.set_title("")
@@ -526,8 +529,11 @@ def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = Non
         ugv_dot.set_data([res.x_ugv[k, 0]], [res.x_ugv[k, 1]])
         for c, centre in zip(circles, res.obstacles[k]):
             c.center = tuple(centre)
-        label.set_text(f"{title + ': ' if title else ''}t = {t[k]:.1f} s" + _replan_at(res.replans, t[k]))
-        return [uav_path, ugv_path, uav_plan, ugv_plan, uav_dot, ugv_dot, *circles, label]
+        on = active[min(k, len(active) - 1)] if len(active) else (False, False)
+        uav_ring.set_data(*([[res.x_uav[k, 0]], [res.x_uav[k, 1]]] if on[0] else [[], []]))
+        ugv_ring.set_data(*([[res.x_ugv[k, 0]], [res.x_ugv[k, 1]]] if on[1] else [[], []]))
+        label.set_text(f"{title + ': ' if title else ''}t = {t[k]:.1f} s" + _replan_at(res.replans, t[k], res.latency, res.clock))
+        return [uav_path, ugv_path, uav_plan, ugv_plan, uav_dot, ugv_dot, uav_ring, ugv_ring, *circles, label]
 
     anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -535,11 +541,15 @@ def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = Non
     return Path(path)
 
 
-def _replan_at(replans, t: float) -> str:
-    """The animation's line on the replan in progress at ``t``: posed when, adopted when (or missed), its solve time."""
+def _replan_at(replans, t: float, latency: float = 0.0, clock: str = "none") -> str:
+    """The animation's line on the replan in progress at ``t``: posed when, adopted when (or missed: the deadline and
+    why, :func:`jaxho.closed_loop.missed_why`), and a fallback taken at its adoption."""
+    from .closed_loop import missed_why
+
     posed = [r for r in replans[1:] if r.attempts and r.t <= t]
     if not posed:
         return ""
     r = posed[-1]
-    then = "MISSED" if r.missed else (f"in at {r.adopted_at:.2f} s" if r.adopted_at is not None else "failed")
-    return f"\nreplan posed {r.t:.2f} s, solved in {r.solve_time:.2f} s, {then}"
+    then = (f"MISSED the {missed_why(r, latency, clock)}" if r.missed else
+            (f"in at {r.adopted_at:.2f} s" if r.adopted_at is not None else "failed"))
+    return f"\nreplan posed {r.t:.2f} s: {then}" + (f"\nfallback: {r.fallback}" if r.fallback else "")
