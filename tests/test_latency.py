@@ -73,8 +73,10 @@ def test_with_a_fixed_latency_the_old_plan_is_flown_for_exactly_that_long_then_t
         seg, flown, ts = _flown_again(cfg, old, r, rec.t, rec.adopted_at)
         np.testing.assert_array_equal(seg.t, ts)
         np.testing.assert_allclose(seg.x_uav, flown, rtol=0, atol=1e-12)
-        # the new plan starts where the world then was (calm: the prediction from the posing time is exact) ...
-        np.testing.assert_allclose(new.x_uav[0], r.x_uav[_index(r, new.t0)], atol=1e-9)
+        # the new plan starts where the world then was (calm: the prediction from the posing time is exact; a state
+        # just outside its box is clipped into it for the NLP) ...
+        there = np.clip(r.x_uav[_index(r, new.t0)], cfg.uav.state_min, cfg.uav.state_max)
+        np.testing.assert_allclose(new.x_uav[0], there, atol=1e-9)
         # ... and from its adoption to the next posing the flight is the new plan's, not the old one's any more
         if k + 1 == len(adopted):
             continue  # the last plan is flown to its end in one segment (another sampling grid)
