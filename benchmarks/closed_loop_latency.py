@@ -7,7 +7,8 @@ in the idealised loop (``latency="none"``), side by side on the same scenes, see
 
 (``--modes 0.2 --name closed_loop_latency_fixed``: a fixed latency of 0.2 s with no deadline, the latency's own
 effect on the flights, apart from the solver's speed. A mode ending in ``/off`` flies without the safety filter of
-issue 44, ``jaxho.safety``; the others with it, the default.)
+issue 44, ``jaxho.safety``, the others with it, the default; one ending in ``/all`` poses every replan with every
+obstacle's rows, ``closed_loop.obstacle_range = 0``.)
 
 Per mode: missions that succeed (handover within closed_loop.handover_tolerance, the UAV within goal_tolerance of
 its goal, no collision), collisions, replans solved, the share that missed the deadline, and the replans' solve
@@ -50,10 +51,11 @@ def _part(args_dict: dict, indices: list[int]) -> dict:
         task, obs = jaxho.sample_scene(a.seed, i, cfg, scenes)
         if a.no_obstacles:
             obs = np.zeros((0, 5))
-        for label, (lat, guard) in a.modes_map.items():
+        for label, (lat, guard, every_row) in a.modes_map.items():
             try:
                 r = simulate(task, obs, seed=i, surrogate=surrogate(len(obs) > 0), planner=planner, cfg=cfg, latency=lat,
-                             compare_cold=a.cold_every or False, safety=guard)
+                             compare_cold=a.cold_every or False, safety=guard,
+                             **({"obstacle_range": 0.0} if every_row else {}))
             except Exception as e:  # noqa: BLE001 (no first plan: a mission not flown is a failed one, recorded)
                 runs[label].append({"index": i, "obstacles": len(obs), "success": False, "collision": False,
                                     "goal_error": float("nan"), "mission_time": 0.0, "solved": 0, "missed": 0, "adopted": 0,
@@ -81,7 +83,7 @@ def main() -> None:
     ap.add_argument("--name", default="closed_loop_latency")
     ap.add_argument("--modes", default="period,none",
                     help='comma-separated latencies: "period" (measured), "none" (idealised), seconds (fixed, no budget); '
-                         'each with "/off" appended: without the safety filter')
+                         'each with "/off" appended: without the safety filter; "/all": every obstacle in every replan')
     ap.add_argument("--config", default=None, help="config file or shipped name (default configs/default.toml)")
     ap.add_argument("--model", default="auto", help="the surrogate of the first plan and the fallback (default: the config's [warm] "
                     "model, or among obstacles its scene_model; none: cold)")
@@ -100,9 +102,13 @@ def main() -> None:
     names = {"period": f"latency {cfg.closed_loop.replan_period:g} s (measured)", "none": "idealised (none)"}
     modes = {}
     for m in args.modes.split(","):
-        lat, _, off = m.partition("/")
+        lat, *flags = m.split("/")
+        unknown = set(flags) - {"off", "all"}
+        if unknown:
+            ap.error(f"--modes {m!r}: unknown suffix(es) {sorted(unknown)} (known: /off, /all)")
         label = names[lat] if lat in names else f"latency {float(lat):g} s fixed, in time unless it fails"
-        modes[label + (", no safety filter" if off == "off" else "")] = (lat if lat in names else float(lat), off != "off")
+        label += (", no safety filter" if "off" in flags else "") + (", every obstacle's rows" if "all" in flags else "")
+        modes[label] = (lat if lat in names else float(lat), "off" not in flags, "all" in flags)
     args.modes_map = modes
     todo = list(range(args.n))
     if args.workers == 1:

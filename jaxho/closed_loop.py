@@ -296,6 +296,25 @@ def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, ste
     return True
 
 
+def _near(guess, obs: np.ndarray, cfg: Config, reach: float, step: float = 0.05) -> np.ndarray:
+    """Which obstacles (rows at the start's time 0, moving on at their velocities) come within ``reach`` (m, beyond
+    radius + robot radius) of either robot's path in the start ``guess`` (nodes joined by straight lines, sampled
+    every ``step`` s): the rows a replan is posed with (``closed_loop.obstacle_range``)."""
+    from .formulation import formulation
+    from .obstacles import node_times, robot_radius
+
+    f = formulation(cfg).trajectories(guess.w0)
+    times = node_times(f["dt"])
+    ts = np.append(np.arange(0.0, times[-1], step), times[-1])
+    centres = obs[None, :, :2] + ts[:, None, None] * obs[None, :, 3:5]
+    near = np.zeros(len(obs), dtype=bool)
+    for robot, x in (("uav", f["x_uav"]), ("ugv", f["x_ugv"])):
+        p = np.stack([np.interp(ts, times, x[:, i]) for i in (0, 1)], axis=1)
+        d = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1)) - obs[None, :, 2] - robot_radius(cfg, robot)
+        near |= d.min(axis=0) <= reach
+    return near
+
+
 def _first_conflict(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.02) -> str | None:
     """Where ``plan`` flown from ``t`` to ``until`` (nodes joined by straight lines, its goal held after its end) first
     comes within the safety filter's distance (radius + robot radius + ``safety.margin``) of an obstacle of ``obs``
@@ -571,13 +590,13 @@ class _Mission:
         self.replans.append(Replan(0.0, source, sum(t[2] for t in tries), sum(t[3] for t in tries), sol.status, False,
                                    tries, note=note, adopted_at=0.0))
 
-    def attempts(self, task_now, obs, handed, guess_from, budget: bool = True):
+    def attempts(self, task_now, obs, handed, guess_from, budget: bool = True, spent: list | None = None):
         """Shifted plan, then the surrogate, then cold: the first success (or the last failure), as ``(solution,
         source, tries, late)``. A scene's elastic retry (always from the cold start) is made once, after the cold
         start's hard rows fail. With ``budget``, no start is tried once the deadline has passed, and ``late`` says
         whether it passed before a success (:meth:`Latency.late`)."""
         c, cfg, lat = self.c, self.cfg, self.latency
-        tries = []
+        tries = list(spent or [])  # (earlier tries of the same replan count against its deadline)
         starts = ([("shifted", guess_from)] if guess_from is not None else []) + \
                  ([("surrogate", self.surrogate)] if self.surrogate is not None else []) + [("cold", None)]
         sol, stop = None, (lat.stop(cfg) if budget else None)
@@ -709,8 +728,18 @@ class _Mission:
     def replan(self, pose: _Pose):
         """The replan itself: its starts tried against the deadline, and the cold comparison on the same states
         where asked. Returns ``(solution or None, record)``: ``None`` for a failure or a miss."""
-        new, source, tries, late = self.attempts(pose.task, pose.obs, self.handed, pose.guess)
+        c, obs, left_out = self.c, pose.obs, None
+        if obs is not None and c.obstacle_range > 0:  # the rows of obstacles far from the start's paths left out
+            near = _near(pose.guess, obs, self.pcfg, c.obstacle_range)
+            if not near.all():
+                obs, left_out = (obs[near] if near.any() else None), obs[~near]
+        new, source, tries, late = self.attempts(pose.task, obs, self.handed, pose.guess)
         note = pose.note
+        if left_out is not None and new is not None and new.success and not late:
+            plan = Plan.of(new, pose.at)
+            if not _clear(plan, pose.at, plan.end, left_out, self.pcfg):  # it strayed to one left out: all rows
+                new, source, tries, late = self.attempts(pose.task, pose.obs, self.handed, pose.guess, spent=tries)
+                note = "; ".join(n for n in (note, "the plan without the far obstacles came near one: solved with all") if n)
         if late:
             spent, its = sum(x[3] for x in tries), sum(x[2] for x in tries)
             note = "; ".join(n for n in (note, f"missed the deadline: {len(tries)} start(s), {its} iterations, "

@@ -418,12 +418,14 @@ class ClosedLoopConfig:
     stop_margin: float  # s: the measured deadline's solves stop this much before it (the start's making, IPOPT's own check)
     accept_feasible_at_deadline: bool  # a solve stopped at the deadline whose rows hold to termination.constr_viol_tol is adopted
     hold_ugv: bool  # after the handover a replan from the shifted plan holds the UGV on it (the UAV's NLP alone) where clear
+    obstacle_range: float  # m: a replan keeps the rows of the obstacles within this of its start's paths (0: every one)
 
     def __post_init__(self):
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",
               "handover_tolerance and goal_tolerance must be positive, settle_time >= 0")
         _need(self.ugv_stop_decel > 0, "closed_loop", "ugv_stop_decel must be positive")
         _need(self.obstacle_margin >= 0, "closed_loop", "obstacle_margin must be >= 0")
+        _need(self.obstacle_range >= 0, "closed_loop", "obstacle_range must be >= 0 (0: every obstacle's rows)")
         _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
         _need(self.replan_period > 0, "closed_loop", "replan_period must be positive")
         _need(self.deadline_iterations >= 0, "closed_loop", f"deadline_iterations = {self.deadline_iterations} must be >= 0")

@@ -486,6 +486,49 @@ def plot_latency(res, path: str | Path | None = None) -> Figure:
     return _finish(fig, path, 120)
 
 
+def plot_safety(res, path: str | Path | None = None, cfg=None) -> Figure:
+    """What the safety filter did in a closed-loop flight (:func:`jaxho.closed_loop.simulate`, docs/formulation.md
+    §10.2): per robot, its distance to the nearest obstacle's surface as flown (robot radius included; below zero: a
+    collision) and the filter's smallest barrier value ``h`` (the distance left after reacting and braking), with
+    the steps where it changed the tracker's command shaded, the replans that missed their deadline (red ticks) and
+    the fallbacks taken (black dashed lines)."""
+    from .config import load_config
+    from .obstacles import robot_radius
+
+    cfg = cfg or load_config()  # the robots' radii
+    fig = InlineFigure(figsize=(10, 5))
+    axes = fig.subplots(2, 1, sharex=True)
+    t = np.asarray(res.t)
+    active = None if res.filter_active is None else np.asarray(res.filter_active) > 0
+    for j, (ax, robot, x) in enumerate(zip(axes, ("uav", "ugv"), (res.x_uav, res.x_ugv))):
+        if len(res.radii):
+            d = np.hypot(*(x[:, None, :2] - res.obstacles).transpose(2, 0, 1)) - res.radii - robot_radius(cfg, robot)
+            ax.plot(t, d.min(axis=1), color="tab:blue", lw=1.2, label="distance to the nearest surface, flown")
+        if active is not None:
+            h = np.asarray(res.filter_barrier)[:, j]
+            ax.plot(t[:-1], np.where(np.isfinite(h), h, np.nan), color="tab:orange", lw=1,
+                    label="the filter's barrier h (distance left after braking)")
+            on = active[:, j]
+            if on.any():
+                ax.fill_between(t[:-1], 0, 1, where=on, color="tab:red", alpha=0.2, lw=0,
+                                transform=ax.get_xaxis_transform(), label="filter changed the command")
+        for r in res.replans:
+            if r.missed:
+                ax.axvline(r.t + res.latency, color="tab:red", lw=0.5, alpha=0.6, ymax=0.08)
+            if r.fallback:
+                ax.axvline(r.t + res.latency, color="k", ls="--", lw=0.9)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(f"{robot.upper()} [m]")
+        ax.set_ylim(-0.2, 2.0)
+    missed, falls = sum(r.missed for r in res.replans), len(res.fallbacks)
+    axes[0].set_title(f"safety filter {'on' if active is not None else 'off'}: clearance {res.clearance:+.3f} m; "
+                      f"{missed} replans missed (red ticks), {falls} fallback(s) (dashed)")
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _finish(fig, path, 120)
+
+
 def animate_flight(res, path: str | Path, fps: int = 10, title: str | None = None) -> Path:
     """A GIF of a closed-loop flight (:func:`jaxho.closed_loop.simulate`) seen from above: both robots,
     the path flown so far, the plan in force at each frame (it changes at every replan), and the obstacles

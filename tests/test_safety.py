@@ -185,3 +185,33 @@ def test_bad_safety_settings_are_named(cfg):
         cfg.replace(safety={"fallback": "pray"})
     with pytest.raises(ConfigError, match="uav_brake"):
         cfg.replace(safety={"uav_brake": 9.0})
+
+
+class _Recording:
+    """The replan planner, recording the obstacle rows each solve is posed with."""
+
+    def __init__(self, planner):
+        self.planner, self.layout, self.cfg, self.posed = planner, planner.layout, planner.cfg, []
+
+    def solve(self, task, init=None, obstacles=None, **kw):
+        self.posed.append(None if obstacles is None else np.array(obstacles))
+        return self.planner.solve(task, init=init, obstacles=obstacles, **kw)
+
+
+def test_a_replan_leaves_out_the_rows_of_obstacles_far_from_its_start_and_keeps_those_near(cfg, solved):
+    from jaxho.closed_loop import _near, replan_planner, shifted_start
+
+    task, sol = solved[0]
+    near, far = _through(solved, cfg, "uav", 30)[1][0], np.array([5.5, -1.5, 0.2, 0.0, 0.0])
+    guess = shifted_start(sol, 0.0, task, cfg)
+    assert list(_near(guess, np.array([near, far]), cfg, 1.0)) == [True, False]
+    assert list(_near(guess, np.array([near, far]), cfg, 50.0)) == [True, True]
+    # in the loop: the far obstacle's rows left out of every replan (the first plan has them all), the near one's kept
+    rows = np.array([far, [*sol.x_uav[30, :2] + [3.0, 3.0], 0.2, 0.0, 0.0]])
+    rec = _Recording(replan_planner(cfg))
+    r = simulate(task, rows, planner=rec, surrogate=None, max_time=1.0, latency="none", obstacle_range=0.5, **CALM)
+    assert len(rec.posed[0]) == 2 and all(p is None for p in rec.posed[1:]) and len(rec.posed) > 2
+    everything = _Recording(replan_planner(cfg))
+    simulate(task, rows, planner=everything, surrogate=None, max_time=1.0, latency="none", obstacle_range=0.0, **CALM)
+    assert all(len(p) == 2 for p in everything.posed)
+    assert not r.collision
