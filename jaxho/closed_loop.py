@@ -778,6 +778,15 @@ class _Mission:
         else:
             rec.fallback = f"plan flown on under the safety filter ({hit})"
 
+    def recovering(self, lat: Latency) -> Latency:
+        """The deadline of the next replan: ``lat``, or while a fallback's braking plan is in force (the robots braking
+        to rest, the filter under them) ``safety.recovery_time`` (an iteration budget scaled alike): a replan from a
+        stale start needs more than a period, and at rest the robots can wait for it."""
+        if not self.braking or lat.clock == "none" or lat.seconds >= self.cfg.safety.recovery_time:
+            return lat
+        R = self.cfg.safety.recovery_time
+        return Latency(R, lat.clock, int(np.ceil(lat.iterations * R / lat.seconds)) if lat.iterations else 0)
+
     @staticmethod
     def _gain(cfg: Config):
         from .tracking import hover_lqr
@@ -839,19 +848,22 @@ def simulate(task, obstacles=None, seed: int = 0, surrogate="auto", planner=None
         planner = replan_planner(waiting(cfg))
     m = _Mission(task, obstacles, seed, surrogate, planner, compare_cold, cfg, max_time, lat,
                  cfg.safety.enabled if safety is None else bool(safety))
-    cycle = max(cfg.closed_loop.replan_period, lat.seconds)
     while True:
+        m.latency = m.recovering(lat)  # braking in a fallback: a replan may take longer (the robots come to rest)
+        L = m.latency.seconds
+        cycle = max(cfg.closed_loop.replan_period, L)
         final = m.final_duration(cycle)
         if final is not None:
             m.fly(final)
             break
-        if cycle - lat.seconds > 0:
-            m.fly(cycle - lat.seconds)  # to the posing time (the idealised loop: the whole period)
+        if cycle - L > 0:
+            m.fly(cycle - L)  # to the posing time (the idealised loop: the whole period)
         pose = m.pose()
         new, rec = (None, pose) if isinstance(pose, Replan) else m.replan(pose)
-        if lat.seconds > 0:
-            m.fly(lat.seconds)  # the robots fly the plan in force while the replan is solved
+        if L > 0:
+            m.fly(L)  # the robots fly the plan in force while the replan is solved
         m.adopt(new, rec, m.t)
+    m.latency = lat
     return m.result()
 
 

@@ -401,6 +401,8 @@ class ClosedLoopConfig:
     obstacle_turn_max: float  # rad: the largest heading change at an event (uniform)
     uav_q: tuple[float, ...]  # LQR state weights of the UAV's tracking feedback (12, about hover)
     uav_r: float  # LQR input weight (per rotor, N^-2)
+    uav_position_error_max: float  # m: the UAV's position error the LQR acts on is shortened to at most this
+    uav_velocity_error_max: float  # m/s: ... and its velocity error to at most this
     ugv_kp: float  # 1/s^2: the UGV's position gain
     ugv_kd: float  # 1/s: its velocity gain
     reference_substeps: int  # RK4 sub-steps that fly the plan from its last node to the current time
@@ -424,6 +426,8 @@ class ClosedLoopConfig:
         _need(self.handover_tolerance > 0 and self.goal_tolerance > 0 and self.settle_time >= 0, "closed_loop",
               "handover_tolerance and goal_tolerance must be positive, settle_time >= 0")
         _need(self.ugv_stop_decel > 0, "closed_loop", "ugv_stop_decel must be positive")
+        _need(self.uav_position_error_max > 0 and self.uav_velocity_error_max > 0, "closed_loop",
+              "uav_position_error_max and uav_velocity_error_max must be positive")
         _need(self.obstacle_margin >= 0, "closed_loop", "obstacle_margin must be >= 0")
         _need(self.obstacle_range >= 0, "closed_loop", "obstacle_range must be >= 0 (0: every obstacle's rows)")
         _need(self.rate >= 100, "closed_loop", f"rate = {self.rate} Hz must be >= 100")
@@ -441,7 +445,7 @@ class ClosedLoopConfig:
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """The safety filter under the tracker (:mod:`jaxho.safety`, docs/formulation.md §10.2): a control barrier on
+    """The safety filter under the tracker (:mod:`jaxho.safety`, docs/formulation.md §10.1): a control barrier on
     each robot's horizontal position against every obstacle, as observed at each plant step."""
 
     enabled: bool  # the closed loop's default; simulate(safety=False) flies without it
@@ -457,6 +461,7 @@ class SafetyConfig:
     turn_speed: float  # m/s: the change of an obstacle's velocity the barrier allows for over its look-ahead
     fallback: str  # a missed replan whose plan in force is no longer clear: "brake" (a braking plan) or "filter" (fly on)
     fallback_horizon: float  # s: how far ahead the plan in force is checked for that
+    recovery_time: float  # s: while braking in a fallback, a replan's deadline (the robots wait at rest for it)
 
     def __post_init__(self):
         _need(self.margin >= 0 and self.range > 0 and self.gamma > 0, "safety",
@@ -466,7 +471,8 @@ class SafetyConfig:
               "the reactions must be >= 0 and ugv_brake positive")
         _need(0 < self.tilt_max < 1.5, "safety", f"tilt_max = {self.tilt_max} must be in (0, 1.5) rad")
         _need(self.fallback in ("brake", "filter"), "safety", f"fallback = {self.fallback!r} must be 'brake' or 'filter'")
-        _need(self.fallback_horizon > 0, "safety", "fallback_horizon must be positive")
+        _need(self.fallback_horizon > 0 and self.recovery_time > 0, "safety",
+              "fallback_horizon and recovery_time must be positive")
         _need(self.turn_speed >= 0, "safety", "turn_speed must be >= 0")
 
 

@@ -488,7 +488,7 @@ def plot_latency(res, path: str | Path | None = None) -> Figure:
 
 def plot_safety(res, path: str | Path | None = None, cfg=None) -> Figure:
     """What the safety filter did in a closed-loop flight (:func:`jaxho.closed_loop.simulate`, docs/formulation.md
-    §10.2): per robot, its distance to the nearest obstacle's surface as flown (robot radius included; below zero: a
+    §10.1): per robot, its distance to the nearest obstacle's surface as flown (robot radius included; below zero: a
     collision) and the filter's smallest barrier value ``h`` (the distance left after reacting and braking), with
     the steps where it changed the tracker's command shaded, the replans that missed their deadline (red ticks) and
     the fallbacks taken (black dashed lines)."""

@@ -1,4 +1,4 @@
-"""A safety filter under the tracker (docs/formulation.md §10.2): at every plant step the tracker's command is
+"""A safety filter under the tracker (docs/formulation.md §10.1): at every plant step the tracker's command is
 changed as little as possible so that each robot keeps out of every known obstacle.
 
 **The barrier.** Obstacles are vertical cylinders, so only the robots' horizontal position dynamics matter, a

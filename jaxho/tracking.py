@@ -7,7 +7,9 @@ flight the RK2 step approximates, so with no disturbance and an exact start the 
 the RK2 model's own one-step error (§6). After the plan's end the reference is its goal at rest.
 
 - **UAV**: ``u = u_k - K (x - x_ref)``, clipped to the rotor limits, with ``K`` the continuous-time LQR
-  gain of the hover linearisation (``closed_loop.uav_q``, ``uav_r``; the yaw error wrapped to ±π).
+  gain of the hover linearisation (``closed_loop.uav_q``, ``uav_r``; the yaw error wrapped to ±π; the position and
+  velocity errors shortened to at most ``uav_position_error_max`` and ``uav_velocity_error_max``, so that a robot far
+  off its reference is pulled back at a pace the hover linearisation holds for).
   About hover, because a plan's attitudes stay within a few tenths of a radian of it.
 - **UGV**: the force ``F = m (a_k + k_p (p_ref - p) + k_d (v_ref - v))`` with ``a_k`` the plan's
   acceleration, given to the plant as magnitude and heading, the magnitude clipped to its limits.
@@ -95,6 +97,10 @@ class Tracker:
             return np.asarray(ua, dtype=np.float64), np.asarray(ug, dtype=np.float64)
         e = np.asarray(x_uav, dtype=np.float64) - xa_ref
         e[5] = (e[5] + np.pi) % (2 * np.pi) - np.pi
+        for part, most in ((slice(0, 3), c.uav_position_error_max), (slice(6, 9), c.uav_velocity_error_max)):
+            size = float(np.linalg.norm(e[part]))
+            if size > most:  # far off its reference (a stale plan, the safety filter's detour): a bounded pull back
+                e[part] *= most / size
         u_uav = np.clip(ua - self.K @ e, p.thrust_min, p.thrust_max)
         xg = np.asarray(x_ugv, dtype=np.float64)
         F = g.mass * (a_ff + c.ugv_kp * (xg_ref[:2] - xg[:2]) + c.ugv_kd * (xg_ref[2:] - xg[2:]))

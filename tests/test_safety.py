@@ -1,4 +1,4 @@
-"""The safety filter under the tracker (issue 44, jaxho.safety, docs/formulation.md §10.2): its QP against an
+"""The safety filter under the tracker (issue 44, jaxho.safety, docs/formulation.md §10.1): its QP against an
 independent solver, its barrier's derivative against finite differences, a plan flown into an obstacle kept clear
 by it, the unfiltered flight bit for bit where no obstacle is near, and the fallback of a missed replan."""
 
