@@ -257,7 +257,7 @@ def test_a_replan_is_told_the_obstacles_as_known_when_posed_moved_on_to_its_adop
     obs = np.array([[7.5, -2.5, 0.3, 0.0, 0.3]])
     blind = _Blind(replan_planner(cfg))
     L = 0.2
-    r = simulate(task, obs, seed=3, planner=blind, latency=L, max_time=1.5,
+    r = simulate(task, obs, seed=3, planner=blind, latency=L, max_time=1.5, obstacle_range=0.0,  # every obstacle posed
                  **{**CALM, "obstacle_change_rate": 2.0})
     calls = iter(blind.calls)
     np.testing.assert_allclose(next(calls), obs)  # the first plan (its one start), before the mission

@@ -168,12 +168,15 @@ def test_a_missed_replan_near_an_obstacle_takes_the_fallback(cfg, solved, monkey
     _Turning.target = target
     monkeypatch.setattr(cl, "ObstacleWorld", _Turning)
     rows = np.array([[*(target + 0.77 * side), 0.2, *(0.3 * side)]])  # at 0.6 s 0.95 m away: on the target at 2.5 s
-    kw = dict(surrogate=None, max_time=3.0, latency=0.2, deadline_iterations=1, accept_feasible_at_deadline=False, **CALM)
+    kw = dict(surrogate=None, max_time=5.0, latency=0.2, deadline_iterations=1, accept_feasible_at_deadline=False, **CALM)
     r = simulate(task, rows, **kw)
     assert all(x.missed for x in r.replans[1:] if x.attempts)
     assert r.fallbacks and "brake to rest" in r.fallbacks[0].fallback and "obstacle 0" in r.fallbacks[0].fallback
     assert not r.collision and r.clearance >= 0.0
     assert "fallback" in r.timeline() and "1 fallback(s)" in r.summary()
+    # braking, the robots wait for a replan: each is given safety.recovery_time, not the period (all still miss here)
+    after = [x.t for x in r.replans if x.t > r.fallbacks[0].t]  # (posed, solved or kept by rule)
+    assert len(after) >= 2 and np.allclose(np.diff(after), cfg.safety.recovery_time)
     bare = simulate(task, rows, safety=False, fallback="filter", **kw)  # the plan in force flown on, unguarded
     assert bare.collision
 

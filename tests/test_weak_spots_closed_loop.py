@@ -128,15 +128,16 @@ def _task(g0, a0, gN, aN):
 @pytest.fixture(scope="module")
 def blind_flight(cfg):
     """A mission whose UGV drives 3 m along y = 1 through a standing obstacle of radius 0.35 m at its midpoint,
-    flown with a planner that does not see it; a second obstacle moves far away, turning at random (2 events a
-    second). No wind, no force noise; the idealised loop (each replan adopted when posed, from the states then)."""
+    flown with a planner that does not see it and without the safety filter; a second obstacle moves far away, turning
+    at random (2 events a second). No wind, no force noise; the idealised loop (each replan adopted when posed, from
+    the states then)."""
     from jaxho.closed_loop import replan_planner, simulate
 
     task = _task((0.5, 1.0), (1.0, 0.5, 1.0), (3.5, 1.0), (3.5, 2.5, 1.0))
     obs = np.array([[2.0, 1.0, 0.35, 0.0, 0.0], [7.5, -2.5, 0.3, 0.0, 0.3]])
     blind = _Blind(replan_planner(cfg))
     r = simulate(task, obs, seed=3, planner=blind, wind_std=[0.0, 0.0, 0.0], ugv_force_noise=0.0, obstacle_change_rate=2.0,
-                 latency="none")
+                 latency="none", safety=False, obstacle_range=0.0)  # no filter to save it; every obstacle's rows posed
     return task, obs, blind, r
 
 
