@@ -415,22 +415,19 @@ def _benchmark_scenes(args, cfg) -> int:
 
 def cmd_simulate(args) -> int:
     _one_thread()
-    import os
-
-    from .closed_loop import Latency, replan_planner, simulate
+    from .closed_loop import simulate
     from .config import load_config
     from .planner import HandoverPlanner
     from .scenes import sample_scene
 
     cfg = load_config(args.config)
-    if Latency.of(args.latency, cfg).clock == "measured":  # deadlines on the measured clock: the compiled NLP, not the VM
-        os.environ.setdefault("JAXHO_CODEGEN", "wait")
     seed = args.scene_seed if args.scene_seed is not None else cfg.benchmark.scene_seed
     planner = HandoverPlanner(cfg)
     task, obstacles = sample_scene(seed, args.index, cfg, planner)
     if args.no_obstacles:
         obstacles = None
-    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or cfg.warm.source(obstacles is not None), planner=replan_planner(cfg),
+    # simulate's own planner: on the measured clock it waits for the compiled NLP (no deadline judged on the VM)
+    res = simulate(task, obstacles, seed=args.seed, surrogate=args.model or cfg.warm.source(obstacles is not None),
                    compare_cold=args.compare_cold, cfg=cfg, latency=args.latency, safety=False if args.no_safety else None)
     print(f"scene {args.index} of seed {seed}, {0 if obstacles is None else len(obstacles)} obstacles")
     print(res)  # the summary, then the timeline

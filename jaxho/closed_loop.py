@@ -280,20 +280,27 @@ def replan_planner(cfg: Config | None = None):
     return HandoverPlanner(cfg.replace(obstacles={"margin": c.obstacle_margin}), ipopt=dict(c.termination))
 
 
-def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.05) -> bool:
-    """Whether both robots' plan from ``t`` to ``until`` (its goal held after its end; nodes joined by straight
-    lines, sampled every ``step`` s) keeps every obstacle's NLP margin, the obstacles ``obs`` (rows at ``t``)
-    moving on at their estimated velocities. A replan in the last leg is made only where it does not."""
+def _gaps(times, x_uav, x_ugv, t: float, until: float, obs: np.ndarray, cfg: Config, step: float):
+    """Each robot's path (node ``times``, positions in ``x_uav``, ``x_ugv``; nodes joined by straight lines, the last
+    held) sampled every ``step`` s from ``t`` to ``until``, against the obstacles ``obs`` (rows at ``t``, moving on at
+    their velocities): ``(sample times, {robot: (samples, m) distance from each obstacle's radius + robot radius})``."""
     from .obstacles import robot_radius
 
     ts = np.append(np.arange(t, until, step), until)
     centres = obs[None, :, :2] + (ts - t)[:, None, None] * obs[None, :, 3:5]
-    for robot, x in (("uav", plan.x_uav), ("ugv", plan.x_ugv)):
-        p = np.stack([np.interp(ts, plan.times, x[:, i]) for i in (0, 1)], axis=1)
-        d = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1))
-        if np.any(d < obs[None, :, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin):
-            return False
-    return True
+    out = {}
+    for robot, x in (("uav", x_uav), ("ugv", x_ugv)):
+        p = np.stack([np.interp(ts, times, x[:, i]) for i in (0, 1)], axis=1)
+        out[robot] = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1)) - obs[None, :, 2] - robot_radius(cfg, robot)
+    return ts, out
+
+
+def _clear(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.05) -> bool:
+    """Whether both robots' plan from ``t`` to ``until`` (its goal held after its end; nodes joined by straight
+    lines, sampled every ``step`` s) keeps every obstacle's NLP margin, the obstacles ``obs`` (rows at ``t``)
+    moving on at their estimated velocities. A replan in the last leg is made only where it does not."""
+    _, gaps = _gaps(plan.times, plan.x_uav, plan.x_ugv, t, until, obs, cfg, step)
+    return all(not np.any(d < cfg.obstacles.margin) for d in gaps.values())
 
 
 def _near(guess, obs: np.ndarray, cfg: Config, reach: float, step: float = 0.05) -> np.ndarray:
@@ -301,33 +308,22 @@ def _near(guess, obs: np.ndarray, cfg: Config, reach: float, step: float = 0.05)
     radius + robot radius) of either robot's path in the start ``guess`` (nodes joined by straight lines, sampled
     every ``step`` s): the rows a replan is posed with (``closed_loop.obstacle_range``)."""
     from .formulation import formulation
-    from .obstacles import node_times, robot_radius
+    from .obstacles import node_times
 
     f = formulation(cfg).trajectories(guess.w0)
     times = node_times(f["dt"])
-    ts = np.append(np.arange(0.0, times[-1], step), times[-1])
-    centres = obs[None, :, :2] + ts[:, None, None] * obs[None, :, 3:5]
-    near = np.zeros(len(obs), dtype=bool)
-    for robot, x in (("uav", f["x_uav"]), ("ugv", f["x_ugv"])):
-        p = np.stack([np.interp(ts, times, x[:, i]) for i in (0, 1)], axis=1)
-        d = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1)) - obs[None, :, 2] - robot_radius(cfg, robot)
-        near |= d.min(axis=0) <= reach
-    return near
+    _, gaps = _gaps(times, f["x_uav"], f["x_ugv"], 0.0, float(times[-1]), obs, cfg, step)
+    return (gaps["uav"].min(axis=0) <= reach) | (gaps["ugv"].min(axis=0) <= reach)
 
 
 def _first_conflict(plan: Plan, t: float, until: float, obs: np.ndarray, cfg: Config, step: float = 0.02) -> str | None:
     """Where ``plan`` flown from ``t`` to ``until`` (nodes joined by straight lines, its goal held after its end) first
     comes within the safety filter's distance (radius + robot radius + ``safety.margin``) of an obstacle of ``obs``
     (rows at ``t``, moving on at their velocities), in words; ``None`` if it stays clear."""
-    from .obstacles import robot_radius
-
-    ts = np.append(np.arange(t, until, step), until)
-    centres = obs[None, :, :2] + (ts - t)[:, None, None] * obs[None, :, 3:5]
+    ts, gaps = _gaps(plan.times, plan.x_uav, plan.x_ugv, t, until, obs, cfg, step)
     first = None
-    for robot, x in (("uav", plan.x_uav), ("ugv", plan.x_ugv)):
-        p = np.stack([np.interp(ts, plan.times, x[:, i]) for i in (0, 1)], axis=1)
-        d = np.hypot(*(p[:, None, :] - centres).transpose(2, 0, 1)) - obs[None, :, 2] - robot_radius(cfg, robot) - cfg.safety.margin
-        hit = np.argwhere(d < 0)
+    for robot, d in gaps.items():
+        hit = np.argwhere(d < cfg.safety.margin)
         if len(hit) and (first is None or hit[0, 0] < first[0]):
             first = (int(hit[0, 0]), robot, int(hit[0, 1]))
     if first is None:
@@ -342,6 +338,8 @@ def braking_plan(x_uav, x_ugv, t: float, cfg: Config) -> Plan:
     yaw held; the UGV at ``safety.ugv_brake``), then holds where it stopped. Exact for both robots' models: the UAV's
     reference is its node flown with equal rotor forces at that tilt (no torque), the UGV's a constant force; a plan of
     two steps (the robot that stops first holds at rest in the second), whose end the tracker holds."""
+    from .safety import thrust_attitude
+
     s, p, g = cfg.safety, cfg.uav, cfg.ugv
     xa, xg = np.array(x_uav, dtype=np.float64), np.array(x_ugv, dtype=np.float64)
     va, vg = xa[6:9], xg[2:4]
@@ -353,11 +351,8 @@ def braking_plan(x_uav, x_ugv, t: float, cfg: Config) -> Plan:
         x = np.zeros(12)
         x[:3], x[6:9], x[5] = xa[:3] + va * tau - 0.5 * s.uav_brake * e * tau ** 2, va - s.uav_brake * e * tau, xa[5]
         if tau < ta:  # still braking: the attitude whose thrust gives -b e against gravity
-            A = -s.uav_brake * e + np.array([0.0, 0.0, p.g])
-            c, sn = np.cos(xa[5]), np.sin(xa[5])
-            bz = np.array([c * A[0] + sn * A[1], -sn * A[0] + c * A[1], A[2]]) / np.linalg.norm(A)
-            x[3], x[4] = np.arcsin(np.clip(-bz[1], -1.0, 1.0)), np.arctan2(bz[0], bz[2])
-            return x, np.full(4, p.mass * float(np.linalg.norm(A)) / 4.0)
+            x[3], x[4], thrust = thrust_attitude(-s.uav_brake * e + np.array([0.0, 0.0, p.g]), xa[5], p.mass)
+            return x, np.full(4, thrust / 4.0)
         return x, np.full(4, p.mass * p.g / 4.0)
 
     def ugv_at(tau):
@@ -549,12 +544,12 @@ class _Mission:
         self.pcfg = getattr(self.planner, "cfg", cfg)  # its obstacle margin (closed_loop.obstacle_margin for replan_planner's)
         self.rows0 = None if obstacles is None or not len(obstacles) else validate_obstacles(obstacles, task, cfg)
         self.world = ObstacleWorld(self.rows0, cfg, np.random.default_rng([seed, 1]), self.max_time + c.settle_time + 1.0)
+        self.sim = Simulator(cfg, seed)
         self.guard = None
-        if safety:
+        if safety:  # under the tracker, with its LQR gain
             from .safety import SafetyFilter
 
-            self.guard = SafetyFilter(cfg, self._gain(cfg))
-        self.sim = Simulator(cfg, seed, safety=self.guard)
+            self.guard = self.sim.safety = SafetyFilter(cfg, self.sim.tracker.K)
         self.active, self.barrier = [], []  # the filter's record per plant step
         self.braking = ""  # why the plan in force is a fallback's braking plan ("": it is a solved plan)
         self.calm = Simulator(cfg, seed, disturbances=False)  # a plan flown ahead without disturbance
@@ -787,11 +782,6 @@ class _Mission:
         R = self.cfg.safety.recovery_time
         return Latency(R, lat.clock, int(np.ceil(lat.iterations * R / lat.seconds)) if lat.iterations else 0)
 
-    @staticmethod
-    def _gain(cfg: Config):
-        from .tracking import hover_lqr
-
-        return hover_lqr(cfg)
 
     def result(self) -> ClosedLoop:
         t_all, xa_all, xg_all = np.concatenate(self.T), np.concatenate(self.XA), np.concatenate(self.XG)

@@ -320,9 +320,10 @@ def _build_library(build: Path, source: str, library: Path, command: list[str], 
 
 
 def _background_main(spec_path: str) -> int:
-    """The background compile (``python -m jaxho.compiled SPEC``): compile (one such compile at a time per cache, so a
-    planner that builds several NLPs, e.g. a scene's for each obstacle count, does not load every core), put the
-    library in place, or leave the reason in ``nlp-KEY.failed``; the build folder removed either way."""
+    """The background compile (``python -m jaxho.compiled BUILD/spec.json``, the file :func:`_background` writes):
+    compile (one such compile at a time per cache, so a planner that builds several NLPs, e.g. a scene's for each
+    obstacle count, does not load every core), put the library in place, or leave the reason in ``nlp-KEY.failed``;
+    the build folder removed either way."""
     spec = json.loads(Path(spec_path).read_text())
     build, library = Path(spec["build"]), Path(spec["library"])
     try:

@@ -184,14 +184,20 @@ class SafetyFilter:
         p, s = self.cfg.uav, self.cfg.safety
         A = acc + np.array([0.0, 0.0, p.g])
         A[2] = max(A[2], 0.1 * p.g)
-        thrust = p.mass * float(np.linalg.norm(A))
         psi = float(x[5])
-        c, sn = np.cos(psi), np.sin(psi)
-        b = np.array([c * A[0] + sn * A[1], -sn * A[0] + c * A[1], A[2]]) / np.linalg.norm(A)  # in the yaw frame
-        phi = float(np.clip(np.arcsin(np.clip(-b[1], -1.0, 1.0)), -s.tilt_max, s.tilt_max))
-        theta = float(np.clip(np.arctan2(b[0], b[2]), -s.tilt_max, s.tilt_max))
+        phi, theta, thrust = thrust_attitude(A, psi, p.mass)
+        phi, theta = float(np.clip(phi, -s.tilt_max, s.tilt_max)), float(np.clip(theta, -s.tilt_max, s.tilt_max))
         err = np.concatenate([np.asarray(x[3:6], dtype=np.float64) - np.array([phi, theta, psi]), np.asarray(x[9:12])])
         return np.clip(thrust / 4.0 - self.K_att @ err, p.thrust_min, p.thrust_max)
+
+
+def thrust_attitude(A, psi: float, mass: float) -> tuple[float, float, float]:
+    """The roll, pitch (ZYX, at yaw ``psi``) and total thrust (N) whose thrust vector over ``mass`` is ``A (3,)``, the
+    specific force (acceleration plus gravity): the inverse of :func:`_body_z` times thrust."""
+    A = np.asarray(A, dtype=np.float64)
+    c, sn = np.cos(psi), np.sin(psi)
+    b = np.array([c * A[0] + sn * A[1], -sn * A[0] + c * A[1], A[2]]) / np.linalg.norm(A)  # in the yaw frame
+    return float(np.arcsin(np.clip(-b[1], -1.0, 1.0))), float(np.arctan2(b[0], b[2])), mass * float(np.linalg.norm(A))
 
 
 def _body_z(xi) -> np.ndarray:

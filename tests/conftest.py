@@ -50,24 +50,29 @@ def solved(cfg, planner):
     return [(t, planner.solve(t)) for t in tasks]
 
 
+#: the small scene stores' data settings: a third of the attempts in an empty world, a split that leaves each part one
+SCENE_DATA = {"scene_empty_fraction": 0.34, "split": [0.5, 0.25, 0.25]}
+
+
+def _store(tmp_path_factory, name: str, cfg, **kw):
+    """A store generated once for the session in a folder of its own, with 2 workers."""
+    from jaxho.data import generate
+
+    out = tmp_path_factory.mktemp(name) / "store"
+    generate(out, cfg, workers=2, progress=False, **kw)
+    return out
+
+
 @pytest.fixture(scope="session")
 def small_store(tmp_path_factory, cfg):
     """16 expert missions (seed 11), generated once per session with 2 workers."""
-    from jaxho.data import generate
-
-    out = tmp_path_factory.mktemp("small") / "store"
-    generate(out, cfg, n=16, seed=11, workers=2, progress=False)
-    return out
+    return _store(tmp_path_factory, "small", cfg, n=16, seed=11)
 
 
 @pytest.fixture(scope="session")
 def scene_store(tmp_path_factory, cfg):
     """4 successes of a scene store (seed 13; a third of the attempts in an empty world), 2 workers."""
-    from jaxho.data import generate
-
-    out = tmp_path_factory.mktemp("scenes") / "store"
-    generate(out, cfg.replace(data={"scene_empty_fraction": 0.34, "split": [0.5, 0.25, 0.25]}), n=4, seed=13, workers=2, progress=False, scenes=True)
-    return out
+    return _store(tmp_path_factory, "scenes", cfg.replace(data=SCENE_DATA), n=4, seed=13, scenes=True)
 
 
 @pytest.fixture(scope="session")
@@ -103,20 +108,11 @@ def per_node_solved(per_node_cfg, per_node_planner):
 @pytest.fixture(scope="session")
 def per_node_small_store(tmp_path_factory, per_node_cfg):
     """:func:`small_store`'s first 3 tasks (seed 11) solved in the per-node formulation, 2 workers."""
-    from jaxho.data import generate
-
-    out = tmp_path_factory.mktemp("per_node_small") / "store"
-    generate(out, per_node_cfg, n=3, seed=11, workers=2, progress=False)
-    return out
+    return _store(tmp_path_factory, "per_node_small", per_node_cfg, n=3, seed=11)
 
 
 @pytest.fixture(scope="session")
 def per_node_scene_store(tmp_path_factory, per_node_cfg):
     """:func:`scene_store`'s scenes (seed 13, the same settings) in the per-node formulation, that of the one shipped
     scenes model (models/per-node-scenes)."""
-    from jaxho.data import generate
-
-    out = tmp_path_factory.mktemp("per_node_scenes") / "store"
-    generate(out, per_node_cfg.replace(data={"scene_empty_fraction": 0.34, "split": [0.5, 0.25, 0.25]}), n=4, seed=13,
-             workers=2, progress=False, scenes=True)
-    return out
+    return _store(tmp_path_factory, "per_node_scenes", per_node_cfg.replace(data=SCENE_DATA), n=4, seed=13, scenes=True)
