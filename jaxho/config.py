@@ -494,6 +494,24 @@ class CodegenConfig:
 
 
 @dataclass(frozen=True)
+class CorridorConfig:
+    """A scene's cold start through the obstacles (:mod:`jaxho.corridor`, docs/formulation.md §2.2): a shortest
+    path for each robot on a grid in space and time, meeting where both can."""
+
+    enabled: bool  # false: the straight legs with their nodes pushed out of the obstacles (jaxho.obstacles.push_out)
+    grid: float  # m: the cells' size
+    pad: float  # m added to every inflated radius (room around the corridor for IPOPT's first steps)
+    speed: float  # the fraction of each robot's speed limit it may move between two nodes
+    stretch: float  # > 1: the legs' durations are stretched by this where no corridor is found
+    tries: int  # durations tried
+
+    def __post_init__(self):
+        _need(self.grid > 0 and self.pad >= 0, "corridor", "grid must be > 0 and pad >= 0")
+        _need(0 < self.speed <= 1, "corridor", f"speed = {self.speed} must be in (0, 1]")
+        _need(self.stretch > 1 and self.tries >= 1, "corridor", "stretch must be > 1 and tries >= 1")
+
+
+@dataclass(frozen=True)
 class Config:
     uav: UAVParams
     ugv: UGVParams
@@ -512,6 +530,7 @@ class Config:
     closed_loop: ClosedLoopConfig
     safety: SafetyConfig
     codegen: CodegenConfig
+    corridor: CorridorConfig
     source: str = field(default="", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -548,7 +567,8 @@ _SECTIONS = {"uav": UAVParams, "ugv": UGVParams, "nlp": NLPConfig, "ipopt": Ipop
              "data": DataConfig, "surrogate": SurrogateConfig, "training": TrainingConfig,
              "warm": WarmConfig, "inference": InferenceConfig, "benchmark": BenchmarkConfig,
              "fidelity": FidelityConfig, "relabel": RelabelConfig, "obstacles": ObstaclesConfig,
-             "closed_loop": ClosedLoopConfig, "safety": SafetyConfig, "codegen": CodegenConfig}
+             "closed_loop": ClosedLoopConfig, "safety": SafetyConfig, "codegen": CodegenConfig,
+             "corridor": CorridorConfig}
 
 
 def _build(cls, raw: Mapping[str, Any], section: str):
@@ -766,7 +786,8 @@ _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps", "mesh", 
                                                       "obstacles": ("retry_slack_weight",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults
-RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop", "safety", "codegen")
+RUNTIME_SECTIONS = ("warm", "inference", "benchmark", "fidelity", "relabel", "closed_loop", "safety", "codegen",
+                    "corridor")
 
 
 def config_from_stored(stored: Mapping[str, Any], source: str = "<stored>", runtime: Config | None = None) -> Config:

@@ -27,6 +27,8 @@ if TYPE_CHECKING:
     from .feasibility import PlanClearance, PlanFidelity
 
 SUCCESS = "Solve_Succeeded"
+#: the status of a scene refused before any solve: its obstacles provably leave no plan (jaxho.corridor.enclosed)
+INFEASIBLE_SCENE = "Infeasible_Scene"
 
 
 @dataclass
@@ -346,6 +348,12 @@ class HandoverPlanner:
             from .obstacles import validate_obstacles
 
             obstacles = validate_obstacles(obstacles, task, self.cfg)
+        if obstacles is not None and len(obstacles):
+            from .corridor import enclosed
+
+            why = enclosed(task, obstacles, self.cfg)
+            if why is not None:  # a proof that no plan exists: refused with its reason, IPOPT not called
+                return self._refused(task, obstacles, why)
         guess = self.guess(task, init, obstacles)
         if preset is not None:
             self.cfg.warm.options(preset)  # a KeyError naming the known presets
@@ -366,6 +374,16 @@ class HandoverPlanner:
             if "fallback" in sol.info:
                 again.info["fallback"] = sol.info["fallback"]
             sol = _after(sol, again, f"{sol.init_source}+elastic", sol.init_time)
+        return sol
+
+    def _refused(self, task: np.ndarray, obstacles: np.ndarray, why: str) -> Solution:
+        """A scene with no plan (:func:`jaxho.corridor.enclosed`): a failed solution of status ``Infeasible_Scene``
+        whose ``info["why"]`` says why, at the cold start, with no iterations."""
+        guess = self.cold_start(task, obstacles)
+        sol = self._solution(task, guess.w0, np.zeros(self.layout.n_w), np.zeros(self.layout.n_g),
+                             f"{INFEASIBLE_SCENE}: {why}", 0, 0.0, guess)
+        sol.obstacles = obstacles.copy()
+        sol.info["why"] = why
         return sol
 
     def _solve(self, task: np.ndarray, guess: Guess, preset: str = "cold", obstacles: np.ndarray | None = None,

@@ -3,15 +3,16 @@
 Scene ``i`` of seed ``S`` is task ``i`` of stream ``S`` (:func:`jaxho.sample_task`) with 1 to
 ``obstacles.max`` obstacles drawn from their own stream ``(S, i, 1, 0)``, so it is deterministic like a
 task. Where that task leaves no room for the first obstacle (its path is everywhere within reach of
-its starts and goals), task ``i + a 10^6`` with the stream ``(S, i, 1, a)`` is used, for the first
-``a`` that has room.
+its starts and goals), or its obstacles wall a start off, task ``i + a 10^6`` with the stream ``(S, i, 1, a)`` is
+used, for the first ``a`` that has room.
 The first obstacle crosses the obstacle-free optimum's path: it is on one robot's (chosen at random)
 path at the time that robot passes a node drawn from the middle half of the mission; the others
 stand or move anywhere around the mission. Each moves with probability ``obstacles.moving_fraction``,
 at a speed up to ``obstacles.speed_max`` in a random heading. A drawn obstacle that holds a start (or,
 standing, a goal) is drawn again (:func:`jaxho.obstacles.validate_obstacles`), and so is one that reaches
-a start before ``obstacles.start_clear_time`` or holds a goal after ``goal_free_after``: a scene no
-robot could fly is no test of the planner.
+a start before ``obstacles.start_clear_time`` or holds a goal after ``goal_free_after``, and a scene whose
+standing obstacles wall a start off (:func:`jaxho.corridor.enclosed`, a proof) is refused as the task is: a scene
+no robot could fly is no test of the planner.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import Config, load_config
+from .corridor import enclosed
 from .obstacles import ObstacleError, validate_obstacles
 from .tasks import sample_task
 
@@ -64,7 +66,7 @@ def sample_scene(seed: int, index: int, cfg: Config | None = None, planner=None)
     for a in range(TASK_TRIES):
         task = sample_task(seed, index + a * TASK_STRIDE, cfg)
         rows = _obstacles(task, np.random.default_rng([int(seed), int(index), 1, a]), cfg, planner)
-        if len(rows):
+        if len(rows) and enclosed(task, rows, cfg) is None:
             break
     return task, rows
 
