@@ -200,6 +200,7 @@ class SurrogateConfig:
     encoder_hidden: int
     std_floor: float
     obstacle_slots: int  # obstacles the encoder sees (padded slots, jaxho.surrogate.features); 0: an obstacle-free model
+    obstacle_sides: bool  # each slot also holds the sides the cold start's corridor passes it on (jaxho.corridor.windings)
 
     def __post_init__(self):
         _need(self.obstacle_slots >= 0, "surrogate", f"obstacle_slots = {self.obstacle_slots} must be >= 0")
@@ -495,7 +496,7 @@ class CodegenConfig:
 
 @dataclass(frozen=True)
 class CorridorConfig:
-    """A scene's cold start through the obstacles (:mod:`jaxho.corridor`, docs/formulation.md §2.2): a shortest
+    """A scene's cold start through the obstacles (:mod:`jaxho.corridor`, docs/formulation.md §2.1.1): a shortest
     path for each robot on a grid in space and time, meeting where both can."""
 
     enabled: bool  # false: the straight legs with their nodes pushed out of the obstacles (jaxho.obstacles.push_out)
@@ -504,11 +505,15 @@ class CorridorConfig:
     speed: float  # the fraction of each robot's speed limit it may move between two nodes
     stretch: float  # > 1: the legs' durations are stretched by this where no corridor is found
     tries: int  # durations tried
+    pace: float  # the legs last as long as the corridor's paths take at this multiple of nlp.meet_speeds (at least)
+    follow: float  # a prediction bent into a corridor (corridor.bend): each node's distance from it, per m of path
+    warm: bool  # a surrogate's prediction that passes through an obstacle is bent into the corridor nearest to it
 
     def __post_init__(self):
         _need(self.grid > 0 and self.pad >= 0, "corridor", "grid must be > 0 and pad >= 0")
         _need(0 < self.speed <= 1, "corridor", f"speed = {self.speed} must be in (0, 1]")
         _need(self.stretch > 1 and self.tries >= 1, "corridor", "stretch must be > 1 and tries >= 1")
+        _need(self.follow >= 0 and self.pace > 0, "corridor", "follow must be >= 0 and pace > 0")
 
 
 @dataclass(frozen=True)
@@ -777,12 +782,12 @@ _OPTIONAL: dict[str, dict[str, Any]] = {"training": {"mirror_y": False, "restore
                                         "nlp": {"substeps": 1, "mesh": "per-node", "handover_node": 20, "phase_breaks": (),
                                                 "cost_weighting": "nodes", "meet_speeds": (1.0, 0.5)},
                                         "data": {"scene_empty_fraction": 0.2},
-                                        "surrogate": {"obstacle_slots": 0},
+                                        "surrogate": {"obstacle_slots": 0, "obstacle_sides": False},
                                         "obstacles": {"retry_slack_weight": 0.0}}
 #: of those, the keys a fingerprint leaves out at that value (stores made before ``nlp.substeps`` keep theirs)
 _FINGERPRINT_NEUTRAL: dict[str, tuple[str, ...]] = {"nlp": ("substeps", "mesh", "handover_node", "phase_breaks",
                                                               "cost_weighting", "meet_speeds"), "data": ("scene_empty_fraction",),
-                                                      "surrogate": ("obstacle_slots",),
+                                                      "surrogate": ("obstacle_slots", "obstacle_sides"),
                                                       "obstacles": ("retry_slack_weight",)}
 
 #: how to use a result, not what it was made with: a stored config takes these from today's defaults

@@ -1,5 +1,5 @@
 """Corridors: each robot's way through a scene's moving obstacles, found on a grid in space and time
-(docs/formulation.md §2.2).
+(docs/formulation.md §2.1.1).
 
 A scene's optimum is the empty world's bent around each obstacle on one side. A start made by moving a
 straight line's nodes out of the obstacles (:func:`jaxho.obstacles.push_out`) passes each obstacle on
@@ -79,8 +79,9 @@ class Grid:
 @lru_cache(maxsize=8)
 def _relaxation(shape: tuple[int, int], h: float):
     """The jitted dynamic programme over one leg's nodes: ``(C0 (H, W), free_mid (n, H, W), free_node (n, H, W),
-    reach) -> C (n + 1, H, W)``: ``C[k]`` the shortest 8-neighbour path length from where ``C0`` is finite, moving at
-    most ``reach`` cells between nodes through cells free at mid-step and ending in one free at the node."""
+    pull (n, H, W), reach) -> C (n + 1, H, W)``: ``C[k]`` the least 8-neighbour path length plus the ``pull`` of each
+    node's cell from where ``C0`` is finite, moving at most ``reach`` cells between nodes through cells free at
+    mid-step and ending in one free at the node."""
     H, W = shape
 
     def relax(C, free, reach):
@@ -93,13 +94,13 @@ def _relaxation(shape: tuple[int, int], h: float):
 
         return jax.lax.fori_loop(0, reach, step, C)
 
-    def run(C0, free_mid, free_node, reach):
+    def run(C0, free_mid, free_node, pull, reach):
         def node(C, frees):
-            mid, end = frees
-            C = jnp.where(end, relax(C, mid, reach), jnp.inf)
+            mid, end, cost = frees
+            C = jnp.where(end, relax(C, mid, reach) + cost, jnp.inf)
             return C, C
 
-        _, Cs = jax.lax.scan(node, C0, (free_mid, free_node))
+        _, Cs = jax.lax.scan(node, C0, (free_mid, free_node, pull))
         return jnp.concatenate([C0[None], Cs])
 
     return jax.jit(run)
@@ -123,9 +124,10 @@ def _clear(p: np.ndarray, obstacles: np.ndarray, t: float, inflation: float) -> 
 
 
 def _field(grid: Grid, obstacles, first, t0: float, dt: float, n: int, inflation: float, pad: float,
-           reach: int) -> np.ndarray:
+           reach: int, target: np.ndarray | None = None, follow: float = 0.0) -> np.ndarray:
     """The shortest distances ``(n + 1, H, W)`` from ``first`` over the ``n`` nodes ``t0 + k dt`` (``dt < 0``: back
-    in time from ``t0``), through cells outside every obstacle inflated by ``inflation + pad``."""
+    in time from ``t0``), through cells outside every obstacle inflated by ``inflation + pad``; with ``target``
+    (``(n + 1, 2)``, node by node in the same order) each node's distance from it, times ``follow``, is added."""
     t = t0 + dt * np.arange(n + 1)
     free_node = _free(grid, obstacles, t[1:], inflation + pad)
     free_mid = _free(grid, obstacles, t[:-1] + dt / 2, inflation + pad)
@@ -137,8 +139,12 @@ def _field(grid: Grid, obstacles, first, t0: float, dt: float, n: int, inflation
     for k, tk in enumerate(t[1:]):
         free_node[k, i, j] |= _clear(here, obstacles, tk, inflation)
         free_mid[k, i, j] |= _clear(here, obstacles, tk - dt / 2, inflation)
+    pull = np.zeros(free_node.shape)
+    if target is not None and follow > 0:
+        X, Y = np.meshgrid(grid.x, grid.y, indexing="ij")
+        pull = follow * np.hypot(X[None] - target[1:, 0, None, None], Y[None] - target[1:, 1, None, None])
     run = _relaxation(grid.shape, grid.h)
-    return np.asarray(run(jnp.asarray(C0), jnp.asarray(free_mid), jnp.asarray(free_node), jnp.int32(reach)))
+    return np.asarray(run(C0, free_mid, free_node, pull, np.int32(reach)))
 
 
 def _trace(grid: Grid, C: np.ndarray, end: tuple[int, int], reach: int) -> np.ndarray:
@@ -176,10 +182,11 @@ def _reach(cfg: Config, robot: str, dt: float, h: float) -> int:
 
 
 def find(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarray, t1: float, t2: float,
-         N1: int, N: int) -> Corridor | None:
+         N1: int, N: int, follow: dict[str, np.ndarray] | None = None) -> Corridor | None:
     """Both robots' corridors for legs of ``t1`` and ``t2`` seconds meeting at node ``N1`` of ``N``, or ``None``
     where no cell can be met in time by both (see the module's docstring). ``meeting`` (the obstacle-free start's)
-    breaks ties."""
+    breaks ties. ``follow`` (robot -> ``(N + 1, 2)`` x-y node by node, a prediction): each node's distance from it
+    counts ``corridor.follow`` times as much as the path's length, so that the corridor keeps to it where it is free."""
     grid = Grid(cfg)
     nlp = cfg.nlp
     pad = cfg.corridor.pad
@@ -189,8 +196,12 @@ def find(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarr
     for r, (a, b) in points.items():
         infl = robot_radius(cfg, r) + cfg.obstacles.margin
         reach[r] = (_reach(cfg, r, t1 / n1, grid.h), _reach(cfg, r, t2 / n2, grid.h))
-        fields[r] = (_field(grid, obstacles, a, 0.0, t1 / n1, n1, infl, pad, reach[r][0]),
-                     _field(grid, obstacles, b, t1 + t2, -t2 / n2, n2, infl, pad, reach[r][1]))
+        tg = None if follow is None else np.asarray(follow[r], dtype=np.float64)
+        lam = cfg.corridor.follow
+        fields[r] = (_field(grid, obstacles, a, 0.0, t1 / n1, n1, infl, pad, reach[r][0],
+                            None if tg is None else tg[:N1 + 1], lam),
+                     _field(grid, obstacles, b, t1 + t2, -t2 / n2, n2, infl, pad, reach[r][1],
+                            None if tg is None else tg[N1:][::-1], lam))
     vA, vG = nlp.meet_speeds
     J = ((fields["uav"][0][-1] + fields["uav"][1][-1]) / vA + (fields["ugv"][0][-1] + fields["ugv"][1][-1]) / vG)
     if not np.isfinite(J).any():
@@ -207,12 +218,12 @@ def find(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarr
         p = np.stack([grid.x[cells[:, 0]], grid.y[cells[:, 1]]], axis=1)
         p[0], p[-1] = points[r]  # the task's own start and goal, not their cells
         paths[r] = p
-        length[r] = float(f1[-1][m] + f2[-1][m])
+        length[r] = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
     return Corridor(paths["uav"], paths["ugv"], grid.point(m), (float(t1), float(t2)), length)
 
 
 def corridor(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarray, t1: float, t2: float,
-             N1: int, N: int) -> Corridor | None:
+             N1: int, N: int, follow: dict[str, np.ndarray] | None = None) -> Corridor | None:
     """:func:`find` for the obstacle-free start's legs, stretched by ``corridor.stretch`` until a corridor exists
     and the robots cover its paths at their ``nlp.meet_speeds`` pace; ``None`` if none is found within the longest
     legs the steps allow (``nlp.dt_max``)."""
@@ -221,7 +232,7 @@ def corridor(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.n
     top1, top2 = n1 * nlp.dt_max, n2 * nlp.dt_max
     found = None
     for _ in range(cfg.corridor.tries):
-        c = find(task, obstacles, cfg, meeting, t1, t2, N1, N)
+        c = find(task, obstacles, cfg, meeting, t1, t2, N1, N, follow)
         if c is not None:
             found = c
             # the legs each robot needs at its pace along the corridor found (the UGV's the slower)
@@ -238,13 +249,92 @@ def corridor(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.n
 
 
 def _needed(c: Corridor, cfg: Config, N1: int) -> tuple[float, float]:
-    vA, vG = cfg.nlp.meet_speeds
+    vA, vG = (cfg.corridor.pace * v for v in cfg.nlp.meet_speeds)
     out = []
     for sl in (slice(0, N1 + 1), slice(N1, None)):
         la = float(np.sum(np.linalg.norm(np.diff(c.uav[sl], axis=0), axis=1)))
         lg = float(np.sum(np.linalg.norm(np.diff(c.ugv[sl], axis=0), axis=1)))
         out.append(max(la / vA, lg / vG))
     return out[0], out[1]
+
+
+def is_clear(x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, obstacles: np.ndarray, cfg: Config) -> bool:
+    """Whether both robots' nodes, and the midpoints between them, are outside every obstacle inflated by the robot's
+    radius and ``obstacles.margin`` at their times."""
+    t = np.r_[0.0, np.cumsum(dt)]
+    for robot, x in (("uav", x_uav), ("ugv", x_ugv)):
+        p = np.concatenate([x[:, :2], (x[1:, :2] + x[:-1, :2]) / 2])
+        tt = np.concatenate([t, (t[1:] + t[:-1]) / 2])
+        c = obstacles[None, :, :2] + tt[:, None, None] * obstacles[None, :, 3:5]
+        R = obstacles[:, 2] + robot_radius(cfg, robot) + cfg.obstacles.margin
+        if np.any(np.hypot(*(c - p[:, None]).transpose(2, 0, 1)) < R):
+            return False
+    return True
+
+
+def bend(task: np.ndarray, obstacles: np.ndarray, cfg: Config, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray,
+         N1: int, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """A predicted start ``(x_uav, x_ugv, dt)`` that passes through an obstacle, moved into the corridor nearest to it:
+    :func:`corridor` for its own legs' durations, each node pulled towards the prediction's (``corridor.follow``).
+    A node whose corridor cell is the prediction's own keeps the prediction's position and velocity; the others take
+    the corridor's position and the velocity its central differences give. ``None`` where the prediction is clear
+    (:func:`is_clear`) or no corridor is found: the start is then the prediction."""
+    obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
+    if not len(obstacles) or is_clear(x_uav, x_ugv, dt, obstacles, cfg):
+        return None
+    t1, t2 = float(np.sum(dt[:N1])), float(np.sum(dt[N1:]))
+    follow = {"uav": x_uav[:, :2], "ugv": x_ugv[:, :2]}
+    way = corridor(task, obstacles, cfg, x_ugv[N1, :2], t1, t2, N1, N, follow)
+    if way is None:
+        return None
+    grid = Grid(cfg)
+    d1, d2 = way.durations
+    new_dt = np.r_[np.full(N1, d1 / N1), np.full(N - N1, d2 / (N - N1))]
+    t = np.r_[0.0, np.cumsum(new_dt)]
+    out = []
+    for robot, x, vel in (("uav", x_uav, slice(6, 8)), ("ugv", x_ugv, slice(2, 4))):
+        x = np.array(x, dtype=np.float64, copy=True)
+        path = getattr(way, robot)
+        moved = np.array([grid.cell(path[k]) != grid.cell(x[k, :2]) for k in range(N + 1)])
+        moved[0] = moved[-1] = False
+        if moved.any():
+            x[moved, :2] = path[moved]
+            v = np.gradient(x[:, :2], t, axis=0)
+            x[moved, vel] = v[moved]
+        out.append(x)
+    return out[0], out[1], new_dt
+
+
+def winding(path: np.ndarray, t: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """``(m,)``: the angle (in units of pi) a path ``(K, 2)`` at times ``t`` sweeps about each obstacle's moving centre,
+    positive counter-clockwise: the side it passes on (near +-1 where it goes half around, near 0 for one far away)."""
+    c = obstacles[None, :, :2] + np.asarray(t)[:, None, None] * obstacles[None, :, 3:5]
+    q = np.asarray(path)[:, None, :2] - c  # (K, m, 2)
+    a, b = q[:-1], q[1:]
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return np.sum(np.arctan2(cross, np.sum(a * b, axis=-1)), axis=0) / np.pi
+
+
+def windings(task: np.ndarray, obstacles: np.ndarray, cfg: Config) -> np.ndarray:
+    """``(m, 2)``: the winding (:func:`winding`) of the UAV's and the UGV's cold-start corridor about each obstacle:
+    the sides a scenes model is told (``[surrogate] obstacle_sides``); zeros where no corridor is found."""
+    from .formulation import formulation
+
+    obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
+    out = np.zeros((len(obstacles), 2))
+    form = formulation(cfg)
+    if not len(obstacles) or form.legs is None:
+        return out
+    N1, N = form.legs
+    m, t1, t2 = form.meeting(task)
+    way = corridor(task, obstacles, cfg, m, t1, t2, N1, N)
+    if way is None:
+        return out
+    d1, d2 = way.durations
+    t = np.r_[np.linspace(0.0, d1, N1 + 1), d1 + np.linspace(0.0, d2, N - N1 + 1)[1:]]
+    out[:, 0] = winding(way.uav, t, obstacles)
+    out[:, 1] = winding(way.ugv, t, obstacles)
+    return out
 
 
 def enclosed(task: np.ndarray, obstacles: np.ndarray, cfg: Config) -> str | None:

@@ -292,7 +292,8 @@ class HandoverPlanner:
         made_for = getattr(pred, "tasks", None)
         if made_for is not None and not np.allclose(np.asarray(made_for).reshape(-1), np.asarray(task)):
             raise ValueError("the prediction was made for another task")
-        g = self.formulation.start(task, xa, xg, dt, source=source, obstacles=obstacles)
+        bend = self.cfg.corridor.enabled and self.cfg.corridor.warm  # into the corridor nearest to it (jaxho.corridor)
+        g = self.formulation.start(task, xa, xg, dt, source=source, obstacles=obstacles, bend=bend)
         lam_x, lam_g = getattr(pred, "lam_x", None), getattr(pred, "lam_g", None)
         if lam_x is not None and lam_g is not None:
             lam_x, lam_g = np.asarray(lam_x).reshape(-1), np.asarray(lam_g).reshape(-1)

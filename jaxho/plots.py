@@ -27,6 +27,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .states import COLUMNS
+from .tasks import SLICES
+
+#: robot -> (start x-y, goal x-y) of a task
+SLICES_XY = {r: tuple(slice(SLICES[f"{r}_{w}"].start, SLICES[f"{r}_{w}"].start + 2) for w in ("start", "goal"))
+             for r in ("uav", "ugv")}
 
 STYLES = {"cold": "-", "warm": "-", "prediction": "--"}
 
@@ -525,6 +530,76 @@ def plot_safety(res, path: str | Path | None = None, cfg=None) -> Figure:
                       f"{missed} replans missed (red ticks), {falls} fallback(s) (dashed)")
     axes[0].legend(fontsize=7, loc="upper right")
     axes[1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _finish(fig, path, 120)
+
+
+def plot_corridor(task, obstacles, plans: Sequence | object = (), labels: Sequence[str] | None = None,
+                  path: str | Path | None = None, cfg=None) -> Figure:
+    """A scene from above with the cold start's corridors (:mod:`jaxho.corridor`, docs/formulation.md §2.1.1) and the
+    sides they take: each robot's corridor path (dashed), ``plans`` (solutions or starts with ``x_uav``, ``x_ugv``,
+    ``dt``; solid) and every obstacle drawn at the corridor's handover time with its path over the mission. Each
+    obstacle is labelled with the side each robot passes it on: ``L`` (on the robot's left: it goes counter-clockwise
+    about it), ``R``, or ``-`` where the path stays far from it (winding under 0.3; :func:`jaxho.corridor.windings`), first by
+    the corridor, then by each plan."""
+    from .config import load_config
+    from .corridor import corridor, winding
+    from .formulation import formulation
+
+    cfg = cfg or load_config()
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+    plans = [plans] if hasattr(plans, "x_uav") else list(plans)
+    labels = list(labels) if labels is not None else [getattr(p, "init_source", f"plan {j}") for j, p in enumerate(plans)]
+    form = formulation(cfg)
+    if form.legs is None:
+        raise ValueError("corridors are made for the phases' two legs (nlp.mesh = \"phases\")")
+    N1, N = form.legs
+    m, t1, t2 = form.meeting(task)
+    way = corridor(task, obstacles, cfg, m, t1, t2, N1, N)
+    fig = InlineFigure(figsize=(7.5, 6.5))
+    ax = fig.subplots()
+    colours = {"uav": "tab:blue", "ugv": "tab:green"}
+
+    def side(w):
+        return "-" if abs(w) < 0.3 else ("L" if w > 0 else "R")
+
+    sides = [[] for _ in obstacles]
+    tracks = []
+    if way is not None:
+        d1, d2 = way.durations
+        t_c = np.r_[np.linspace(0.0, d1, N1 + 1), d1 + np.linspace(0.0, d2, N - N1 + 1)[1:]]
+        tracks.append(("corridor", {"uav": way.uav, "ugv": way.ugv}, t_c, "--"))
+    for k, (plan, label) in enumerate(zip(plans, labels)):
+        tracks.append((label, {"uav": np.asarray(plan.x_uav)[:, :2], "ugv": np.asarray(plan.x_ugv)[:, :2]},
+                       np.r_[0.0, np.cumsum(plan.dt)], ("-", ":", "-.")[k % 3]))
+    for label, xy, t, ls in tracks:
+        for robot, p in xy.items():
+            ax.plot(p[:, 0], p[:, 1], ls, color=colours[robot], lw=1.0 if ls == "--" else 1.5,
+                    alpha=0.7 if ls == "--" else 1.0, label=f"{robot.upper()}, {label}")
+            w = winding(p, t, obstacles)
+            for j in range(len(obstacles)):
+                sides[j].append(f"{robot.upper()} {side(w[j])}")
+        ax.plot(*xy["uav"][N1], "o", mfc="none", color="k", ms=5 if ls == "--" else 8)
+    t_h = way.durations[0] if way is not None else 0.0
+    t_end = float(np.sum(way.durations)) if way is not None else 0.0
+    for j, (x, y, r, vx, vy) in enumerate(obstacles):
+        cx, cy = x + vx * t_h, y + vy * t_h
+        ax.add_patch(matplotlib.patches.Circle((cx, cy), r, color="tab:red", alpha=0.35, lw=0))
+        if vx or vy:
+            ax.annotate("", xy=(x + vx * t_end, y + vy * t_end), xytext=(x, y),
+                        arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 0.8})
+        names = [lab for lab, *_ in tracks]
+        text = "\n".join(f"{names[k]}: " + ", ".join(sides[j][2 * k:2 * k + 2]) for k in range(len(names)))
+        ax.annotate(f"obstacle {j}\n{text}", (cx, cy), xytext=(6, 6), textcoords="offset points", fontsize=7)
+    for robot, c in colours.items():
+        ax.plot(*task[SLICES_XY[robot][0]], "^", color=c)
+        ax.plot(*task[SLICES_XY[robot][1]], "*", color=c, ms=10)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"corridors and the sides they take; obstacles at the corridor's handover (t = {t_h:.2f} s), "
+                 "arrows: their motion", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     return _finish(fig, path, 120)
 

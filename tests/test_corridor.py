@@ -104,7 +104,7 @@ def test_the_sampler_draws_again_where_its_obstacles_wall_a_start_off(cfg, plann
 
 
 #: scenes of seed 2028 whose cold start (straight legs, nodes pushed out of the obstacles one by one) IPOPT left in a
-#: local infeasibility, Obstacle_Slack even after the elastic retry (docs/formulation.md §2.2): walls of two obstacles
+#: local infeasibility, Obstacle_Slack even after the elastic retry (docs/formulation.md §2.1.1): walls of two obstacles
 #: the pushed path went through (39, 64, 92), a UGV start a pushed node left on the wrong side (15, 49, 94)
 FAILED_PUSHED = (15, 39, 49, 64, 92, 94)
 
@@ -136,3 +136,63 @@ def test_bad_corridor_values_are_named(cfg):
         cfg.replace(corridor={"speed": 1.5})
     with pytest.raises(ConfigError, match=r"\[corridor\]"):
         cfg.replace(corridor={"stretch": 1.0})
+
+
+def test_winding_is_the_side_a_path_passes_on_and_flips_in_a_mirror():
+    from jaxho.corridor import winding
+
+    t = np.linspace(0.0, 4.0, 41)
+    path = np.stack([np.linspace(-2.0, 2.0, 41), np.zeros(41)], axis=1)
+    above = np.array([[0.0, 0.5, 0.2, 0.0, 0.0]])  # passed below, on the robot's left: counter-clockwise about it
+    far = np.array([[0.0, 30.0, 0.2, 0.0, 0.0]])
+    w = winding(path, t, above)[0]
+    assert 0.5 < w < 1.0
+    assert abs(winding(path, t, far)[0]) < 0.05
+    mirrored = above * np.array([1, -1, 1, 1, -1])
+    assert np.isclose(winding(path, t, mirrored)[0], -w)
+    # a moving obstacle that crosses the path behind the robot: the side in its own (moving) frame
+    crossing = np.array([[2.0, -2.0, 0.2, -1.0, 1.0]])  # at t = 2 it is at (0, 0) where the robot is: ahead/behind
+    assert np.isfinite(winding(path, t, crossing)[0])
+
+
+def test_windings_of_a_scene_name_the_corridor_sides(cfg):
+    from jaxho.corridor import windings
+
+    task = _task(cfg)
+    obstacles = np.array([[2.0, 0.6, 0.4, 0.0, 0.0], [2.0, 1.6, 0.4, 0.0, 0.0], [20.0, 20.0, 0.3, 0.0, 0.0]])
+    w = windings(task, obstacles, cfg)
+    assert w.shape == (3, 2)
+    assert np.all(np.abs(w[2]) < 0.05)  # far away
+    assert abs(w[0, 0]) > 0.3 and np.sign(w[0, 0]) == np.sign(w[1, 0])  # the UAV goes around the wall: one side of both
+
+
+def test_a_prediction_through_an_obstacle_is_bent_into_a_corridor_and_a_clear_one_is_kept(cfg, planner):
+    from jaxho.corridor import bend, is_clear
+
+    task = _task(cfg)
+    f = planner.formulation
+    free = planner.solve(task)  # the empty world's optimum: straight through where the wall will be
+    wall = np.array([[2.0, 0.6, 0.4, 0.0, 0.0], [2.0, 1.6, 0.4, 0.0, 0.0]])
+    assert not is_clear(free.x_uav, free.x_ugv, free.dt, wall, cfg)
+    xa, xg, dt = bend(task, wall, cfg, free.x_uav, free.x_ugv, free.dt, *f.legs)
+    assert xa.shape == free.x_uav.shape and dt.shape == free.dt.shape
+    t = np.r_[0.0, np.cumsum(dt)]
+    assert _clear_along(xa[:, :2], t, wall, cfg, "uav") > -Grid(cfg).h
+    assert _clear_along(xg[:, :2], t, wall, cfg, "ugv") > -Grid(cfg).h  # the UGV's straight path went through it
+    # the UAV's own path was clear: most of its nodes keep the prediction's own positions (the meeting point moves)
+    kept = np.all(xa[:, :2] == free.x_uav[:, :2], axis=1)
+    assert kept.sum() >= 25 and kept[:7].all()
+    away = np.array([[20.0, 20.0, 0.3, 0.0, 0.0]])
+    assert bend(task, away, cfg, free.x_uav, free.x_ugv, free.dt, *f.legs) is None
+
+
+def test_plot_corridor_draws_a_scene_and_names_its_sides(cfg, planner, tmp_path):
+    from jaxho.plots import plot_corridor
+
+    task = _task(cfg)
+    wall = np.array([[2.0, 0.6, 0.4, 0.0, 0.0], [2.0, 1.6, 0.4, 0.1, 0.0]])
+    sol = planner.solve(task, obstacles=wall)
+    fig = plot_corridor(task, wall, [sol], ["cold"], path=tmp_path / "c.png", cfg=cfg)
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert any("obstacle 0" in t and "corridor: UAV" in t and "cold: UAV" in t for t in texts)
+    assert (tmp_path / "c.png").stat().st_size > 0

@@ -1,5 +1,5 @@
 """The scenes' cold start through the corridor (jaxho.corridor) against the straight legs pushed out of the obstacles
-node by node (corridor.enabled = false), scene by scene on the same scenes, interleaved (docs/formulation.md §2.2).
+node by node (corridor.enabled = false), scene by scene on the same scenes, interleaved (docs/formulation.md §2.1.1).
 
     python benchmarks/studies/corridor_start.py --n 100 --seed 2028 --name formulation/corridor_start
 

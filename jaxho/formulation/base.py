@@ -222,15 +222,20 @@ class Formulation:
         """A start's ``kappa, eps, nu`` for these states."""
         raise NotImplementedError
 
+    #: ``(N1, N)`` where the mesh is two legs meeting at node ``N1`` (a scene's corridors, :mod:`jaxho.corridor`)
+    legs: tuple[int, int] | None = None
+
     def start(self, task: np.ndarray, x_uav: np.ndarray, x_ugv: np.ndarray, dt: np.ndarray, source: str = "trajectory",
-              init_time: float = 0.0, obstacles: np.ndarray | None = None) -> Guess:
+              init_time: float = 0.0, obstacles: np.ndarray | None = None, bend: bool = False) -> Guess:
         """A full start from trajectories (a prediction, a stored or retrieved mission; docs/formulation.md §5).
 
         The task's own start and goal states at ``k = 0`` and ``k = N``; states and ``dt`` clipped to their
         boxes and the steps moved onto the mesh (:meth:`project_steps`); with ``obstacles`` (a scene) timed to
         where no obstacle holds a goal and moved out of them (:func:`jaxho.guess.push_clear`); inputs by
         finite-difference inverse dynamics refined by Gauss-Newton on each RK2 step, clipped; the handover
-        variables by :meth:`handover`. ``init_time`` is added to the time this takes."""
+        variables by :meth:`handover`. ``init_time`` is added to the time this takes. ``bend`` (a prediction in a
+        scene, formulations with :attr:`legs`): a start that passes through an obstacle is first moved into the
+        corridor nearest to it (:func:`jaxho.corridor.bend`)."""
         t0 = time.perf_counter()
         task = validate_task(task, self.cfg)
         N, u, g = self.N, self.cfg.uav, self.cfg.ugv
@@ -244,6 +249,14 @@ class Formulation:
         xa = np.clip(xa, u.state_min, u.state_max)
         xg = np.clip(xg, g.state_min, g.state_max)
         dt = self.project_steps(np.clip(np.asarray(dt, dtype=np.float64), self.cfg.nlp.dt_min, self.cfg.nlp.dt_max))
+        if bend and obstacles is not None and len(obstacles) and self.legs is not None:
+            from ..corridor import bend as into_corridor
+
+            bent = into_corridor(task, obstacles, self.cfg, xa, xg, dt, *self.legs)
+            if bent is not None:
+                xa, xg, dt = bent
+                xa = np.clip(xa, u.state_min, u.state_max)
+                xg = np.clip(xg, g.state_min, g.state_max)
         push_clear(xa, xg, dt, obstacles, self.cfg)
         ua, ug = fit_inputs(xa, xg, dt, self.cfg)
         warm = self.cfg.warm

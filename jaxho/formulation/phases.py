@@ -45,6 +45,7 @@ class Phases(Formulation):
         self.N1 = cfg.nlp.handover_node
         self.nodes = cfg.nlp.phase_nodes  # (0, ..., N)
         self.breaks = frozenset(self.nodes[1:-1])
+        self.legs = (self.N1, self.N)
 
     # ------------------------------------------------------------------ variables and rows
     def stage_rows_count(self):

@@ -45,12 +45,29 @@ def tasks_to_relative(tasks: np.ndarray) -> np.ndarray:
 
 #: per obstacle slot: [x - a_x, y - a_y, radius, vx, vy, present]
 SLOT = 6
+#: ... and, for a model told the sides (``[surrogate] obstacle_sides``), the UAV's and the UGV's winding about it
+#: (:func:`jaxho.corridor.windings`), carried as two more columns of the obstacle rows
+SIDES = 2
 
 
-def input_dim(nlp: NLPConfig, slots: int = 0) -> int:
+def input_dim(nlp: NLPConfig, slots: int = 0, sides: bool = False) -> int:
     """The width of the networks' input for the objective of ``nlp``: 32, or 34 with the anchor, plus
-    ``SLOT`` per obstacle slot."""
-    return TASK_DIM + (0 if translation_invariant(nlp) else ANCHOR.stop - ANCHOR.start) + SLOT * slots
+    ``SLOT`` (``+ SIDES`` with ``sides``) per obstacle slot."""
+    return TASK_DIM + (0 if translation_invariant(nlp) else ANCHOR.stop - ANCHOR.start) + (SLOT + SIDES * sides) * slots
+
+
+def with_windings(tasks: np.ndarray, obstacles: np.ndarray, cfg) -> np.ndarray:
+    """Padded obstacle rows ``(n, slots, 5)`` with each real row's windings appended (``(n, slots, 7)``): the sides
+    the cold start's corridor passes it on, UAV then UGV (:func:`jaxho.corridor.windings`); padding stays zeros."""
+    from ..corridor import windings
+
+    obstacles = np.asarray(obstacles, dtype=np.float64)
+    out = np.concatenate([obstacles, np.zeros(obstacles.shape[:-1] + (SIDES,))], axis=-1)
+    for i, (task, ob) in enumerate(zip(tasks, obstacles)):
+        real = ob[:, 2] > 0
+        if real.any():
+            out[i, real, 5:] = windings(task, ob[real], cfg)
+    return out
 
 
 def obstacle_features(tasks: np.ndarray, obstacles, slots: int) -> np.ndarray:
@@ -65,12 +82,14 @@ def obstacle_features(tasks: np.ndarray, obstacles, slots: int) -> np.ndarray:
     More obstacles than slots is a ``ValueError``."""
     tasks = np.asarray(tasks, dtype=np.float64)
     n = len(tasks)
-    out = np.zeros((n, slots, SLOT))
+    width = 5 if obstacles is None else int(np.shape(obstacles[0] if not isinstance(obstacles, np.ndarray) else obstacles)[-1])
+    slot = SLOT + width - 5  # rows with windings (7 columns) fill slots of SLOT + SIDES
+    out = np.zeros((n, slots, slot))
     if obstacles is None or slots == 0:
         if obstacles is not None and _count(obstacles, n).max(initial=0) > 0:
             raise ValueError("this model sees no obstacles (obstacle_slots = 0); predict without them")
-        return out.reshape(n, slots * SLOT)
-    per = _per_task(obstacles, n)
+        return out.reshape(n, slots * slot)
+    per = _per_task(obstacles, n, width)
     a = anchor(tasks)
     for i, ob in enumerate(per):
         ob = ob[ob[:, 2] > 0]  # padding rows (radius 0) are no obstacles
@@ -79,24 +98,26 @@ def obstacle_features(tasks: np.ndarray, obstacles, slots: int) -> np.ndarray:
         rel = ob.copy()
         rel[:, :2] -= a[i]
         rel = rel[np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")]
-        out[i, :len(rel), :5] = rel
+        out[i, :len(rel), :5] = rel[:, :5]
         out[i, :len(rel), 5] = 1.0
-    return out.reshape(n, slots * SLOT)
+        out[i, :len(rel), 6:] = rel[:, 5:]
+    return out.reshape(n, slots * slot)
 
 
-def _per_task(obstacles, n: int) -> list[np.ndarray]:
+def _per_task(obstacles, n: int, width: int = 5) -> list[np.ndarray]:
     if isinstance(obstacles, np.ndarray) and obstacles.ndim == 2 or (
             not isinstance(obstacles, np.ndarray) and len(obstacles) and np.ndim(obstacles[0]) == 1):
-        ob = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
+        ob = np.asarray(obstacles, dtype=np.float64).reshape(-1, width)
         return [ob] * n
-    per = [np.asarray(o, dtype=np.float64).reshape(-1, 5) for o in obstacles]
+    per = [np.asarray(o, dtype=np.float64).reshape(-1, width) for o in obstacles]
     if len(per) != n:
         raise ValueError(f"obstacles for {len(per)} tasks, but {n} tasks")
     return per
 
 
 def _count(obstacles, n: int) -> np.ndarray:
-    return np.array([int(np.sum(o[:, 2] > 0)) for o in _per_task(obstacles, n)])
+    width = int(np.shape(obstacles[0] if not isinstance(obstacles, np.ndarray) else obstacles)[-1])
+    return np.array([int(np.sum(o[:, 2] > 0)) for o in _per_task(obstacles, n, width)])
 
 
 def encoder_input(tasks: np.ndarray, nlp: NLPConfig, obstacles=None, slots: int = 0) -> np.ndarray:
@@ -206,13 +227,15 @@ def reflect(tasks: np.ndarray, x_uav: np.ndarray | None = None, x_ugv: np.ndarra
 
 def reflect_obstacles(tasks: np.ndarray, obstacles: np.ndarray, axis: str = "y") -> np.ndarray:
     """Obstacles ``(n, m, 5)`` of ``tasks`` reflected like :func:`reflect` reflects the tasks (about the
-    anchor's line): the coordinate and its velocity change sign about it; padding rows stay padding."""
+    anchor's line): the coordinate and its velocity change sign about it, and so do windings (rows of 7); padding rows
+    stay padding."""
     i = MIRRORS[axis][0]
     c = anchor(tasks)[:, i]
     out = np.array(obstacles, dtype=np.float64, copy=True)
     real = out[..., 2] > 0
     out[..., i] = np.where(real, 2.0 * c[:, None] - out[..., i], 0.0)
     out[..., 3 + i] = -out[..., 3 + i]
+    out[..., 5:] = -out[..., 5:]  # windings: a mirror image passes each obstacle on the other side
     return out
 
 

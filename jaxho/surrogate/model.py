@@ -161,6 +161,6 @@ def build_models(cfg: Config, seed: int, robots=tuple(ROBOTS)) -> dict[str, SubN
     """Freshly initialised networks of ``robots`` with ``[surrogate]``'s sizes and the input width the
     objective of ``cfg.nlp`` and the obstacle slots need; robot ``i`` of :data:`ROBOTS` draws from ``nnx.Rngs(seed + i)``."""
     s = cfg.surrogate
-    d_in = input_dim(cfg.nlp, s.obstacle_slots)
+    d_in = input_dim(cfg.nlp, s.obstacle_slots, s.obstacle_sides)
     return {r: SubNet(len(cols), s.hidden, s.layers, s.encoder_hidden, rngs=nnx.Rngs(seed + i), d_in=d_in)
             for i, (r, cols) in enumerate(ROBOTS.items()) if r in robots}

@@ -27,6 +27,7 @@ from .features import (
     input_dim,
     reflect,
     reflect_obstacles,
+    with_windings,
     reflection_group,
     split_targets,
     target_signs,
@@ -129,7 +130,7 @@ class Surrogate:
             norm_tau, norm_y = Normalizer.from_dict(meta["norm_tau"]), Normalizer.from_dict(meta["norm_y"])
         except (KeyError, ValueError, TypeError) as e:
             raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
-        d_in = input_dim(cfg.nlp, cfg.surrogate.obstacle_slots)
+        d_in = input_dim(cfg.nlp, cfg.surrogate.obstacle_slots, cfg.surrogate.obstacle_sides)
         if norm_tau.mean.shape != (d_in,) or norm_y.mean.shape != (D_Y,):
             raise CheckpointError(f"{path}: normalisation statistics have shapes {norm_tau.mean.shape}, "
                                   f"{norm_y.mean.shape}; expected {(d_in,)}, {(D_Y,)} for its objective")
@@ -204,6 +205,8 @@ class Surrogate:
         N = self.cfg.nlp.horizon
         slots = self.obstacle_slots
         obs = self._obstacles(obstacles, tasks)
+        if obs is not None and self.cfg.surrogate.obstacle_sides:  # the sides the cold start's corridors take
+            obs = with_windings(tasks, obs, self.cfg)
         size = 1 << max(0, (n - 1).bit_length())  # pad to a power of two: few compiled shapes
         pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
         if obs is not None:

@@ -31,7 +31,8 @@ from ..formulation import mismatch
 from ..paths import out_directory
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles
+from .features import (Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles,
+                       with_windings)
 from .model import ROBOTS, SubNet, build_models, restandardize
 
 # ------------------------------------------------------------------ small parts
@@ -212,6 +213,8 @@ def train(data: str | Path | list, out: str | Path, cfg: Config | None = None, e
         raise ConfigError(f"{data} holds scenes of up to {int(ds.n_obstacles.max())} obstacles, more than "
                           f"[surrogate] obstacle_slots = {slots}")
     obstacles = ds.obstacles if ds.has_obstacles else None
+    if obstacles is not None and cfg.surrogate.obstacle_sides:  # the sides the cold start's corridors take, per scene
+        obstacles = with_windings(ds.tasks, obstacles, cfg)
     sp = ds.split()
     tr, va = sp["train"], sp["val"]
     if len(tr) == 0 or len(va) == 0:
@@ -311,8 +314,9 @@ def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}/meta.json is incomplete or malformed: {e}") from e
     widen = cfg.surrogate.obstacle_slots - theirs.obstacle_slots
-    if dataclasses.replace(theirs, obstacle_slots=cfg.surrogate.obstacle_slots) != cfg.surrogate or (
-            widen and theirs.obstacle_slots):
+    if dataclasses.replace(theirs, obstacle_slots=cfg.surrogate.obstacle_slots,
+                           obstacle_sides=cfg.surrogate.obstacle_sides) != cfg.surrogate or (
+            widen and theirs.obstacle_slots) or (theirs.obstacle_slots and theirs.obstacle_sides != cfg.surrogate.obstacle_sides):
         raise CheckpointError(f"{path} has other [surrogate] settings than this training run; it cannot start it "
                               "(only an obstacle-free model may start a scenes model, its other settings the same)")
     differ = mismatch(cfg, stored, "start model")
@@ -323,10 +327,11 @@ def _initial(init: str | Path, cfg: Config) -> dict[str, Any]:
     if missing:
         raise CheckpointError(f"{path}: weights of the {sorted(missing)} network(s) are missing")
     if widen:  # the obstacle slots' inputs start with zero weights: the start model's predictions, unchanged
-        from .features import SLOT
+        from .features import SIDES, SLOT
         from .model import widen_inputs
 
-        weights = {r: widen_inputs(w, SLOT * widen) for r, w in weights.items()}
+        slot = SLOT + SIDES * cfg.surrogate.obstacle_sides
+        weights = {r: widen_inputs(w, slot * widen) for r, w in weights.items()}
     return {"path": str(path), "weights": weights, "norm_tau": norm_tau, "norm_y": norm_y,
             "fingerprint": weights_fingerprint(weights), "relabel_round": int(meta.get("relabel_round", 0))}
 
