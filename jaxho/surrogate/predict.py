@@ -27,10 +27,10 @@ from .features import (
     input_dim,
     reflect,
     reflect_obstacles,
-    with_windings,
     reflection_group,
     split_targets,
     target_signs,
+    with_windings,
 )
 from .fuse import fuse_positions
 from .model import ROBOTS, abstract_models, use_matmul

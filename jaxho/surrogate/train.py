@@ -31,8 +31,7 @@ from ..formulation import mismatch
 from ..paths import out_directory
 from ..states import COLUMNS
 from .checkpoint import CheckpointError, TrainingCheckpoints, assign, pure, save_model
-from .features import (Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles,
-                       with_windings)
+from .features import Normalizer, anchor, encoder_input, first_token, make_targets, mirror_y, reflect_obstacles, with_windings
 from .model import ROBOTS, SubNet, build_models, restandardize
 
 # ------------------------------------------------------------------ small parts
