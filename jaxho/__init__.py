@@ -47,7 +47,7 @@ _API = {
     "Layout": "layout",
     "build_nlp": "formulation", "variable_bounds": "formulation",
     "HandoverPlanner": "planner", "Solution": "planner",
-    "plot_mission": "plots",
+    "plot_mission": "plots", "plot_corridor": "plots",
     "NearestMission": "retrieval",
     "RacingPlanner": "race",
     "ObstacleError": "obstacles", "validate_obstacles": "obstacles",
@@ -58,7 +58,7 @@ _API = {
     "validate_task": "tasks",
 }
 #: subpackages and modules reached as attributes (``jaxho.feasibility.check``)
-_MODULES = ("benchmark", "closed_loop", "data", "dynamics", "feasibility", "obstacles", "plant", "plots", "race", "relabel",
+_MODULES = ("benchmark", "closed_loop", "corridor", "data", "dynamics", "feasibility", "obstacles", "plant", "plots", "race", "relabel",
             "runtime", "scenes", "states", "surrogate", "tracking")
 
 __all__ = sorted([*_API, *_MODULES])

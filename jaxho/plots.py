@@ -588,9 +588,7 @@ def plot_corridor(task, obstacles, plans: Sequence | object = (), labels: Sequen
         if vx or vy:
             ax.annotate("", xy=(x + vx * t_end, y + vy * t_end), xytext=(x, y),
                         arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 0.8})
-        names = [lab for lab, *_ in tracks]
-        text = "\n".join(f"{names[k]}: " + ", ".join(sides[j][2 * k:2 * k + 2]) for k in range(len(names)))
-        ax.annotate(f"obstacle {j}\n{text}", (cx, cy), xytext=(6, 6), textcoords="offset points", fontsize=7)
+        ax.annotate(str(j), (cx, cy), ha="center", va="center", fontsize=9, color="darkred")
     for robot, c in colours.items():
         ax.plot(*task[SLICES_XY[robot][0]], "^", color=c)
         ax.plot(*task[SLICES_XY[robot][1]], "*", color=c, ms=10)
@@ -600,7 +598,12 @@ def plot_corridor(task, obstacles, plans: Sequence | object = (), labels: Sequen
     ax.set_title(f"corridors and the sides they take; obstacles at the corridor's handover (t = {t_h:.2f} s), "
                  "arrows: their motion", fontsize=9)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    names = [lab for lab, *_ in tracks]  # the sides, a line per obstacle (L: on the robot's left, R: right, -: far)
+    lines = [f"obstacle {j}: " + "; ".join(f"{names[k]}: " + ", ".join(sides[j][2 * k:2 * k + 2])
+                                            for k in range(len(names))) for j in range(len(obstacles))]
+    fig.tight_layout(rect=(0.0, 0.03 * (len(lines) + 1), 1.0, 1.0))
+    fig.text(0.02, 0.01, "\n".join(lines + ["sides: L on the robot's left, R on its right, - far from it"]),
+             fontsize=7, va="bottom", family="monospace")
     return _finish(fig, path, 120)
 
 

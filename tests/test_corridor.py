@@ -193,6 +193,7 @@ def test_plot_corridor_draws_a_scene_and_names_its_sides(cfg, planner, tmp_path)
     wall = np.array([[2.0, 0.6, 0.4, 0.0, 0.0], [2.0, 1.6, 0.4, 0.1, 0.0]])
     sol = planner.solve(task, obstacles=wall)
     fig = plot_corridor(task, wall, [sol], ["cold"], path=tmp_path / "c.png", cfg=cfg)
-    texts = [t.get_text() for t in fig.axes[0].texts]
-    assert any("obstacle 0" in t and "corridor: UAV" in t and "cold: UAV" in t for t in texts)
+    lines = "\n".join(t.get_text() for t in fig.texts).splitlines()
+    assert any(line.startswith("obstacle 0: corridor: UAV") and "cold: UAV" in line for line in lines)
+    assert any(line.startswith("obstacle 1: ") for line in lines)
     assert (tmp_path / "c.png").stat().st_size > 0
