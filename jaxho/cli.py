@@ -50,6 +50,28 @@ def _load_task_file(path: str):
     return np.asarray(data, dtype=np.float64)
 
 
+def _load_obstacles(path: str, task, cfg):
+    """``--obstacles``: a JSON file of rows ``[x, y, radius, vx, vy]`` (a list, or ``{'obstacles': [...]}``), checked
+    against the task (:func:`jaxho.obstacles.validate_obstacles`: its error names the row and field)."""
+    from .obstacles import ObstacleError, validate_obstacles
+
+    p = Path(path)
+    if not p.is_file():
+        raise ObstacleError(f"obstacle file not found: {path}")
+    try:
+        data = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ObstacleError(f"obstacle file {path} is not valid JSON: {e}") from None
+    if isinstance(data, dict):
+        if "obstacles" not in data:
+            raise ObstacleError(f"obstacle file {path} needs an 'obstacles' entry (rows [x, y, radius, vx, vy])")
+        data = data["obstacles"]
+    try:
+        return validate_obstacles(data, task, cfg)
+    except ObstacleError as e:
+        raise ObstacleError(f"bad obstacles in {path}: {e}") from None
+
+
 def _task(args, cfg):
     """The task ``solve`` plans: from ``--task``, else drawn from ``--seed``/``--index``; validated."""
     from .tasks import sample_task, validate_task
@@ -79,11 +101,26 @@ def cmd_solve(args) -> int:
     from .planner import HandoverPlanner
 
     cfg = load_config(args.config)
-    task = _task(args, cfg)
     planner = HandoverPlanner(cfg)
-    sol = planner.solve(task)
+    obstacles = None
+    if args.scene:
+        if args.task:
+            raise TaskError("--scene draws its own task (scene --index of --seed); give --task with --obstacles instead")
+        from .scenes import sample_scene
+
+        task, obstacles = sample_scene(args.seed, args.index, cfg, planner)
+    else:
+        task = _task(args, cfg)
+    if args.obstacles:
+        obstacles = _load_obstacles(args.obstacles, task, cfg)
+    sol = planner.solve(task, obstacles=obstacles)
     print(f"task: {np.array2string(task, precision=3, max_line_width=200)}")
+    if obstacles is not None:
+        print(f"obstacles:   {len(obstacles)} [x, y, radius, vx, vy]: "
+              f"{np.array2string(np.asarray(obstacles), precision=3, max_line_width=200)}")
     print(f"status:      {sol.status} ({'success' if sol.success else 'FAILED'})")
+    if not sol.success and sol.info.get("why"):
+        print(f"why:         {sol.info['why']}")
     print(f"iterations:  {sol.iterations}")
     print(f"solve time:  {sol.solve_time:.3f} s  (build {planner.build_time:.2f} s)")
     fid = sol.fidelity
@@ -96,6 +133,10 @@ def cmd_solve(args) -> int:
         print(f"fidelity:    {fid.summary()} (continuous dynamics from each node, RK4 "
               f"{cfg.fidelity.substeps} sub-steps; faithful <= {100 * cfg.fidelity.tolerance:g} cm: "
               f"{'yes' if fid.faithful() else 'no'}; RK2 sub-steps {cfg.nlp.substeps})")
+        if obstacles is not None:
+            c = sol.clearance
+            print(f"clearance:   UAV {c.uav:+.3f} m, UGV {c.ugv:+.3f} m (dense, flown by the continuous dynamics; "
+                  f"< 0: inside an obstacle)")
     if args.plot:
         from .plots import plot_mission
 
@@ -109,6 +150,8 @@ def cmd_solve(args) -> int:
             "x_uav": sol.x_uav.tolist(), "x_ugv": sol.x_ugv.tolist(), "u_uav": sol.u_uav.tolist(),
             "u_ugv": sol.u_ugv.tolist(), "dt": sol.dt.tolist(), "eps": sol.eps.tolist(),
             "kappa": sol.kappa.tolist(), "nu": sol.nu.tolist(),
+            **({"obstacles": np.asarray(obstacles).tolist(), "clearance": sol.clearance.worst if _planned(sol) else None}
+               if obstacles is not None else {}),
             "fidelity": {"max_step_uav": fid.max_step_uav, "max_step_ugv": fid.max_step_ugv,
                          "open_loop_uav": fid.open_loop_uav, "open_loop_ugv": fid.open_loop_ugv,
                          "step_uav": fid.step_uav.tolist(), "step_ugv": fid.step_ugv.tolist()},
@@ -530,6 +573,10 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--seed", type=_natural, default=0, help="draw the task from this seed (default 0)")
     src.add_argument("--task", help="JSON file with a 32-entry task (a list, or {'task': [...]})")
     s.add_argument("--index", type=_natural, default=0, help="task index within the seed's stream")
+    s.add_argument("--scene", action="store_true",
+                   help="plan scene --index of --seed (jaxho.sample_scene: the task with 1 to 4 obstacles)")
+    s.add_argument("--obstacles", help="JSON file of obstacle rows [x, y, radius, vx, vy] (a list, or {'obstacles': "
+                                       "[...]}): plan the task among them")
     s.add_argument("--config", help=CONFIG_HELP)
     s.add_argument("--plot", help="write a 3-D figure of the mission to this PNG")
     s.add_argument("--json", help="write the solution to this JSON file")

@@ -148,7 +148,7 @@ def test_a_solve_that_ended_in_an_error_prints_no_plan_rather_than_nan(cfg, monk
         def __init__(self, cfg):
             self.cfg = cfg
 
-        def solve(self, task):
+        def solve(self, task, obstacles=None):
             def full(*shape):
                 return np.full(shape, nan)
 
@@ -191,3 +191,29 @@ def test_a_notice_on_the_jaxho_logger_is_printed_once_even_where_a_library_confi
         log.handlers[:] = saved[0]
         log.setLevel(saved[1])
         log.propagate = saved[2]
+
+
+def test_solve_plans_a_scene_and_refuses_bad_or_walled_obstacles(tmp_path, cfg, capsys):
+    """``jaxho solve --scene`` and ``--obstacles FILE``: the obstacles, the clearance and the solution's JSON; a bad
+    row is one line and exit 2; a walled start is refused with its reason, exit 1, no iterations."""
+    out = tmp_path / "s.json"
+    assert main(["solve", "--scene", "--seed", "2028", "--index", "7", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "obstacles:" in text and "clearance:   UAV +" in text
+    sol = json.loads(out.read_text())
+    assert len(sol["obstacles"]) >= 1 and sol["clearance"] >= 0.0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"obstacles": [[1.0, 2.0, -0.5, 0.0, 0.0]]}))
+    assert "obstacles[0].radius is -0.5" in _one_line_exit_2(["solve", "--obstacles", str(bad)], capsys)
+    assert "--scene draws its own task" in _one_line_exit_2(["solve", "--scene", "--task", str(bad)], capsys)
+    from jaxho.tasks import sample_task
+
+    task = sample_task(0, 0, cfg)
+    task[0:2] = [-1.6, -1.6]  # the UGV's start in the box's corner
+    (tmp_path / "t.json").write_text(json.dumps(task.tolist()))
+    wall = tmp_path / "wall.json"
+    wall.write_text(json.dumps([[0.0, -1.9, 0.5, 0.0, 0.0], [-0.6, -0.6, 0.5, 0.0, 0.0], [-1.9, 0.0, 0.5, 0.0, 0.0]]))
+    assert main(["solve", "--task", str(tmp_path / "t.json"), "--obstacles", str(wall)]) == 1
+    text = capsys.readouterr().out
+    assert "Infeasible_Scene" in text and "why:         standing obstacles wall the UGV's start off" in text
+    assert "iterations:  0" in text
