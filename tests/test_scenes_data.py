@@ -143,3 +143,35 @@ def test_a_scene_store_is_relabelled_scene_by_scene_keeping_its_obstacles(per_no
     m = int(b.n_obstacles[i])
     rec = relabel_attempt(new.cfg.to_dict(), str(Surrogate.load(model).path), i, b.task[i], b.obstacles[i, :m], True)
     assert rec["iterations"] == new.read("warm_iterations")[i] and rec["lam_scene"].shape == b.lam_scene[i].shape
+
+
+def test_a_scenes_model_told_the_sides_trains_and_predicts_with_and_without_obstacles(scene_store, cfg, tmp_path):
+    """``[surrogate] obstacle_sides``: each slot holds the corridor's windings (two more inputs), started from the
+    obstacle-free model (zero weights for every new input); it predicts an empty world too, and the sides change the
+    prediction."""
+    from jaxho.surrogate import Surrogate, train
+    from jaxho.surrogate.features import SIDES, SLOT, with_windings
+
+    scfg = cfg.replace(surrogate={"obstacle_slots": cfg.obstacles.max, "obstacle_sides": True,
+                                  "hidden": 16, "encoder_hidden": 16},
+                       training={"epochs": 1, "batch_size": 4}, **SCENE_CFG)
+    res = train(scene_store, tmp_path / "sides", cfg=scfg, progress=False)
+    sur = Surrogate.load(res["model"])
+    assert sur.cfg.surrogate.obstacle_sides and sur.norm_tau.mean.size == 32 + (SLOT + SIDES) * cfg.obstacles.max
+    ds = load(scene_store)
+    i = int(np.flatnonzero(ds.n_obstacles > 0)[0])
+    task, rows = ds.task[i], ds.obstacles[i, :ds.n_obstacles[i]]
+    seen, empty = sur.predict(task, obstacles=rows), sur.predict(task)
+    assert np.all(np.isfinite(seen.x_uav)) and np.all(np.isfinite(empty.x_uav))
+    w = with_windings(task[None], rows[None], scfg)[0]
+    assert w.shape == (len(rows), 7) and np.allclose(w[:, :5], rows)
+    # the windings are inputs: the same rows with the sides flipped are another input
+    from jaxho.surrogate.features import encoder_input
+
+    a = encoder_input(task[None], cfg.nlp, w[None], cfg.obstacles.max)
+    flipped = w.copy()
+    flipped[:, 5:] *= -1
+    b = encoder_input(task[None], cfg.nlp, flipped[None], cfg.obstacles.max)
+    assert a.shape == b.shape == (1, 32 + (SLOT + SIDES) * cfg.obstacles.max)
+    assert np.abs(w[:, 5:]).max() > 0.3  # the first obstacle sits on a robot's path: the corridor goes around it
+    assert not np.allclose(a, b)

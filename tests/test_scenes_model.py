@@ -140,3 +140,24 @@ def test_the_shipped_scenes_model_sees_obstacles_and_is_equivariant_under_its_mi
     own = sur.predict(task, obstacles=rows, reflections=("x", "y"))
     _, ref_uav, _ = reflect(task, own.x_uav, own.x_ugv, axis="y")
     np.testing.assert_allclose(back.x_uav[..., :3], ref_uav[..., :3], atol=1e-4)
+
+
+def test_windings_ride_in_the_slots_and_flip_in_a_mirror_image(cfg, tasks):
+    """Rows of 7 (``[surrogate] obstacle_sides``): the two windings follow their obstacle into its slot (nearest first),
+    a slot is SLOT + SIDES wide, and a mirror image negates them (it passes each obstacle on the other side)."""
+    from jaxho.surrogate.features import SIDES
+
+    w = np.array([[0.9, -0.2], [0.0, 0.0], [-0.7, 0.5]])
+    rows7 = np.concatenate([ROWS, w], axis=1)
+    f = obstacle_features(tasks, rows7, 4).reshape(3, 4, SLOT + SIDES)
+    plain = obstacle_features(tasks, ROWS, 4).reshape(3, 4, SLOT)
+    np.testing.assert_array_equal(f[..., :SLOT], plain)
+    a = tasks[:, SLICES["uav_start"]][:, :2]
+    for i in range(3):
+        order = np.argsort(np.hypot(*(ROWS[:, :2] - a[i]).T))
+        np.testing.assert_array_equal(f[i, :3, SLOT:], w[order])
+    assert encoder_input(tasks, cfg.nlp, rows7, 4).shape == (3, input_dim(cfg.nlp, 4, sides=True))
+    ob = np.repeat(np.concatenate([rows7, np.zeros((1, 7))])[None], 3, 0)
+    r = reflect_obstacles(tasks, ob, "y")
+    np.testing.assert_allclose(r[:, :3, 5:], -ob[:, :3, 5:])
+    np.testing.assert_allclose(reflect_obstacles(tasks, r, "y"), ob)

@@ -205,8 +205,8 @@ class Surrogate:
         N = self.cfg.nlp.horizon
         slots = self.obstacle_slots
         obs = self._obstacles(obstacles, tasks)
-        if obs is not None and self.cfg.surrogate.obstacle_sides:  # the sides the cold start's corridors take
-            obs = with_windings(tasks, obs, self.cfg)
+        if slots and self.cfg.surrogate.obstacle_sides:  # the sides the cold start's corridors take (an empty world: none)
+            obs = with_windings(tasks, np.zeros((n, slots, 5)) if obs is None else obs, self.cfg)
         size = 1 << max(0, (n - 1).bit_length())  # pad to a power of two: few compiled shapes
         pad = np.concatenate([tasks, np.repeat(tasks[-1:], size - n, axis=0)]) if size > n else tasks
         if obs is not None:
