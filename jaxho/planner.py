@@ -37,7 +37,7 @@ class Solution:
 
     ``success`` is ``status == "Solve_Succeeded"``; ``Solved_To_Acceptable_Level`` is reported in
     ``status`` but is not a success. ``solve_time`` is the IPOPT call, ``init_time`` the time to
-    make the initial guess (0 for the cold start). :attr:`fidelity` (computed on first access, so
+    make the initial guess (the cold start's too: a few ms, a scene's corridors tens). :attr:`fidelity` (computed on first access, so
     no timing includes it) says how far the plan is from the continuous dynamics.
     """
 
@@ -145,7 +145,7 @@ def _after(failed: Solution, retry: Solution, source: str, init_time: float) -> 
     IPOPT time counted, the first start's time, ``source`` naming the chain."""
     retry.iterations += failed.iterations
     retry.solve_time += failed.solve_time
-    retry.init_time, retry.init_source = init_time, source
+    retry.init_time, retry.init_source = init_time + retry.init_time, source  # the retry's own start counted too
     return retry
 
 
@@ -254,9 +254,11 @@ class HandoverPlanner:
         return self.nlp.layout
 
     def cold_start(self, task, obstacles=None) -> Guess:
-        """The formulation's cold start (docs/formulation.md §2, §2.3); with ``obstacles``, moved out of them
-        (a scene, §2.1)."""
-        return self.formulation.cold_start(task, obstacles)
+        """The formulation's cold start (docs/formulation.md §2, §2.3); with ``obstacles``, along the corridors through
+        them (a scene, §2.1.1). Its ``init_time`` is the time it took (a scene's corridors: tens of milliseconds)."""
+        t0 = time.perf_counter()
+        g = self.formulation.cold_start(task, obstacles)
+        return dataclasses.replace(g, init_time=time.perf_counter() - t0)
 
     def guess(self, task, init=None, obstacles=None) -> Guess:
         """The full NLP start for ``task`` from any source: ``None`` (cold; around ``obstacles`` if

@@ -17,7 +17,7 @@ def test_fixed_tasks_solve(solved):
     for _task, sol in solved:
         assert sol.success, sol.status
         assert sol.status == "Solve_Succeeded" and 0 < sol.iterations < 3000
-        assert sol.solve_time > 0 and sol.init_time == 0.0
+        assert sol.solve_time > 0 and sol.init_time > 0.0  # the cold start's own time, counted
         assert sol.x_uav.shape == (41, 12) and sol.x_ugv.shape == (41, 4) and sol.u_uav.shape == (40, 4)
         assert sol.u_ugv.shape == (40, 2) and sol.eps.shape == (40,) and sol.kappa.shape == (41,)
         assert sol.nu.shape == (40,) and sol.dt.shape == (40,)
