@@ -101,18 +101,20 @@ def cmd_solve(args) -> int:
     from .planner import HandoverPlanner
 
     cfg = load_config(args.config)
+    if args.scene and args.task:
+        raise TaskError("--scene draws its own task (scene --index of --seed); give --task with --obstacles instead")
+    obstacles, task = None, None
+    if not args.scene:  # bad input is told before the planner is built (and its NLP's compiler started)
+        task = _task(args, cfg)
+        if args.obstacles:
+            obstacles = _load_obstacles(args.obstacles, task, cfg)
     planner = HandoverPlanner(cfg)
-    obstacles = None
     if args.scene:
-        if args.task:
-            raise TaskError("--scene draws its own task (scene --index of --seed); give --task with --obstacles instead")
         from .scenes import sample_scene
 
         task, obstacles = sample_scene(args.seed, args.index, cfg, planner)
-    else:
-        task = _task(args, cfg)
-    if args.obstacles:
-        obstacles = _load_obstacles(args.obstacles, task, cfg)
+        if args.obstacles:
+            obstacles = _load_obstacles(args.obstacles, task, cfg)
     sol = planner.solve(task, obstacles=obstacles)
     print(f"task: {np.array2string(task, precision=3, max_line_width=200)}")
     if obstacles is not None:

@@ -217,3 +217,18 @@ def test_solve_plans_a_scene_and_refuses_bad_or_walled_obstacles(tmp_path, cfg, 
     text = capsys.readouterr().out
     assert "Infeasible_Scene" in text and "why:         standing obstacles wall the UGV's start off" in text
     assert "iterations:  0" in text
+
+
+def test_a_bad_task_or_obstacle_file_is_told_before_the_planner_is_built(tmp_path, monkeypatch, capsys):
+    """What CI checks from a fresh install: the one line of a bad ``--task`` is the only line (building the planner
+    first would start the NLP's compiler and print its notice before it)."""
+    import jaxho.planner
+
+    def no_planner(*a, **k):
+        raise AssertionError("the planner was built before the input was checked")
+
+    monkeypatch.setattr(jaxho.planner, "HandoverPlanner", no_planner)
+    assert "task file not found" in _one_line_exit_2(["solve", "--task", str(tmp_path / "missing.json")], capsys)
+    bad = tmp_path / "bad.json"
+    bad.write_text("[[1, 2, 0.3]]")
+    assert "obstacles have shape" in _one_line_exit_2(["solve", "--obstacles", str(bad)], capsys)
