@@ -44,14 +44,24 @@ _LENGTHS = tuple(float(np.hypot(di, dj)) for di, dj in _MOVES)
 
 @dataclass(frozen=True)
 class Corridor:
-    """Both robots' corridor paths node by node (``(N + 1, 2)`` x-y each), the meeting point and the legs'
+    """Both robots' corridor paths node by node (``(N + 1, 2)`` x-y each, meeting at node ``N1``) and the legs'
     durations they were found for."""
 
     uav: np.ndarray
     ugv: np.ndarray
-    meeting: np.ndarray
     durations: tuple[float, float]
-    length: dict[str, float]  # m, each robot's whole path
+    N1: int
+
+    @property
+    def dt(self) -> np.ndarray:
+        """``(N,)``: the uniform steps of the two legs."""
+        N, (d1, d2) = len(self.uav) - 1, self.durations
+        return np.r_[np.full(self.N1, d1 / self.N1), np.full(N - self.N1, d2 / (N - self.N1))]
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(N + 1,)``: the node times."""
+        return np.r_[0.0, np.cumsum(self.dt)]
 
 
 class Grid:
@@ -117,10 +127,10 @@ def _free(grid: Grid, obstacles: np.ndarray, times: np.ndarray, inflation: float
     return free
 
 
-def _clear(p: np.ndarray, obstacles: np.ndarray, t: float, inflation: float) -> bool:
-    """Whether the point ``p`` is outside every obstacle (inflated) at time ``t``."""
-    c = obstacles[:, :2] + t * obstacles[:, 3:5]
-    return bool(np.all(np.hypot(*(c - p).T) >= obstacles[:, 2] + inflation))
+def _clear(p: np.ndarray, obstacles: np.ndarray, times: np.ndarray, inflation: float) -> np.ndarray:
+    """``(len(times),)``: whether the point ``p`` is outside every obstacle (inflated) at each time."""
+    c = obstacles[None, :, :2] + np.asarray(times)[:, None, None] * obstacles[None, :, 3:5]
+    return np.all(np.hypot(*(c - p).transpose(2, 0, 1)) >= obstacles[:, 2] + inflation, axis=1)
 
 
 def _field(grid: Grid, obstacles, first, t0: float, dt: float, n: int, inflation: float, pad: float,
@@ -136,9 +146,8 @@ def _field(grid: Grid, obstacles, first, t0: float, dt: float, n: int, inflation
     C0[i, j] = 0.0
     # the robot may stay at its own start or goal while that point (not its cell's centre) is clear without the pad
     here = np.asarray(first, dtype=np.float64)
-    for k, tk in enumerate(t[1:]):
-        free_node[k, i, j] |= _clear(here, obstacles, tk, inflation)
-        free_mid[k, i, j] |= _clear(here, obstacles, tk - dt / 2, inflation)
+    free_node[:, i, j] |= _clear(here, obstacles, t[1:], inflation)
+    free_mid[:, i, j] |= _clear(here, obstacles, t[1:] - dt / 2, inflation)
     pull = np.zeros(free_node.shape)
     if target is not None and follow > 0:
         X, Y = np.meshgrid(grid.x, grid.y, indexing="ij")
@@ -209,7 +218,7 @@ def find(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarr
     X, Y = np.meshgrid(grid.x, grid.y, indexing="ij")
     J = J + 1e-6 * np.hypot(X - meeting[0], Y - meeting[1])  # ties: towards the obstacle-free meeting point
     m = np.unravel_index(int(np.argmin(J)), J.shape)
-    paths, length = {}, {}
+    paths = {}
     for r in ("uav", "ugv"):
         f1, f2 = fields[r]
         first = _trace(grid, f1, m, reach[r][0])
@@ -218,8 +227,7 @@ def find(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarr
         p = np.stack([grid.x[cells[:, 0]], grid.y[cells[:, 1]]], axis=1)
         p[0], p[-1] = points[r]  # the task's own start and goal, not their cells
         paths[r] = p
-        length[r] = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
-    return Corridor(paths["uav"], paths["ugv"], grid.point(m), (float(t1), float(t2)), length)
+    return Corridor(paths["uav"], paths["ugv"], (float(t1), float(t2)), N1)
 
 
 def corridor(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.ndarray, t1: float, t2: float,
@@ -246,6 +254,18 @@ def corridor(task: np.ndarray, obstacles: np.ndarray, cfg: Config, meeting: np.n
             break
         t1, t2 = t1n, t2n
     return found
+
+
+def cold_corridor(task: np.ndarray, obstacles: np.ndarray, cfg: Config) -> Corridor | None:
+    """The corridors of a scene's cold start: :func:`corridor` for the obstacle-free cold start's meeting point and legs
+    (:meth:`jaxho.formulation.Phases.meeting`); ``None`` where none is found or the formulation has no two legs."""
+    from .formulation import formulation
+
+    form = formulation(cfg)
+    if form.legs is None:
+        return None
+    m, t1, t2 = form.meeting(task)
+    return corridor(task, np.asarray(obstacles, dtype=np.float64).reshape(-1, 5), cfg, m, t1, t2, *form.legs)
 
 
 def _needed(c: Corridor, cfg: Config, N1: int) -> tuple[float, float]:
@@ -288,9 +308,7 @@ def bend(task: np.ndarray, obstacles: np.ndarray, cfg: Config, x_uav: np.ndarray
     if way is None:
         return None
     grid = Grid(cfg)
-    d1, d2 = way.durations
-    new_dt = np.r_[np.full(N1, d1 / N1), np.full(N - N1, d2 / (N - N1))]
-    t = np.r_[0.0, np.cumsum(new_dt)]
+    new_dt, t = way.dt, way.times
     out = []
     for robot, x, vel in (("uav", x_uav, slice(6, 8)), ("ugv", x_ugv, slice(2, 4))):
         x = np.array(x, dtype=np.float64, copy=True)
@@ -318,22 +336,13 @@ def winding(path: np.ndarray, t: np.ndarray, obstacles: np.ndarray) -> np.ndarra
 def windings(task: np.ndarray, obstacles: np.ndarray, cfg: Config) -> np.ndarray:
     """``(m, 2)``: the winding (:func:`winding`) of the UAV's and the UGV's cold-start corridor about each obstacle:
     the sides a scenes model is told (``[surrogate] obstacle_sides``); zeros where no corridor is found."""
-    from .formulation import formulation
-
     obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 5)
     out = np.zeros((len(obstacles), 2))
-    form = formulation(cfg)
-    if not len(obstacles) or form.legs is None:
-        return out
-    N1, N = form.legs
-    m, t1, t2 = form.meeting(task)
-    way = corridor(task, obstacles, cfg, m, t1, t2, N1, N)
+    way = cold_corridor(task, obstacles, cfg) if len(obstacles) else None
     if way is None:
         return out
-    d1, d2 = way.durations
-    t = np.r_[np.linspace(0.0, d1, N1 + 1), d1 + np.linspace(0.0, d2, N - N1 + 1)[1:]]
-    out[:, 0] = winding(way.uav, t, obstacles)
-    out[:, 1] = winding(way.ugv, t, obstacles)
+    out[:, 0] = winding(way.uav, way.times, obstacles)
+    out[:, 1] = winding(way.ugv, way.times, obstacles)
     return out
 
 

@@ -543,7 +543,7 @@ def plot_corridor(task, obstacles, plans: Sequence | object = (), labels: Sequen
     about it), ``R``, or ``-`` where the path stays far from it (winding under 0.3; :func:`jaxho.corridor.windings`), first by
     the corridor, then by each plan."""
     from .config import load_config
-    from .corridor import corridor, winding
+    from .corridor import cold_corridor, winding
     from .formulation import formulation
 
     cfg = cfg or load_config()
@@ -553,9 +553,8 @@ def plot_corridor(task, obstacles, plans: Sequence | object = (), labels: Sequen
     form = formulation(cfg)
     if form.legs is None:
         raise ValueError("corridors are made for the phases' two legs (nlp.mesh = \"phases\")")
-    N1, N = form.legs
-    m, t1, t2 = form.meeting(task)
-    way = corridor(task, obstacles, cfg, m, t1, t2, N1, N)
+    N1 = form.legs[0]
+    way = cold_corridor(task, obstacles, cfg)
     fig = InlineFigure(figsize=(7.5, 6.5))
     ax = fig.subplots()
     colours = {"uav": "tab:blue", "ugv": "tab:green"}
@@ -566,9 +565,7 @@ def plot_corridor(task, obstacles, plans: Sequence | object = (), labels: Sequen
     sides = [[] for _ in obstacles]
     tracks = []
     if way is not None:
-        d1, d2 = way.durations
-        t_c = np.r_[np.linspace(0.0, d1, N1 + 1), d1 + np.linspace(0.0, d2, N - N1 + 1)[1:]]
-        tracks.append(("corridor", {"uav": way.uav, "ugv": way.ugv}, t_c, "--"))
+        tracks.append(("corridor", {"uav": way.uav, "ugv": way.ugv}, way.times, "--"))
     for k, (plan, label) in enumerate(zip(plans, labels)):
         tracks.append((label, {"uav": np.asarray(plan.x_uav)[:, :2], "ugv": np.asarray(plan.x_ugv)[:, :2]},
                        np.r_[0.0, np.cumsum(plan.dt)], ("-", ":", "-.")[k % 3]))

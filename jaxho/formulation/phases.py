@@ -211,13 +211,13 @@ class Phases(Formulation):
         N, N1, h = self.N, self.N1, cfg.nlp.handover_height
         a0, aN = task[SLICES["uav_start"]], task[SLICES["uav_goal"]]
         g0, gN = task[SLICES["ugv_start"]], task[SLICES["ugv_goal"]]
-        m, t1, t2 = self.meeting(task)
         if obstacles is not None and len(obstacles) and cfg.corridor.enabled:
-            from ..corridor import corridor
+            from ..corridor import cold_corridor
 
-            way = corridor(task, np.asarray(obstacles, dtype=np.float64), cfg, m, t1, t2, N1, N)
+            way = cold_corridor(task, obstacles, cfg)
             if way is not None:
                 return self._along(task, way, obstacles)
+        m, t1, t2 = self.meeting(task)
         meet_a, meet_g = np.r_[m, h], m
         xa, xg = np.zeros((N + 1, NX_UAV)), np.zeros((N + 1, NX_UGV))
         for (a, b), (pa, qa), (pg, qg), T in (((0, N1), (a0[:3], meet_a), (g0[:2], meet_g), t1),
@@ -244,15 +244,13 @@ class Phases(Formulation):
         cfg = self.cfg
         N, N1, h = self.N, self.N1, cfg.nlp.handover_height
         a0, aN = task[SLICES["uav_start"]], task[SLICES["uav_goal"]]
-        t1, t2 = way.durations
-        dt = np.r_[np.full(N1, t1 / N1), np.full(N - N1, t2 / (N - N1))]
+        dt, t = way.dt, way.times
         xa, xg = np.zeros((N + 1, NX_UAV)), np.zeros((N + 1, NX_UGV))
         xa[:, :2], xg[:, :2] = way.uav, way.ugv
         for (a, b), (za, zb) in (((0, N1), (a0[2], h)), ((N1, N), (h, aN[2]))):
             seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(way.uav[a:b + 1], axis=0), axis=1))]
             tau = seg / seg[-1] if seg[-1] > 1e-9 else np.linspace(0.0, 1.0, b - a + 1)
             xa[a:b + 1, 2] = za + (3 * tau ** 2 - 2 * tau ** 3) * (zb - za)
-        t = np.r_[0.0, np.cumsum(dt)]
         for x, cols in ((xa, slice(6, 9)), (xg, slice(2, 4))):
             p = x[:, :3] if x is xa else x[:, :2]
             v = np.gradient(p, t, axis=0)
